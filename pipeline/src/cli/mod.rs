@@ -19,6 +19,7 @@ mod deck;
 mod import_torch;
 mod phantom;
 mod template;
+mod train;
 pub mod validate;
 
 /// Cardiac CT cohorts to simulation-ready TAVR meshes and Abaqus decks.
@@ -42,6 +43,8 @@ pub enum Command {
     /// Template bundle tools.
     #[command(subcommand)]
     Template(template::TemplateCmd),
+    /// Train the heart net on a cohort with truth meshes (resumable).
+    Train(train::TrainArgs),
     /// Generate a synthetic CT cohort with ground truth (demo, test and training data).
     Phantom(phantom::PhantomArgs),
     /// Convert a reference DeepCarve PyTorch checkpoint to burnpack (`.bpk`).
@@ -73,6 +76,7 @@ pub fn main() -> ExitCode {
         Command::Clean(args) => clean::run(&args, registry()),
         Command::Template(cmd) => template::run(cmd),
         Command::Phantom(args) => phantom::run(&args),
+        Command::Train(args) => train::run(&args),
         Command::ImportTorch(args) => import_torch::run(&args),
         Command::ExecJob(args) => exec_job::run(&args, registry()),
         Command::Submit(args) => submit::run(&args, registry()),

@@ -1,0 +1,154 @@
+//! `pipeline train`: train the heart net on a labelled cohort (issue 7; `tavr-train`).
+//!
+//! Labels are each study's `truth:` mesh (template connectivity: our phantoms' truth meshes,
+//! or a user's meshes fitted to the template). The model folder gets `config.json`,
+//! `weights.bpk` (best validation CD), `train.json`, `log.csv`, `val.csv`, `MODEL.md` and
+//! `checkpoint/`; `--resume` continues a killed run exactly.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+use tavr_train::data::LabelledStudy;
+use tavr_train::train::{Event, TrainParams};
+
+use crate::errors::ExpectedError;
+use crate::exit_codes::PipelineExitCode;
+use crate::stages::registry;
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Cohort file whose studies have `truth:` meshes.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Template bundle the model deforms (e.g. fea_templates/default-coarse).
+    #[arg(long)]
+    pub bundle: PathBuf,
+    /// Model folder to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Crop size: 64 (2.5 mm, the paper's half-resolution variant) or 128 (1.25 mm).
+    #[arg(long, default_value_t = 64, value_parser = clap::builder::PossibleValuesParser::new(["64", "128"]).map(|s| s.parse::<usize>().expect("64 or 128")))]
+    pub input_size: usize,
+    /// U-Net base width (16 in the paper).
+    #[arg(long, default_value_t = 16)]
+    pub base_filters: usize,
+    /// Total optimiser steps (batch 1).
+    #[arg(long, default_value_t = 1000)]
+    pub steps: usize,
+    /// Adam learning rate (1e-4 in the reference).
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Dropout3d rate (0.4 in the reference).
+    #[arg(long, default_value_t = 0.4)]
+    pub dropout: f64,
+    #[arg(long, default_value_t = 1234)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 25)]
+    pub checkpoint_every: usize,
+    #[arg(long, default_value_t = 100)]
+    pub validate_every: usize,
+    /// Truth/prediction points per mm² of surface (paper: ≈ 15).
+    #[arg(long, default_value_t = 15.0)]
+    pub points_per_mm2: f64,
+    /// Cap on points per component.
+    #[arg(long, default_value_t = 20_000)]
+    pub max_points: usize,
+    /// Continue the run in `--out` from its latest checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Stop after this many steps of this invocation (for tests; the run stays resumable).
+    #[arg(long, hide = true)]
+    pub stop_after: Option<usize>,
+}
+
+pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
+    let cohort = crate::cohort::load(&args.data, registry()).map_err(ExpectedError::Cohort)?;
+    let mut studies = Vec::new();
+    for s in &cohort.studies {
+        let Some(truth) = &s.truth else {
+            return Err(ExpectedError::Invalid(format!(
+                "{}: study `{}` has no `truth:` mesh; training needs one per study",
+                args.data.display(),
+                s.info.id
+            ))
+            .into());
+        };
+        studies.push(LabelledStudy { id: s.info.id.clone(), ct: s.info.ct.clone(), truth: truth.clone() });
+    }
+    let bundle = tavr_template::bundle::Bundle::load(&args.bundle)
+        .map_err(|e| ExpectedError::Invalid(format!("template bundle `{}`: {e}", args.bundle.display())))?;
+    let mut params = TrainParams {
+        input_size: args.input_size,
+        lr: args.lr,
+        steps: args.steps,
+        seed: args.seed,
+        checkpoint_every: args.checkpoint_every.max(1),
+        validate_every: args.validate_every.max(1),
+        ..TrainParams::default()
+    };
+    params.net = tavr_infer::NetConfig { dropout: args.dropout, ..tavr_infer::NetConfig::heart(args.base_filters) };
+    params.sampling.points_per_mm2 = args.points_per_mm2;
+    params.sampling.max_points = args.max_points;
+
+    let bar = indicatif::ProgressBar::new(args.steps as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("train [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message(format!("preparing {} studies", studies.len()));
+    let t0 = Instant::now();
+    let mut last_val = String::new();
+    let state = tavr_train::train::train(&studies, &bundle, &params, &args.out, args.resume, args.stop_after, &mut |ev| match ev {
+        Event::Started { next_step, .. } => {
+            bar.set_position(next_step as u64);
+            bar.reset_eta();
+        }
+        Event::Step(r) => {
+            bar.set_position(r.step as u64 + 1);
+            let t = r.terms;
+            bar.set_message(format!(
+                "loss {:.3} chamfer {:.3} mm² arap {:.4}/{:.4} asqrt {:.4} ({:.1} s/step){last_val}",
+                t.total, t.chamfer, t.arap_bulk, t.arap_thin, t.asqrt, r.seconds
+            ));
+        }
+        Event::Validated(v) => {
+            last_val = format!(" | val CD {:.3} mm @ {}", v.cd_mm, v.step);
+            bar.println(format!("step {}: validation CD {:.3} mm", v.step, v.cd_mm));
+        }
+        Event::Checkpoint { .. } => {}
+    });
+    bar.finish_and_clear();
+    let state = state.map_err(|e| match e {
+        tavr_train::TrainError::Exists { .. } | tavr_train::TrainError::Data { .. } => ExpectedError::Invalid(e.to_string()).into(),
+        other => anyhow::Error::new(other),
+    })?;
+    let record = serde_json::json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "data": args.data,
+        "bundle": bundle.manifest.name,
+        "bundle_digest": bundle.digest,
+        "params": params,
+        "crop": { "size": params.input_size, "spacing_mm": params.spacing_mm() },
+        "steps_done": state.next_step,
+        "train_studies": state.train_ids,
+        "val_studies": state.val_ids,
+        "best_val_cd_mm": state.best_cd_mm,
+        "training_seconds": state.elapsed_s,
+    });
+    let p = args.out.join("train.json");
+    let mut text = serde_json::to_vec_pretty(&record)?;
+    text.push(b'\n');
+    tavr_mesh::fsutil::atomic_write(&p, &text).with_context(|| format!("failed to write `{}`", p.display()))?;
+    println!(
+        "trained {} of {} steps in {:.0} s this run ({:.0} s in all); best validation CD {}; model in {}",
+        state.next_step,
+        params.steps,
+        t0.elapsed().as_secs_f64(),
+        state.elapsed_s,
+        state.best_cd_mm.map_or("n/a".into(), |c| format!("{c:.3} mm")),
+        args.out.display()
+    );
+    Ok(PipelineExitCode::OK)
+}

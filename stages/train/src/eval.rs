@@ -1,0 +1,327 @@
+//! Evaluation: the paper's Table-I metrics (CD, HD, landmark correspondence, thickness
+//! difference, |Jac| ≤ 0, 1 − |Jac|, skew) for predicted meshes against truth, and the two
+//! baselines (the undeformed template rigidly centred in the crop; an affine-only fit).
+//!
+//! Also the shared pieces of training that need the template: [`Prepared`] (template in crop
+//! millimetres, fixed surface samples, tets) and [`head`] (logits → vertex positions).
+
+use burn::tensor::{Device, Tensor, TensorData};
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use tavr_infer::field_tensor;
+use tavr_infer::net::HeartNet;
+use tavr_infer::BsplineGrid;
+use tavr_mesh::{ComponentKind, Mesh};
+use tavr_volume::CropParams;
+
+use crate::data::{component_counts, Sample};
+use crate::geometry::{chamfer_surface, rng_for, sample_points, sample_surface, TetSet};
+use crate::loss::LossConsts;
+use crate::train::TrainParams;
+use crate::TrainError;
+
+/// Logits `[1, 3, N, N, N]` → vertex positions `[Nv, 3]` in crop mm, differentiably: control
+/// points, B-spline velocity, scaling and squaring, trilinear sampling at the template
+/// vertices `verts` (crop voxels).
+pub fn head(logits: Tensor<5>, grid: &BsplineGrid, steps: u32, verts: Tensor<2>, spacing: f64) -> Tensor<2> {
+    let cp = field_tensor::control_points(logits, grid);
+    let u = field_tensor::scaling_and_squaring(field_tensor::velocity(cp, grid), steps);
+    let d = field_tensor::displacement_at(u, verts.clone());
+    (verts + d).mul_scalar(spacing)
+}
+
+/// The template prepared for one input size.
+pub struct Prepared {
+    /// Template, nodes in crop mm.
+    pub template: Mesh,
+    pub n: usize,
+    pub spacing: f64,
+    pub surfaces: Vec<Vec<[u32; 3]>>,
+    /// Fixed samples of the predicted surfaces (area-uniform on the template).
+    pub samples: Vec<Vec<(u32, [f32; 3])>>,
+    pub tets: TetSet,
+    pub landmarks: Vec<u32>,
+    params: TrainParams,
+}
+
+impl Prepared {
+    pub fn new(bundle: &tavr_template::bundle::Bundle, params: &TrainParams) -> Result<Prepared, TrainError> {
+        let n = params.input_size;
+        if n < 16 || n % 16 != 0 {
+            return Err(TrainError::Model(format!("input size {n} must be a positive multiple of 16")));
+        }
+        let s = params.spacing_mm();
+        let h = n as f64 * s / 2.0;
+        let mut template = bundle.mesh.clone();
+        template.map_nodes(|x| [x[0] + h, x[1] + h, x[2] + h]);
+        let counts = component_counts(&template, &params.sampling);
+        let mut rng = rng_for(params.seed, 0x746d_706c); // "tmpl"
+        let surfaces: Vec<Vec<[u32; 3]>> =
+            (0..template.components.len()).map(|c| chamfer_surface(&template, c as u16)).collect();
+        let samples = surfaces.iter().zip(&counts).map(|(t, &k)| sample_surface(&template.nodes, t, k, &mut rng)).collect();
+        let tets = TetSet::new(&template);
+        let l = &bundle.landmark_indices;
+        let landmarks = l.commissures.iter().chain(&l.hinges).chain(&l.tips).copied().collect();
+        Ok(Prepared { template, n, spacing: s, surfaces, samples, tets, landmarks, params: params.clone() })
+    }
+
+    /// The crop the net is trained on (and must be run on): the crop stage's defaults with the
+    /// training size and spacing.
+    pub fn crop_params(&self) -> CropParams {
+        CropParams { size: self.n, spacing_mm: self.spacing, ..CropParams::default() }
+    }
+
+    pub fn loss_consts(&self, dev: &Device) -> LossConsts {
+        LossConsts::new(&self.surfaces, &self.samples, &self.tets, &self.params.loss, dev)
+    }
+
+    /// Template vertices in crop voxels.
+    pub fn verts_vox(&self) -> Vec<[f64; 3]> {
+        self.template.nodes.iter().map(|x| x.map(|c| c / self.spacing)).collect()
+    }
+
+    pub fn verts_tensor(&self, dev: &Device) -> Tensor<2> {
+        let v: Vec<f32> = self.verts_vox().iter().flat_map(|x| x.map(|c| c as f32)).collect();
+        let nv = v.len() / 3;
+        Tensor::from_data(TensorData::new(v, [nv, 3]), dev)
+    }
+
+    /// Predicted nodes (crop mm) of the net on `input` (inference path: host convolutions,
+    /// plain-Rust head).
+    pub fn predict_nodes(&self, net: &HeartNet, input: &[f32], steps: u32) -> Result<Vec<[f64; 3]>, TrainError> {
+        let n = self.n;
+        let dev = Device::flex();
+        let x = Tensor::<5>::from_data(TensorData::new(input.to_vec(), [1, 1, n, n, n]), &dev);
+        let logits: Vec<f32> = net
+            .forward_with(x, false, true)
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .map_err(|e| TrainError::Model(format!("{e:?}")))?;
+        let grid = BsplineGrid::reference(n);
+        let (_, field) = tavr_infer::field::logits_to_field(&logits, &grid, steps);
+        let v = self.verts_vox();
+        let d = tavr_infer::field::displacement_at(&field, n, &v);
+        Ok(v.iter().zip(&d).map(|(p, d)| [0, 1, 2].map(|a| (p[a] + d[a]) * self.spacing)).collect())
+    }
+
+    /// Mean symmetric Chamfer distance (mm) of the net's prediction on a validation sample.
+    pub fn predict_cd(&self, net: &HeartNet, s: &Sample, _grid: &BsplineGrid, steps: u32) -> Result<f64, TrainError> {
+        let nodes = self.predict_nodes(net, &s.input, steps)?;
+        Ok(self.surface_metrics(&nodes, &s.truth).iter().map(|m| m.cd_mm).sum::<f64>() / self.surfaces.len() as f64)
+    }
+
+    /// CD and HD per component for predicted nodes against truth point clouds (both crop mm
+    /// or both world mm).
+    pub fn surface_metrics(&self, nodes: &[[f64; 3]], truth: &[Vec<[f32; 3]>]) -> Vec<SurfaceMetric> {
+        self.surfaces
+            .iter()
+            .zip(&self.samples)
+            .zip(truth)
+            .map(|((tris, smp), t)| {
+                let p = sample_points(nodes, tris, smp);
+                surface_metric(&p, t)
+            })
+            .collect()
+    }
+}
+
+/// Surface accuracy of one component.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SurfaceMetric {
+    /// `(mean_a min_b ‖a − b‖ + mean_b min_a ‖b − a‖) / 2` (the reference's evaluation variant).
+    pub cd_mm: f64,
+    /// Symmetric Hausdorff distance.
+    pub hd_mm: f64,
+}
+
+/// Chamfer and Hausdorff distances between two point clouds.
+pub fn surface_metric(a: &[[f32; 3]], b: &[[f32; 3]]) -> SurfaceMetric {
+    if a.is_empty() || b.is_empty() {
+        return SurfaceMetric { cd_mm: f64::NAN, hd_mm: f64::NAN };
+    }
+    let directed = |x: &[[f32; 3]], y: &[[f32; 3]]| -> (f64, f64) {
+        let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(y);
+        let d: Vec<f64> = x.par_iter().map(|q| (tree.nearest_one::<SquaredEuclidean>(q).distance as f64).sqrt()).collect();
+        (d.iter().sum::<f64>() / d.len() as f64, d.iter().copied().fold(0.0, f64::max))
+    };
+    let (m1, h1) = directed(a, b);
+    let (m2, h2) = directed(b, a);
+    SurfaceMetric { cd_mm: 0.5 * (m1 + m2), hd_mm: h1.max(h2) }
+}
+
+/// Table-I metrics of one mesh.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StudyMetrics {
+    pub study: String,
+    pub method: String,
+    /// Per component, in template order.
+    pub components: Vec<ComponentMetrics>,
+    /// Means over components (CD, HD) and over the 9 landmarks (Corr).
+    pub cd_mm: f64,
+    pub hd_mm: f64,
+    pub corr_mm: f64,
+    /// Aortic wall + leaflet hexes (Table I is for those elements).
+    pub thick_diff_mm: f64,
+    pub jac_nonpositive: usize,
+    pub one_minus_jac: f64,
+    pub skew: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ComponentMetrics {
+    pub name: String,
+    pub cd_mm: f64,
+    pub hd_mm: f64,
+    pub thick_diff_mm: Option<f64>,
+    pub jac_nonpositive: usize,
+    pub one_minus_jac: f64,
+    pub skew: f64,
+}
+
+/// All metrics of `pred` (template connectivity, any mm frame) against `truth_nodes` and
+/// `truth_pts` in the same frame. `template` gives the rest thickness.
+pub fn study_metrics(
+    prep: &Prepared,
+    study: &str,
+    method: &str,
+    pred: &[[f64; 3]],
+    truth_nodes: &[[f64; 3]],
+    truth_pts: &[Vec<[f32; 3]>],
+) -> StudyMetrics {
+    let sm = prep.surface_metrics(pred, truth_pts);
+    let mut mesh = prep.template.clone();
+    mesh.nodes = pred.to_vec();
+    let q = tavr_mesh::quality::element_quality(&mesh);
+    let q0 = tavr_mesh::quality::element_quality(&prep.template);
+    let mut comps = Vec::new();
+    let (mut th_sum, mut th_n, mut bad, mut omj, mut sk, mut ne, mut nsk) = (0.0, 0usize, 0usize, 0.0, 0.0, 0usize, 0usize);
+    for (c, comp) in mesh.components.iter().enumerate() {
+        let els: Vec<u32> = mesh.component_elements(c as u16).collect();
+        let mut cb = 0;
+        let (mut comj, mut csk, mut cnsk) = (0.0, 0.0, 0usize);
+        let (mut cth, mut cthn) = (0.0, 0usize);
+        for &e in &els {
+            let qe = &q[e as usize];
+            if qe.is_bad() {
+                cb += 1;
+            }
+            comj += 1.0 - qe.scaled_jacobian;
+            if let Some(s) = qe.skew {
+                csk += s;
+                cnsk += 1;
+            }
+            if let (Some(t), Some(t0)) = (qe.thickness, q0[e as usize].thickness) {
+                cth += (t - t0).abs();
+                cthn += 1;
+            }
+        }
+        let thin = comp.kind == ComponentKind::Thin;
+        if thin {
+            th_sum += cth;
+            th_n += cthn;
+            bad += cb;
+            omj += comj;
+            sk += csk;
+            ne += els.len();
+            nsk += cnsk;
+        }
+        comps.push(ComponentMetrics {
+            name: comp.name.clone(),
+            cd_mm: sm[c].cd_mm,
+            hd_mm: sm[c].hd_mm,
+            thick_diff_mm: (cthn > 0).then(|| cth / cthn as f64),
+            jac_nonpositive: cb,
+            one_minus_jac: comj / els.len().max(1) as f64,
+            skew: csk / cnsk.max(1) as f64,
+        });
+    }
+    let corr = prep
+        .landmarks
+        .iter()
+        .map(|&i| {
+            let (a, b) = (pred[i as usize], truth_nodes[i as usize]);
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+        })
+        .sum::<f64>()
+        / prep.landmarks.len().max(1) as f64;
+    let nc = sm.len().max(1) as f64;
+    StudyMetrics {
+        study: study.to_string(),
+        method: method.to_string(),
+        cd_mm: sm.iter().map(|m| m.cd_mm).sum::<f64>() / nc,
+        hd_mm: sm.iter().map(|m| m.hd_mm).sum::<f64>() / nc,
+        corr_mm: corr,
+        thick_diff_mm: th_sum / th_n.max(1) as f64,
+        jac_nonpositive: bad,
+        one_minus_jac: omj / ne.max(1) as f64,
+        skew: sk / nsk.max(1) as f64,
+        components: comps,
+    }
+}
+
+/// Affine-only baseline: the template moved by the affine map that best fits its Chamfer
+/// surfaces to the truth point clouds (ICP with per-component correspondences, least squares
+/// on the 12 affine parameters). An oracle — it sees the truth — and so an upper bound on what
+/// any affine registration of the template could reach.
+pub fn affine_fit(prep: &Prepared, start: &[[f64; 3]], truth_pts: &[Vec<[f32; 3]>], iters: usize) -> Vec<[f64; 3]> {
+    let trees: Vec<Option<ImmutableKdTree<f32, 3>>> =
+        truth_pts.iter().map(|t| (!t.is_empty()).then(|| ImmutableKdTree::new_from_slice(t))).collect();
+    let mut a = nalgebra::Matrix4::<f64>::identity();
+    let apply = |a: &nalgebra::Matrix4<f64>, x: [f64; 3]| {
+        let v = a * nalgebra::Vector4::new(x[0], x[1], x[2], 1.0);
+        [v[0], v[1], v[2]]
+    };
+    for _ in 0..iters {
+        let nodes: Vec<[f64; 3]> = start.iter().map(|&x| apply(&a, x)).collect();
+        // Normal equations for x' = M x + t over all pairs (both directions).
+        let mut ata = nalgebra::Matrix4::<f64>::zeros();
+        let mut atb = nalgebra::Matrix4x3::<f64>::zeros();
+        let mut add = |src: [f64; 3], dst: [f32; 3]| {
+            let p = nalgebra::Vector4::new(src[0], src[1], src[2], 1.0);
+            ata += p * p.transpose();
+            for k in 0..3 {
+                for r in 0..4 {
+                    atb[(r, k)] += p[r] * dst[k] as f64;
+                }
+            }
+        };
+        for (c, (tris, smp)) in prep.surfaces.iter().zip(&prep.samples).enumerate() {
+            let Some(tree) = &trees[c] else { continue };
+            // Sample positions before and after the current map (the fit is on the originals).
+            let orig = sample_points(start, tris, smp);
+            let cur = sample_points(&nodes, tris, smp);
+            for (o, q) in orig.iter().zip(&cur) {
+                let nn = tree.nearest_one::<SquaredEuclidean>(q).item as usize;
+                add(o.map(|x| x as f64), truth_pts[c][nn]);
+            }
+            let cur_tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&cur);
+            for t in &truth_pts[c] {
+                let nn = cur_tree.nearest_one::<SquaredEuclidean>(t).item as usize;
+                add(orig[nn].map(|x| x as f64), *t);
+            }
+        }
+        let Some(inv) = ata.try_inverse() else { break };
+        let sol = inv * atb; // 4×3: rows x, y, z, 1
+        let mut next = nalgebra::Matrix4::<f64>::identity();
+        for k in 0..3 {
+            for r in 0..4 {
+                next[(k, r)] = sol[(r, k)];
+            }
+        }
+        a = next;
+    }
+    start.iter().map(|&x| apply(&a, x)).collect()
+}
+
+/// Mean and standard deviation.
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let f: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if f.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let m = f.iter().sum::<f64>() / f.len() as f64;
+    let var = f.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / f.len() as f64;
+    (m, var.sqrt())
+}

@@ -1,0 +1,445 @@
+//! The training loop: Adam, batch 1, deterministic per step, checkpointed and resumable.
+//!
+//! # Determinism and resuming
+//! Every random choice of step `k` comes from streams keyed by `(seed, k)`: the study order
+//! (a per-epoch permutation), the augmentation, and the dropout masks (the device RNG is
+//! re-seeded before each forward pass). A checkpoint holds the weights, the Adam state and the
+//! loss history; resuming from it replays steps `k+1…` exactly as an uninterrupted run would.
+//! burn keys the Adam state by random parameter ids, so a checkpoint also records the ids in
+//! module order and a resumed net takes them over.
+//!
+//! # Artifact folder (`out`)
+//! `config.json` (net), `weights.bpk` (best validation CD so far), `train.json` (what was run,
+//! on which studies, the loss history summary), `log.csv` (every step), `val.csv`, and
+//! `checkpoint/` (latest checkpoint, replaced atomically). Every file is written atomically.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::store::{BurnpackStore, ModuleSnapshot};
+use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+use tavr_infer::net::HeartNet;
+use tavr_infer::{BsplineGrid, NetConfig};
+
+use crate::augment::{self, AugmentParams};
+use crate::data::{LabelledStudy, Sample, SamplingParams};
+use crate::eval::Prepared;
+use crate::geometry::rng_for;
+use crate::loss::{LossTerms, LossWeights};
+use crate::TrainError;
+
+/// Everything that decides a training run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainParams {
+    /// Crop size `N` (64 or 128); spacing is `fov_mm / N`.
+    pub input_size: usize,
+    /// Crop field of view (160 mm: 128 × 1.25 mm as in the reference).
+    pub fov_mm: f64,
+    pub net: NetConfig,
+    pub lr: f64,
+    pub steps: usize,
+    pub seed: u64,
+    pub checkpoint_every: usize,
+    pub validate_every: usize,
+    /// Fraction of studies held out for validation (at least one when there are two or more).
+    pub val_fraction: f64,
+    pub scaling_steps: u32,
+    pub sampling: SamplingParams,
+    pub augment: AugmentParams,
+    pub loss: LossWeights,
+}
+
+impl Default for TrainParams {
+    fn default() -> Self {
+        TrainParams {
+            input_size: 64,
+            fov_mm: 160.0,
+            net: NetConfig::default(),
+            // Reference lr and optimiser (deepcarve-method.md §12.1).
+            lr: 1e-4,
+            steps: 1000,
+            seed: 1234,
+            checkpoint_every: 25,
+            validate_every: 100,
+            val_fraction: 0.2,
+            scaling_steps: tavr_infer::field::SCALING_STEPS,
+            sampling: SamplingParams::default(),
+            augment: AugmentParams::default(),
+            loss: LossWeights::default(),
+        }
+    }
+}
+
+impl TrainParams {
+    pub fn spacing_mm(&self) -> f64 {
+        self.fov_mm / self.input_size as f64
+    }
+}
+
+/// One step's record.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    pub step: usize,
+    pub study: usize,
+    pub terms: LossTerms,
+    pub seconds: f64,
+}
+
+/// One validation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValRecord {
+    pub step: usize,
+    /// Mean over validation studies of the mean symmetric Chamfer distance (mm).
+    pub cd_mm: f64,
+    pub per_study: Vec<f64>,
+}
+
+/// What a checkpoint holds besides tensors (`checkpoint/state.json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CheckpointState {
+    /// Steps done (the next step to run).
+    pub next_step: usize,
+    pub params: TrainParams,
+    pub train_ids: Vec<String>,
+    pub val_ids: Vec<String>,
+    pub history: Vec<StepRecord>,
+    pub validations: Vec<ValRecord>,
+    pub best_cd_mm: Option<f64>,
+    pub elapsed_s: f64,
+    /// Parameter ids of the net in module order (the Adam state is keyed by them).
+    pub param_ids: Vec<u64>,
+}
+
+/// Progress events for the CLI.
+pub enum Event<'a> {
+    Started { next_step: usize, total: usize },
+    Step(&'a StepRecord),
+    Validated(&'a ValRecord),
+    Checkpoint { step: usize },
+}
+
+struct IdCollector(Vec<u64>);
+impl ModuleVisitor for IdCollector {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.id.val());
+    }
+}
+
+struct IdSetter(std::vec::IntoIter<u64>);
+impl ModuleMapper for IdSetter {
+    fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if let Some(id) = self.0.next() {
+            param.id = ParamId::from(id);
+        }
+        param
+    }
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io { path: path.to_path_buf(), source }
+}
+
+fn write_json(path: &Path, v: &impl Serialize) -> Result<(), TrainError> {
+    let mut text = serde_json::to_vec_pretty(v).expect("serialisable");
+    text.push(b'\n');
+    tavr_mesh::fsutil::atomic_write(path, &text).map_err(io(path))
+}
+
+/// Weights of `net` as burnpack bytes.
+pub fn weights_bytes(net: &HeartNet) -> Result<Vec<u8>, TrainError> {
+    let mut store = BurnpackStore::from_bytes(None);
+    net.save_into(&mut store).map_err(|e| TrainError::Model(e.to_string()))?;
+    Ok(store.get_bytes().map_err(|e| TrainError::Model(e.to_string()))?.to_vec())
+}
+
+fn load_weights(net: &mut HeartNet, path: &Path) -> Result<(), TrainError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(bytes)));
+    let r = net.load_from(&mut store).map_err(|e| TrainError::Model(format!("{}: {e}", path.display())))?;
+    if !r.missing.is_empty() || !r.errors.is_empty() {
+        return Err(TrainError::Model(format!("{}: weights do not fit the net", path.display())));
+    }
+    Ok(())
+}
+
+/// Deterministic train/validation split of `ids` (sorted first).
+pub fn split(ids: &[String], frac: f64, seed: u64) -> (Vec<String>, Vec<String>) {
+    let mut v: Vec<String> = ids.to_vec();
+    v.sort();
+    v.shuffle(&mut rng_for(seed, 0x73706c6974));
+    let nval = if v.len() >= 2 { ((v.len() as f64 * frac).round() as usize).clamp(1, v.len() - 1) } else { 0 };
+    let val = v[..nval].to_vec();
+    let train = v[nval..].to_vec();
+    (train, val)
+}
+
+/// The study index of step `k` (a fresh permutation each epoch).
+pub fn study_of_step(k: usize, n: usize, seed: u64) -> usize {
+    let epoch = k / n;
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut rng_for(seed, 1_000_000 + epoch as u64));
+    order[k % n]
+}
+
+/// Trains into `out`. `resume` continues from `out/checkpoint`; without it an existing
+/// checkpoint is an error (nothing is overwritten). `stop_after` ends the run early after that
+/// many steps of this invocation (tests use it to simulate a kill at a checkpoint).
+pub fn train(
+    studies: &[LabelledStudy],
+    bundle: &tavr_template::bundle::Bundle,
+    params: &TrainParams,
+    out: &Path,
+    resume: bool,
+    stop_after: Option<usize>,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<CheckpointState, TrainError> {
+    let ckpt = out.join("checkpoint");
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let latest = latest_checkpoint(out)?;
+    let prev: Option<CheckpointState> = if let Some(dir) = &latest {
+        if !resume {
+            return Err(TrainError::Exists { path: ckpt });
+        }
+        let p = dir.join("state.json");
+        let text = std::fs::read_to_string(&p).map_err(io(&p))?;
+        let st: CheckpointState =
+            serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", p.display())))?;
+        if &st.params != params {
+            return Err(TrainError::Model(format!(
+                "{}: the checkpoint was made with other settings; resume with the same ones or use a new --out",
+                p.display()
+            )));
+        }
+        Some(st)
+    } else {
+        None
+    };
+
+    let ids: Vec<String> = studies.iter().map(|s| s.id.clone()).collect();
+    let (train_ids, val_ids) = match &prev {
+        Some(st) => (st.train_ids.clone(), st.val_ids.clone()),
+        None => split(&ids, params.val_fraction, params.seed),
+    };
+    let pick = |want: &[String]| -> Vec<LabelledStudy> {
+        want.iter().filter_map(|id| studies.iter().find(|s| &s.id == id).cloned()).collect()
+    };
+    let (tr, va) = (pick(&train_ids), pick(&val_ids));
+    if tr.len() != train_ids.len() || va.len() != val_ids.len() {
+        return Err(TrainError::Model("the cohort no longer holds every study of the checkpoint".into()));
+    }
+    if tr.is_empty() {
+        return Err(TrainError::Model("no training studies".into()));
+    }
+
+    let prep = Prepared::new(bundle, params)?;
+    let crop = prep.crop_params();
+    let samples: Vec<Sample> = crate::data::prepare_all(&tr, &prep.template, &crop, &params.sampling, params.seed, &|| {})?;
+    let val_samples: Vec<Sample> =
+        crate::data::prepare_all(&va, &prep.template, &crop, &params.sampling, params.seed ^ 0x5641, &|| {})?;
+    train_samples(&prep, &samples, &val_samples, prev, latest.as_deref(), (train_ids, val_ids), params, out, stop_after, on_event)
+}
+
+/// The loop of [`train`] on prepared samples (tests call it with synthetic ones).
+#[allow(clippy::too_many_arguments)]
+pub fn train_samples(
+    prep: &Prepared,
+    samples: &[Sample],
+    val_samples: &[Sample],
+    prev: Option<CheckpointState>,
+    latest: Option<&Path>,
+    (train_ids, val_ids): (Vec<String>, Vec<String>),
+    params: &TrainParams,
+    out: &Path,
+    stop_after: Option<usize>,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<CheckpointState, TrainError> {
+    let ckpt = out.join("checkpoint");
+
+    let dev = Device::flex().autodiff();
+    dev.seed(params.seed);
+    let mut net = params.net.init(&dev);
+    let mut optim: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut state = match prev {
+        Some(st) => {
+            let dir = latest.expect("a checkpoint");
+            load_weights(&mut net, &dir.join("weights.bpk"))?;
+            net = net.map(&mut IdSetter(st.param_ids.clone().into_iter()));
+            let ob = dir.join("optim.bpk");
+            let bytes = std::fs::read(&ob).map_err(io(&ob))?;
+            optim = optim
+                .from_bytes(Bytes::from_bytes_vec(bytes))
+                .map_err(|e| TrainError::Model(format!("{}: {e:?}", ob.display())))?;
+            st
+        }
+        None => CheckpointState {
+            next_step: 0,
+            params: params.clone(),
+            train_ids,
+            val_ids,
+            history: Vec::new(),
+            validations: Vec::new(),
+            best_cd_mm: None,
+            elapsed_s: 0.0,
+            param_ids: Vec::new(),
+        },
+    };
+    write_json(&out.join("config.json"), &params.net)?;
+
+    let n = params.input_size;
+    let s = params.spacing_mm();
+    let grid = BsplineGrid::reference(n);
+    let consts = prep.loss_consts(&dev);
+    let verts = prep.verts_tensor(&dev);
+    on_event(Event::Started { next_step: state.next_step, total: params.steps });
+    let t_run = Instant::now();
+    let elapsed0 = state.elapsed_s;
+    let mut done_here = 0;
+    while state.next_step < params.steps {
+        let k = state.next_step;
+        let t = Instant::now();
+        let si = study_of_step(k, samples.len(), params.seed);
+        let sample = &samples[si];
+        let mut rng = rng_for(params.seed, 2_000_000 + k as u64);
+        let (input, truth) = match augment::draw(n, &params.augment, &mut rng) {
+            Some(d) => (d.warp_image(&sample.input), sample.truth.iter().map(|p| d.warp_points(p, s)).collect()),
+            None => (sample.input.clone(), sample.truth.clone()),
+        };
+        dev.seed(params.seed.wrapping_mul(0x9e37_79b9).wrapping_add(k as u64));
+        let x = Tensor::<5>::from_data(TensorData::new(input, [1, 1, n, n, n]), &dev);
+        let logits = net.forward_with(x, true, false);
+        let v = crate::eval::head(logits, &grid, params.scaling_steps, verts.clone(), s);
+        let (loss, terms) = consts.loss(v, &truth);
+        if !terms.total.is_finite() {
+            return Err(TrainError::Diverged { step: k, study: sample.id.clone() });
+        }
+        let grads = loss.backward();
+        let gp = GradientsParams::from_grads(grads, &net);
+        net = optim.step(params.lr, net, gp);
+        let rec = StepRecord { step: k, study: si, terms, seconds: t.elapsed().as_secs_f64() };
+        state.history.push(rec);
+        state.next_step = k + 1;
+        done_here += 1;
+        on_event(Event::Step(&rec));
+
+        let last = state.next_step == params.steps;
+        let stopping = stop_after.is_some_and(|m| done_here >= m);
+        if !val_samples.is_empty() && (state.next_step % params.validate_every == 0 || last) {
+            let valid = net.valid();
+            let per: Vec<f64> = val_samples
+                .iter()
+                .map(|vs| prep.predict_cd(&valid, vs, &grid, params.scaling_steps))
+                .collect::<Result<_, _>>()?;
+            let cd = per.iter().sum::<f64>() / per.len() as f64;
+            let vr = ValRecord { step: state.next_step, cd_mm: cd, per_study: per };
+            on_event(Event::Validated(&vr));
+            if state.best_cd_mm.is_none_or(|b| cd < b) {
+                state.best_cd_mm = Some(cd);
+                let bytes = weights_bytes(&valid)?;
+                let p = out.join("weights.bpk");
+                tavr_mesh::fsutil::atomic_write(&p, &bytes).map_err(io(&p))?;
+            }
+            state.validations.push(vr);
+        }
+        if state.next_step % params.checkpoint_every == 0 || last || stopping {
+            state.elapsed_s = elapsed0 + t_run.elapsed().as_secs_f64();
+            let mut ids = IdCollector(Vec::new());
+            net.visit(&mut ids);
+            state.param_ids = ids.0;
+            save_checkpoint(&ckpt, &net, &optim, &state)?;
+            write_logs(out, &state)?;
+            on_event(Event::Checkpoint { step: state.next_step });
+        }
+        if stopping {
+            break;
+        }
+    }
+    if val_samples.is_empty() && state.next_step == params.steps {
+        // No validation set: the final weights are the model.
+        let bytes = weights_bytes(&net.valid())?;
+        let p = out.join("weights.bpk");
+        tavr_mesh::fsutil::atomic_write(&p, &bytes).map_err(io(&p))?;
+    }
+    Ok(state)
+}
+
+/// Writes a checkpoint as a complete folder `checkpoint/step-NNNNNNN/` (built under a
+/// temporary name, then renamed), then points `checkpoint/LATEST` at it (atomic replace), then
+/// removes older folders. A kill at any point leaves `LATEST` naming a complete checkpoint.
+fn save_checkpoint(
+    dir: &Path,
+    net: &HeartNet,
+    optim: &ModuleOptimizer,
+    state: &CheckpointState,
+) -> Result<(), TrainError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let name = format!("step-{:07}", state.next_step);
+    let tmp = dir.join(format!(".{name}.tmp"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    let w = weights_bytes(net)?;
+    tavr_mesh::fsutil::atomic_write(&tmp.join("weights.bpk"), &w).map_err(io(&tmp))?;
+    let o = optim.into_bytes().map_err(|e| TrainError::Model(format!("optimizer state: {e:?}")))?;
+    tavr_mesh::fsutil::atomic_write(&tmp.join("optim.bpk"), &o).map_err(io(&tmp))?;
+    write_json(&tmp.join("state.json"), state)?;
+    let fin = dir.join(&name);
+    let _ = std::fs::remove_dir_all(&fin);
+    std::fs::rename(&tmp, &fin).map_err(io(&fin))?;
+    let latest = dir.join("LATEST");
+    tavr_mesh::fsutil::atomic_write(&latest, format!("{name}\n").as_bytes()).map_err(io(&latest))?;
+    for e in std::fs::read_dir(dir).map_err(io(dir))?.flatten() {
+        let f = e.file_name();
+        let f = f.to_string_lossy();
+        if (f.starts_with("step-") && f != name) || (f.starts_with(".step-") && f.ends_with(".tmp")) {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+    Ok(())
+}
+
+/// The folder of the latest complete checkpoint under `out/checkpoint`, if any.
+pub fn latest_checkpoint(out: &Path) -> Result<Option<PathBuf>, TrainError> {
+    let dir = out.join("checkpoint");
+    let latest = dir.join("LATEST");
+    if !latest.exists() {
+        return Ok(None);
+    }
+    let name = std::fs::read_to_string(&latest).map_err(io(&latest))?;
+    let name = name.trim();
+    if !name.starts_with("step-") || name.contains('/') {
+        return Err(TrainError::Model(format!("{}: unexpected content `{name}`", latest.display())));
+    }
+    Ok(Some(dir.join(name)))
+}
+
+fn write_logs(out: &Path, st: &CheckpointState) -> Result<(), TrainError> {
+    let mut csv = String::from("step,study,total,chamfer_mm2,arap_bulk,arap_thin,asqrt,seconds\n");
+    for r in &st.history {
+        let t = r.terms;
+        csv.push_str(&format!(
+            "{},{},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.3}\n",
+            r.step, r.study, t.total, t.chamfer, t.arap_bulk, t.arap_thin, t.asqrt, r.seconds
+        ));
+    }
+    let p = out.join("log.csv");
+    tavr_mesh::fsutil::atomic_write(&p, csv.as_bytes()).map_err(io(&p))?;
+    let mut v = String::from("step,val_cd_mm\n");
+    for r in &st.validations {
+        v.push_str(&format!("{},{:.6}\n", r.step, r.cd_mm));
+    }
+    let p = out.join("val.csv");
+    tavr_mesh::fsutil::atomic_write(&p, v.as_bytes()).map_err(io(&p))?;
+    Ok(())
+}
+
+/// Reads the latest checkpoint state of a model folder.
+pub fn read_state(out: &Path) -> Result<CheckpointState, TrainError> {
+    let dir = latest_checkpoint(out)?.ok_or_else(|| TrainError::Model(format!("{}: no checkpoint", out.display())))?;
+    let p = dir.join("state.json");
+    let text = std::fs::read_to_string(&p).map_err(io(&p))?;
+    serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", p.display())))
+}
