@@ -42,6 +42,8 @@ pub struct Study {
     pub info: StudyInfo,
     /// Stage id → per-study option overrides (merged over the cohort's).
     pub overrides: BTreeMap<String, serde_json::Value>,
+    /// Ground-truth mesh (`.vtu`), for the report's Chamfer distance; in no cache key.
+    pub truth: Option<PathBuf>,
 }
 
 /// `resources:`.
@@ -110,6 +112,8 @@ struct RawStudy {
     ca_hu_threshold: Option<f64>,
     #[serde(default)]
     frame: Option<usize>,
+    #[serde(default)]
+    truth: Option<PathBuf>,
     #[serde(default, deserialize_with = "de_stage_options")]
     stages: BTreeMap<String, serde_json::Value>,
 }
@@ -181,6 +185,7 @@ fn resolve(raw: RawCohort, file: &Path, registry: &Registry) -> Result<Cohort, C
                 frame: s.frame,
             },
             overrides: s.stages,
+            truth: s.truth.as_deref().map(at),
         });
     }
     Ok(Cohort {
@@ -384,6 +389,7 @@ studies:
   - id: s001
     ct: ct/s001.nii.gz
     roi_centre: [1.0, 2, 3.5]
+    truth: s001/truth/mesh.vtu
   - { id: s002, ct: /abs/s002.nii, frame: 2, ca_hu_threshold: 600, stages: { b: { scale: 5 } } }
 ";
 
@@ -397,6 +403,8 @@ studies:
         assert_eq!(c.studies[0].info.roi_centre, Some([1.0, 2.0, 3.5]));
         assert_eq!(c.studies[1].info.ct, Path::new("/abs/s002.nii"));
         assert_eq!(c.studies[1].info.frame, Some(2));
+        assert_eq!(c.studies[0].truth.as_deref(), Some(Path::new("/data/c/s001/truth/mesh.vtu")));
+        assert_eq!(c.studies[1].truth, None);
         assert_eq!(c.resources.jobs, Some(3));
         assert_eq!(c.options_for(&c.studies[0], "b"), serde_json::json!({"scale": 2}));
         assert_eq!(c.options_for(&c.studies[1], "b"), serde_json::json!({"scale": 5}));

@@ -410,7 +410,7 @@ pub fn cohort_yaml(ids: &[String], template: Option<&Path>) -> String {
     }
     s.push_str("studies:\n");
     for id in ids {
-        s.push_str(&format!("  - id: {id}\n    ct: {id}/ct.nii.gz\n"));
+        s.push_str(&format!("  - id: {id}\n    ct: {id}/ct.nii.gz\n    truth: {id}/truth/mesh.vtu\n"));
     }
     s
 }
