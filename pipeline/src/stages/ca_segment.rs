@@ -18,6 +18,8 @@ impl Stage for CaSegment {
     fn apply_study(params: &mut Self::Params, study: &StudyInfo) {
         if let Some(t) = study.ca_hu_threshold {
             params.hu_lower = t as f32;
+            params.blood_k_sigma = None;
+            params.island_level = None;
         }
     }
 

@@ -2,7 +2,8 @@
 //! calcification-meshing.md §1.3 steps 4–15).
 //!
 //! 1. Work grid: the CT box around the calcium (+ `margin_mm`), refined `grid_refine` times.
-//! 2. Voxelise the heart (voxel centre inside an element) and subtract it from the calcium.
+//! 2. Voxelise the heart (voxel centre inside an element), grow it by `heart_margin_mm` and
+//!    subtract it from the calcium.
 //! 3. Marching tetrahedra → calcium surface; one piece per connected component.
 //! 4. Ray casting (rayon, BVH): from every heart surface node near the calcium along its outward
 //!    normal; a ray is valid when the first calcium hit is within `[0, ray_max_mm]` and nearer
@@ -11,10 +12,16 @@
 //!    whose normal is within `align_angle_deg` of `e` move along `e` to the heart surface plus
 //!    `overshoot_mm`. The moved surface is voxelised, united with the calcium, closed
 //!    (`closing_mm`) and the heart subtracted again.
-//! 6. Marching tetrahedra, Taubin smoothing, isotropic remeshing to `target_edge_mm`.
-//! 7. Stitch: calcium nodes closer than `merge_mm` to the heart surface snap onto the nearest
-//!    free heart surface node (each heart node takes at most one calcium node, so no faces
-//!    collapse); other near or inside nodes are pushed just outside the heart surface.
+//! 6. Marching tetrahedra, Taubin smoothing, isotropic remeshing to `target_edge_mm` (splits,
+//!    collapses, angle-improving flips, relaxation projected back onto the smoothed surface).
+//! 7. Stitch, from the heart side so it is one-to-one: a heart surface node whose nearest
+//!    calcium point is a contact point (within `merge_mm` of the heart surface), on the facing
+//!    sheet and within `max_snap_mm`, is inserted into the calcium surface there (an existing
+//!    vertex, an edge split or a triangle split) and that vertex is moved onto it, dragging its
+//!    neighbourhood along with a linear fall-off; then a few remeshing rounds with the stitched
+//!    vertices fixed, and free nodes that entered the heart are pushed just outside it. If the
+//!    TetGen `d` pass finds self-intersections, the smoothed surface and then short snaps
+//!    (`merge_mm` only) are tried.
 //! 8. Components with fewer than `min_shared_nodes` stitched nodes are dropped (reported).
 //! 9. TetGen (`switches`, default `pq1.4YQ`: `Y` keeps the surface, so stitched nodes stay
 //!    heart nodes) in a crash-isolated worker.
@@ -41,12 +48,12 @@ use crate::geom::{
     P, add, dist, dot, normalize, scale, sub, tet_volume, tri_normal, vertex_normals,
 };
 use crate::grid::{Grid, close, components, fill_cavities, voxelise_surface, voxelise_tets};
-use crate::locate::{PointIndex, TetLocator};
+use crate::locate::TetLocator;
 use crate::march::march;
-use crate::remesh::{Surface, pieces, remesh, taubin};
+use crate::remesh::{Surface, insert_targets, pieces, remesh, taubin};
 use crate::segment::index_box;
 
-pub const CA_MESH_VERSION: u32 = 1;
+pub const CA_MESH_VERSION: u32 = 2;
 
 /// Parameters of `ca_mesh` (serialised into the cache key).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -56,7 +63,10 @@ pub struct CaMeshParams {
     pub grid_refine: usize,
     /// Margin of the work box around the calcium (mm).
     pub margin_mm: f64,
-    /// Heart voxels are grown by this much before the subtraction (mm).
+    /// Heart voxels are grown by this much before the subtraction (mm). 0.4 mm is one voxel of
+    /// the default work grid (0.34–0.37 mm on 0.7 mm CT): the marching surface lies half a
+    /// voxel outside the grown heart, so outside the mesh; without it calcium tets overlapped
+    /// the heart (10–60 tet centroids inside heart elements per phantom).
     pub heart_margin_mm: f64,
     /// Valid heart→calcium ray distances are in [0, ray_max_mm].
     pub ray_max_mm: f64,
@@ -78,8 +88,8 @@ pub struct CaMeshParams {
     pub merge_mm: f64,
     /// A stitched node moves at most this far onto its heart node (mm).
     pub max_snap_mm: f64,
-    /// Smoothing passes after stitching (stitched nodes fixed).
-    pub post_smooth_iters: usize,
+    /// Remeshing rounds after stitching (stitched nodes fixed).
+    pub post_remesh_iters: usize,
     /// A kept component shares at least this many nodes with the heart.
     pub min_shared_nodes: usize,
     /// TetGen switches (no leading `-`).
@@ -93,7 +103,7 @@ impl Default for CaMeshParams {
         CaMeshParams {
             grid_refine: 2,
             margin_mm: 4.0,
-            heart_margin_mm: 0.2,
+            heart_margin_mm: 0.4,
             ray_max_mm: 3.0,
             align_angle_deg: 60.0,
             overshoot_mm: 0.5,
@@ -104,7 +114,7 @@ impl Default for CaMeshParams {
             remesh_iters: 4,
             merge_mm: 0.3,
             max_snap_mm: 1.0,
-            post_smooth_iters: 2,
+            post_remesh_iters: 3,
             min_shared_nodes: 3,
             switches: "pq1.4YQ".into(),
             timeout_s: 60.0,
@@ -153,6 +163,8 @@ pub struct CaMeshSummary {
     pub n_nonpositive_jacobian: usize,
     /// Calcium tets whose centroid lies inside a heart element.
     pub n_collisions: usize,
+    /// Smallest triangle angle of the surface given to TetGen (degrees).
+    pub surface_min_angle_deg: f64,
     /// Surfaces tried for TetGen and the `d`-pass verdict of each.
     pub surface_attempts: Vec<String>,
     /// Seconds per step.
@@ -186,7 +198,6 @@ struct HeartSurface {
     normals: HashMap<u32, P>,
     /// Triangles incident to each surface node (indices into `bvh.tris`).
     incident: HashMap<u32, Vec<u32>>,
-    nodes: PointIndex,
 }
 
 fn heart_surface(heart: &Mesh, lo: P, hi: P) -> HeartSurface {
@@ -205,15 +216,10 @@ fn heart_surface(heart: &Mesh, lo: P, hi: P) -> HeartSurface {
             incident.entry(v).or_default().push(ti as u32);
         }
     }
-    let pts: Vec<(u32, P)> = normals
-        .keys()
-        .map(|&v| (v, heart.nodes[v as usize]))
-        .collect();
     HeartSurface {
         bvh: Bvh::new(heart.nodes.clone(), tris),
         normals,
         incident,
-        nodes: PointIndex::new(pts, 1.0),
     }
 }
 
@@ -316,7 +322,8 @@ pub fn ca_mesh(
     };
     let (tri_piece, n_pieces) = pieces(&s0);
     let ca_bvh = Bvh::new(s0.points.clone(), s0.tris.clone());
-    let heart_nodes: Vec<(u32, P)> = hs.normals.iter().map(|(&v, &n)| (v, n)).collect();
+    let mut heart_nodes: Vec<(u32, P)> = hs.normals.iter().map(|(&v, &n)| (v, n)).collect();
+    heart_nodes.sort_unstable_by_key(|h| h.0);
     s.rays_cast = heart_nodes.len();
     let rays: Vec<(u32, P, f64)> = heart_nodes
         .par_iter()
@@ -396,65 +403,78 @@ pub fn ca_mesh(
         tris: t1,
     };
     taubin(&mut s1, params.smooth_iters, &[]);
-    let remeshed = remesh(&s1, params.target_edge_mm, params.remesh_iters);
+    let reference = Bvh::new(s1.points.clone(), s1.tris.clone());
+    let (remeshed, _) = remesh(
+        &s1,
+        params.target_edge_mm,
+        params.remesh_iters,
+        &[],
+        Some(&reference),
+    );
     tm.lap("surface_remesh");
-
     // Attempts: the remeshed surface, then (if stitching left it self-intersecting, which a
     // TetGen `d` pass in the worker detects) the smoothed marching-tets surface.
     let mut attempts: Vec<String> = Vec::new();
     let (pts, tris, sh) = 'attempts: {
-        for (name, candidate) in [("remeshed", &remeshed), ("smoothed", &s1)] {
-            // 7. Stitch.
-            let mut s2 = candidate.clone();
-            let n = s2.points.len();
-            // (node, distance, closest heart triangle's unit normal)
-            let mut cand: Vec<(usize, f64, P)> = (0..n)
-                .into_par_iter()
-                .filter_map(|j| {
-                    let (t, _, d) = hs.bvh.closest(s2.points[j], params.merge_mm)?;
-                    let tr = hs.bvh.tris[t as usize].map(|v| heart.nodes[v as usize]);
-                    Some((j, d, normalize(tri_normal(tr[0], tr[1], tr[2]))))
-                })
-                .filter(|&(_, d, _)| d < params.merge_mm)
+        // Long snaps (up to `max_snap_mm`) bend the surface and may make it touch itself:
+        // then short ones (`merge_mm`), which may leave small pieces unstitched.
+        for (name, candidate, reach) in [
+            ("remeshed", &remeshed, params.max_snap_mm),
+            ("smoothed", &s1, params.max_snap_mm),
+            ("remeshed, short snaps", &remeshed, params.merge_mm),
+            ("smoothed, short snaps", &s1, params.merge_mm),
+        ] {
+            // 7. Stitch: every heart surface node whose nearest calcium surface point lies within
+            // `max_snap_mm` of it and within `merge_mm` of the heart surface (a contact point),
+            // on the sheet facing it (a node on the far side of a thin leaflet is near in space
+            // but faces the other way), becomes a calcium vertex.
+            let targets: Vec<P> = heart_nodes
+                .iter()
+                .map(|&(v, _)| heart.nodes[v as usize])
                 .collect();
-            cand.sort_by(|a, b| a.1.total_cmp(&b.1));
+            let (s2, tags) = insert_targets(candidate, &targets, reach, |k, n, q| {
+                dot(n, heart_nodes[k].1) < -0.3 && hs.bvh.closest(q, params.merge_mm).is_some()
+            });
+            let n = s2.points.len();
+            let shared: Vec<Option<u32>> = tags
+                .iter()
+                .map(|t| t.map(|k| heart_nodes[k as usize].0))
+                .collect();
+            let contact_unshared = vec![false; n];
+            let fixed: Vec<bool> = shared.iter().map(|s| s.is_some()).collect();
+            // Remesh around the stitched (fixed) nodes: the snaps stretched their triangles.
+            let (s3, from) = remesh(
+                &s2,
+                params.target_edge_mm,
+                params.post_remesh_iters,
+                &fixed,
+                Some(&reference),
+            );
+            let pick = |v: &[bool]| -> Vec<bool> {
+                from.iter()
+                    .map(|&o| o != u32::MAX && v[o as usize])
+                    .collect()
+            };
+            let shared: Vec<Option<u32>> = from
+                .iter()
+                .map(|&o| {
+                    if o == u32::MAX {
+                        None
+                    } else {
+                        shared[o as usize]
+                    }
+                })
+                .collect();
+            let mut contact_unshared = pick(&contact_unshared);
+            let fixed = pick(&fixed);
+            let mut s2 = s3;
+            let n = s2.points.len();
             let mut vt: Vec<Vec<u32>> = vec![Vec::new(); n];
             for (ti, t) in s2.tris.iter().enumerate() {
                 for &v in t {
                     vt[v as usize].push(ti as u32);
                 }
             }
-            let mut shared: Vec<Option<u32>> = vec![None; n];
-            let mut taken: HashMap<u32, usize> = HashMap::new();
-            let mut contact_unshared = vec![false; n];
-            for &(j, _, tn) in &cand {
-                let x = s2.points[j];
-                let mut done = false;
-                for (h, d) in hs.nodes.within(x, params.max_snap_mm) {
-                    if taken.contains_key(&h) || d > params.max_snap_mm {
-                        continue;
-                    }
-                    // Same sheet only: a node on the far side of a thin leaflet is near in space
-                    // but faces the other way.
-                    if hs.normals.get(&h).is_none_or(|&hn| dot(hn, tn) < 0.7) {
-                        continue;
-                    }
-                    let hp = heart.nodes[h as usize];
-                    if !moves_ok(&s2, &vt[j], j, hp) {
-                        continue;
-                    }
-                    s2.points[j] = hp;
-                    shared[j] = Some(h);
-                    taken.insert(h, j);
-                    done = true;
-                    break;
-                }
-                if !done {
-                    contact_unshared[j] = true;
-                }
-            }
-            let fixed: Vec<bool> = shared.iter().map(|s| s.is_some()).collect();
-            taubin(&mut s2, params.post_smooth_iters, &fixed);
             // Push free nodes that touch or entered the heart just outside its surface.
             for j in 0..n {
                 if fixed[j] {
@@ -514,11 +534,12 @@ pub fn ca_mesh(
                 r.contact_unshared_nodes += usize::from(contact_unshared[j] && shared[j].is_none());
             }
             // Ray statistics by initial piece, attributed to the final piece containing its centroid.
-            for k0 in 0..n_pieces {
-                let c = piece_centroid(&s0, &tri_piece, k0 as u32);
-                if let Some((t, _, _)) =
-                    Bvh::new(s2.points.clone(), s2.tris.clone()).closest(c, 50.0)
-                {
+            let s2_bvh = Bvh::new(s2.points.clone(), s2.tris.clone());
+            for (k0, c) in piece_centroids(&s0, &tri_piece, n_pieces)
+                .into_iter()
+                .enumerate()
+            {
+                if let Some((t, _, _)) = s2_bvh.closest(c, 50.0) {
                     let r = &mut reports[tp[t as usize] as usize];
                     r.valid_rays += valid_per_piece[k0];
                     r.moved_nodes += moved_per_piece[k0];
@@ -607,6 +628,7 @@ pub fn ca_mesh(
         });
     };
     s.surface_attempts = attempts;
+    s.surface_min_angle_deg = min_angle_deg(&pts, &tris);
     tm.lap("clean");
 
     // 9. TetGen.
@@ -748,18 +770,35 @@ fn moves_ok(s: &Surface, tris: &[u32], j: usize, x: P) -> bool {
     })
 }
 
-fn piece_centroid(s: &Surface, tp: &[u32], k: u32) -> P {
-    let mut c = [0.0; 3];
-    let mut n = 0.0f64;
-    for (t, &kk) in s.tris.iter().zip(tp) {
-        if kk == k {
-            for &v in t {
-                c = add(c, s.points[v as usize]);
-                n += 1.0;
-            }
+/// Smallest corner angle over the triangles (degrees; 60 for an empty list).
+fn min_angle_deg(p: &[P], tris: &[[u32; 3]]) -> f64 {
+    let mut m = 60.0f64;
+    for t in tris {
+        for k in 0..3 {
+            let a = p[t[k] as usize];
+            let u = sub(p[t[(k + 1) % 3] as usize], a);
+            let v = sub(p[t[(k + 2) % 3] as usize], a);
+            let c = dot(u, v) / (crate::geom::norm(u) * crate::geom::norm(v)).max(1e-300);
+            m = m.min(c.clamp(-1.0, 1.0).acos().to_degrees());
         }
     }
-    scale(c, 1.0 / n.max(1.0))
+    m
+}
+
+/// Mean triangle-corner position of each of the `n` pieces (`tp`: piece per triangle).
+fn piece_centroids(s: &Surface, tp: &[u32], n: usize) -> Vec<P> {
+    let mut c = vec![[0.0; 3]; n];
+    let mut w = vec![0.0f64; n];
+    for (t, &k) in s.tris.iter().zip(tp) {
+        for &v in t {
+            c[k as usize] = add(c[k as usize], s.points[v as usize]);
+            w[k as usize] += 1.0;
+        }
+    }
+    c.iter()
+        .zip(&w)
+        .map(|(c, w)| scale(*c, 1.0 / w.max(1.0)))
+        .collect()
 }
 
 fn drop_small(mask: &mut [bool], g: &Grid, min: usize) {

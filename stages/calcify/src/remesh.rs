@@ -1,8 +1,14 @@
-//! Surface clean-up: Taubin smoothing and isotropic remeshing (Botsch & Kobbelt 2004, without
-//! splits: edge collapses towards a target length, valence-driven flips and tangential
-//! relaxation), all keeping a closed 2-manifold closed and manifold. Vertices flagged `fixed`
-//! never move.
+//! Surface clean-up: Taubin smoothing and isotropic remeshing (Botsch & Kobbelt 2004: edge
+//! splits and collapses towards a target length, flips, tangential relaxation, projection back
+//! onto a reference surface), all keeping a closed 2-manifold closed and manifold. Vertices
+//! flagged `fixed` never move and are never removed. Hand-written: no maintained Rust crate
+//! offers isotropic remeshing with fixed vertices (meshopt and friends only simplify).
+//!
+//! Flips maximise the smallest angle of the two triangles (the local Delaunay criterion)
+//! rather than equalising valences: the surface goes to TetGen with `Y`, so its smallest
+//! triangle angles bound the quality of the boundary tets.
 
+use crate::bvh::Bvh;
 use crate::geom::{P, add, dist, dot, normalize, scale, sub, tri_normal, vertex_normals};
 
 /// A triangle surface under edit.
@@ -53,13 +59,32 @@ pub fn taubin(s: &mut Surface, iters: usize, fixed: &[bool]) {
 
 struct Editor<'a> {
     p: Vec<P>,
+    /// Input vertex each vertex came from (`u32::MAX` for split vertices).
+    origin: Vec<u32>,
     t: Vec<[u32; 3]>,
     alive: Vec<bool>,
     vt: Vec<Vec<u32>>,
     fixed: &'a [bool],
 }
 
-impl Editor<'_> {
+impl<'a> Editor<'a> {
+    fn new(s: &Surface, fixed: &'a [bool]) -> Editor<'a> {
+        let mut vt = vec![Vec::new(); s.points.len()];
+        for (i, t) in s.tris.iter().enumerate() {
+            for &v in t {
+                vt[v as usize].push(i as u32);
+            }
+        }
+        Editor {
+            p: s.points.clone(),
+            origin: (0..s.points.len() as u32).collect(),
+            t: s.tris.clone(),
+            alive: vec![true; s.tris.len()],
+            vt,
+            fixed,
+        }
+    }
+
     fn tris_of(&self, v: u32) -> impl Iterator<Item = u32> + '_ {
         self.vt[v as usize]
             .iter()
@@ -92,10 +117,18 @@ impl Editor<'_> {
         )
     }
 
+    /// Collapses edge (a, b): onto its midpoint, or onto the fixed end if one is fixed.
     fn try_collapse(&mut self, a: u32, b: u32, high: f64) -> bool {
-        if self.is_fixed(a) || self.is_fixed(b) {
-            return false;
-        }
+        let (a, b, m) = match (self.is_fixed(a), self.is_fixed(b)) {
+            (true, true) => return false,
+            (true, false) => (a, b, self.p[a as usize]),
+            (false, true) => (b, a, self.p[b as usize]),
+            (false, false) => (
+                a,
+                b,
+                scale(add(self.p[a as usize], self.p[b as usize]), 0.5),
+            ),
+        };
         let et = self.edge_tris(a, b);
         if et.len() != 2 {
             return false;
@@ -113,7 +146,6 @@ impl Editor<'_> {
         if common.iter().any(|&c| self.nbrs(c).len() <= 3) || na.len() + nb.len() < 8 {
             return false;
         }
-        let m = scale(add(self.p[a as usize], self.p[b as usize]), 0.5);
         for &v in na.iter().chain(nb.iter()) {
             if v != a && v != b && dist(m, self.p[v as usize]) > high {
                 return false;
@@ -135,7 +167,7 @@ impl Editor<'_> {
                 });
                 let n1 = tri_normal(pts[0], pts[1], pts[2]);
                 let l = crate::geom::norm(n1);
-                if l < 1e-12 || dot(n0, scale(n1, 1.0 / l)) < 0.5 {
+                if l < 1e-12 || dot(n0, scale(n1, 1.0 / l)) < 0.5 || min_angle(pts) < 0.1 {
                     return false;
                 }
             }
@@ -155,6 +187,119 @@ impl Editor<'_> {
         }
         self.vt[b as usize].clear();
         true
+    }
+
+    /// Splits edge (a, b) at its midpoint (a new free vertex).
+    fn split(&mut self, a: u32, b: u32) -> bool {
+        let mid = scale(add(self.p[a as usize], self.p[b as usize]), 0.5);
+        self.split_at(a, b, mid).is_some()
+    }
+
+    /// Splits triangle `t` into three at `x` (inside it); returns the new vertex.
+    fn split_tri(&mut self, t: u32, x: P) -> u32 {
+        let [a, b, c] = self.t[t as usize];
+        let m = self.p.len() as u32;
+        self.p.push(x);
+        self.vt.push(Vec::new());
+        self.origin.push(u32::MAX);
+        self.t[t as usize] = [a, b, m];
+        let t2 = self.t.len() as u32;
+        self.t.push([b, c, m]);
+        let t3 = t2 + 1;
+        self.t.push([c, a, m]);
+        self.alive.push(true);
+        self.alive.push(true);
+        self.vt[a as usize].push(t3);
+        self.vt[b as usize].push(t2);
+        self.vt[c as usize].retain(|&x| x != t);
+        self.vt[c as usize].extend([t2, t3]);
+        self.vt[m as usize].extend([t, t2, t3]);
+        m
+    }
+
+    /// Splits edge (a, b) at `x` (on it); returns the new vertex.
+    fn split_at(&mut self, a: u32, b: u32, x: P) -> Option<u32> {
+        let et = self.edge_tris(a, b);
+        if et.len() != 2 {
+            return None;
+        }
+        let m = self.p.len() as u32;
+        self.p.push(x);
+        self.vt.push(Vec::new());
+        self.origin.push(u32::MAX);
+        for t in et {
+            let tri = self.t[t as usize];
+            // Rotate so the triangle reads (u, v, w) with edge u→v being {a, b}.
+            let k = (0..3)
+                .find(|&k| {
+                    let (u, v) = (tri[k], tri[(k + 1) % 3]);
+                    (u == a && v == b) || (u == b && v == a)
+                })
+                .unwrap_or(0);
+            let (u, v, w) = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]);
+            self.t[t as usize] = [u, m, w];
+            let nt = self.t.len() as u32;
+            self.t.push([m, v, w]);
+            self.alive.push(true);
+            self.vt[v as usize].retain(|&x| x != t);
+            self.vt[v as usize].push(nt);
+            self.vt[w as usize].push(nt);
+            self.vt[m as usize].push(t);
+            self.vt[m as usize].push(nt);
+        }
+        Some(m)
+    }
+
+    /// Moves `v` to `x` and drags the untagged vertices within `2 |x − v|` (through surface
+    /// edges) along by `(1 − d / r)` of the same displacement, so a long snap bends the
+    /// surface instead of folding one triangle. Reverted when any incident triangle of a moved
+    /// vertex would turn by more than 60° or get a corner below `min_ang`.
+    fn soft_move(&mut self, v: u32, x: P, tag: &[Option<u32>], min_ang: f64) -> bool {
+        let disp = sub(x, self.p[v as usize]);
+        let r = 2.0 * crate::geom::norm(disp);
+        let o = self.p[v as usize];
+        let mut moved: Vec<(u32, P)> = vec![(v, o)];
+        let mut seen = std::collections::HashSet::from([v]);
+        let mut stack = vec![v];
+        while let Some(u) = stack.pop() {
+            for w in self.nbrs(u) {
+                if !seen.insert(w) || tag.get(w as usize).copied().flatten().is_some() {
+                    continue;
+                }
+                let d = dist(self.p[w as usize], o);
+                if d < r {
+                    moved.push((w, self.p[w as usize]));
+                    stack.push(w);
+                }
+            }
+        }
+        let before: Vec<(u32, P)> = moved
+            .iter()
+            .flat_map(|&(u, _)| self.tris_of(u).collect::<Vec<_>>())
+            .map(|t| (t, normalize(self.normal(&self.t[t as usize]))))
+            .collect();
+        for &(u, p0) in &moved {
+            let w = if u == v { 1.0 } else { 1.0 - dist(p0, o) / r };
+            self.p[u as usize] = add(p0, scale(disp, w));
+        }
+        let ok = before.iter().all(|&(t, n0)| {
+            let tri = self.t[t as usize];
+            let q = tri.map(|u| self.p[u as usize]);
+            dot(n0, normalize(tri_normal(q[0], q[1], q[2]))) > 0.5 && min_angle(q) > min_ang
+        });
+        if !ok {
+            for &(u, p0) in &moved {
+                self.p[u as usize] = p0;
+            }
+        }
+        ok
+    }
+
+    fn live(&self) -> (Vec<[u32; 3]>, Vec<u32>) {
+        let idx: Vec<u32> = (0..self.t.len() as u32)
+            .filter(|&t| self.alive[t as usize])
+            .collect();
+        (idx.iter().map(|&t| self.t[t as usize]).collect(), idx)
     }
 
     fn try_flip(&mut self, a: u32, b: u32) -> bool {
@@ -186,15 +331,13 @@ impl Editor<'_> {
         if c == d || self.nbrs(c).contains(&d) {
             return false;
         }
-        let val = |v: u32| self.nbrs(v).len() as i64;
-        let (va, vb, vc, vd) = (val(a), val(b), val(c), val(d));
-        if va <= 3 || vb <= 3 {
+        if self.nbrs(a).len() <= 3 || self.nbrs(b).len() <= 3 {
             return false;
         }
-        let dev = |x: i64| (x - 6).abs();
-        let before = dev(va) + dev(vb) + dev(vc) + dev(vd);
-        let after = dev(va - 1) + dev(vb - 1) + dev(vc + 1) + dev(vd + 1);
-        if after >= before {
+        let p = |v: u32| self.p[v as usize];
+        let before = min_angle([p(a), p(b), p(c)]).min(min_angle([p(b), p(a), p(d)]));
+        let after = min_angle([p(a), p(d), p(c)]).min(min_angle([p(d), p(b), p(c)]));
+        if after <= before + 1e-3 {
             return false;
         }
         let new1 = [a, d, c];
@@ -243,26 +386,34 @@ impl Editor<'_> {
     }
 }
 
-/// Isotropic remeshing towards edge length `target` (only coarsening: the marching-tets input
-/// is finer than the target). Returns the compacted surface; `fixed` vertices keep their
-/// position (and index order is not kept).
-pub fn remesh(s: &Surface, target: f64, iters: usize) -> Surface {
-    let fixed: Vec<bool> = vec![false; s.points.len()];
-    let mut vt = vec![Vec::new(); s.points.len()];
-    for (i, t) in s.tris.iter().enumerate() {
-        for &v in t {
-            vt[v as usize].push(i as u32);
-        }
-    }
-    let mut ed = Editor {
-        p: s.points.clone(),
-        t: s.tris.clone(),
-        alive: vec![true; s.tris.len()],
-        vt,
-        fixed: &fixed,
-    };
+/// Isotropic remeshing towards edge length `target`, `iters` rounds of splits (> 4/3 target),
+/// collapses (< 4/5 target), angle-improving flips and tangential relaxation. Free vertices are
+/// projected back onto `reference` (when given) after each relaxation; `fixed` vertices keep
+/// their position and survive. Returns the compacted surface and, per output vertex, the input
+/// vertex it came from (`u32::MAX` for vertices made by splits).
+pub fn remesh(
+    s: &Surface,
+    target: f64,
+    iters: usize,
+    fixed: &[bool],
+    reference: Option<&Bvh>,
+) -> (Surface, Vec<u32>) {
+    let mut fixed = fixed.to_vec();
+    fixed.resize(s.points.len(), false);
+    let mut ed = Editor::new(s, &fixed);
     let (low, high) = (0.8 * target, 4.0 / 3.0 * target);
     for _ in 0..iters {
+        // Splits, longest first.
+        let mut e: Vec<(f64, u32, u32)> = ed
+            .edges()
+            .into_iter()
+            .map(|(a, b)| (dist(ed.p[a as usize], ed.p[b as usize]), a, b))
+            .filter(|x| x.0 > high)
+            .collect();
+        e.sort_by(|x, y| y.0.total_cmp(&x.0));
+        for (_, a, b) in e {
+            ed.split(a, b);
+        }
         // Collapses, shortest first.
         let mut e: Vec<(f64, u32, u32)> = ed
             .edges()
@@ -280,48 +431,211 @@ pub fn remesh(s: &Surface, target: f64, iters: usize) -> Surface {
             }
             ed.try_collapse(a, b, high);
         }
-        for (a, b) in ed.edges() {
-            ed.try_flip(a, b);
-        }
-        // Tangential relaxation.
-        let live: Vec<[u32; 3]> =
-            ed.t.iter()
-                .zip(&ed.alive)
-                .filter(|(_, a)| **a)
-                .map(|(t, _)| *t)
-                .collect();
-        let nrm = vertex_normals(&ed.p, &live);
-        let nb = neighbours(&live, ed.p.len());
-        let newp: Vec<P> = (0..ed.p.len())
-            .map(|i| {
-                if nb[i].is_empty() || ed.is_fixed(i as u32) {
-                    return ed.p[i];
-                }
-                let mut c = [0.0; 3];
-                for &j in &nb[i] {
-                    c = add(c, ed.p[j as usize]);
-                }
-                let d = sub(scale(c, 1.0 / nb[i].len() as f64), ed.p[i]);
-                let d = sub(d, scale(nrm[i], dot(d, nrm[i])));
-                add(ed.p[i], scale(d, 0.5))
-            })
-            .collect();
-        ed.p = newp;
+        flip_all(&mut ed);
+        relax(&mut ed, reference);
     }
-    compact(
+    flip_all(&mut ed);
+    let keep = ed.origin.clone();
+    let out = compact(
         &ed.p,
         ed.t.iter()
             .zip(&ed.alive)
             .filter(|(_, a)| **a)
             .map(|(t, _)| *t),
-    )
+    );
+    let origin = out.1.iter().map(|&v| keep[v as usize]).collect();
+    (out.0, origin)
 }
 
-/// Drops unused points and renumbers.
-pub fn compact(points: &[P], tris: impl Iterator<Item = [u32; 3]>) -> Surface {
+/// Makes each target point a vertex of the surface: the closest surface point (within `max_d`,
+/// and only where `accept(target index, triangle normal)` agrees) becomes a vertex — an
+/// existing free vertex when one is near, else a new one splitting the edge or triangle — that
+/// is then moved onto the target, unless the move would fold a triangle or give it a corner
+/// below 3°. Targets are taken nearest first; each vertex takes at most one target. Then
+/// angle-improving flips. Returns the surface and, per vertex, the index of the target it now
+/// sits on.
+pub fn insert_targets(
+    s: &Surface,
+    targets: &[P],
+    max_d: f64,
+    accept: impl Fn(usize, P, P) -> bool,
+) -> (Surface, Vec<Option<u32>>) {
+    let mut tag: Vec<Option<u32>> = vec![None; s.points.len()];
+    let none: Vec<bool> = Vec::new();
+    let mut ed = Editor::new(s, &none);
+    let mut pending: Vec<usize> = (0..targets.len()).collect();
+    for _round in 0..6 {
+        if pending.is_empty() {
+            break;
+        }
+        let (live, idx) = ed.live();
+        let bvh = Bvh::new(ed.p.clone(), live);
+        let mut found: Vec<(f64, usize, u32, P)> = pending
+            .iter()
+            .filter_map(|&k| {
+                let (t, q, d) = bvh.closest(targets[k], max_d)?;
+                let tri = ed.t[idx[t as usize] as usize];
+                let n = normalize(ed.normal(&tri));
+                (d < max_d && accept(k, n, q)).then_some((d, k, idx[t as usize], q))
+            })
+            .collect();
+        found.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut touched = vec![false; ed.t.len()];
+        let mut next = Vec::new();
+        for (_, k, t, q) in found {
+            if touched.get(t as usize).copied().unwrap_or(true) || !ed.alive[t as usize] {
+                next.push(k);
+                continue;
+            }
+            let tri = ed.t[t as usize];
+            let x = tri.map(|v| ed.p[v as usize]);
+            let scale_len = (dist(x[0], x[1]) + dist(x[1], x[2]) + dist(x[2], x[0])) / 3.0;
+            let bary = barycentric(q, x);
+            let (near_k, near_d) = (0..3)
+                .map(|i| (i, dist(q, x[i])))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap_or((0, f64::INFINITY));
+            let v = if near_d < 0.3 * scale_len {
+                let v = tri[near_k];
+                if (v as usize) < tag.len() && tag[v as usize].is_some() {
+                    continue;
+                }
+                v
+            } else if let Some(i) = (0..3).find(|&i| bary[i] < 0.15) {
+                let (a, b) = (tri[(i + 1) % 3], tri[(i + 2) % 3]);
+                let (pa, pb) = (ed.p[a as usize], ed.p[b as usize]);
+                let e = sub(pb, pa);
+                let u = (dot(sub(q, pa), e) / dot(e, e).max(1e-300)).clamp(0.2, 0.8);
+                match ed.split_at(a, b, add(pa, scale(e, u))) {
+                    Some(m) => m,
+                    None => continue,
+                }
+            } else {
+                ed.split_tri(t, q)
+            };
+            tag.resize(ed.p.len(), None);
+            for tt in ed.tris_of(v).collect::<Vec<_>>() {
+                if let Some(x) = touched.get_mut(tt as usize) {
+                    *x = true;
+                }
+            }
+            touched.resize(ed.t.len(), true);
+            if ed.soft_move(v, targets[k], &tag, 3f64.to_radians()) {
+                tag[v as usize] = Some(k as u32);
+            }
+        }
+        pending = next;
+    }
+    tag.resize(ed.p.len(), None);
+    let fixed: Vec<bool> = tag.iter().map(|t| t.is_some()).collect();
+    ed.fixed = &fixed;
+    flip_all(&mut ed);
+    let (out, from) = compact(
+        &ed.p,
+        ed.t.iter()
+            .zip(&ed.alive)
+            .filter(|(_, a)| **a)
+            .map(|(t, _)| *t),
+    );
+    let tags = from.iter().map(|&v| tag[v as usize]).collect();
+    (out, tags)
+}
+
+/// Barycentric coordinates of `q` (in or near the plane) in triangle `x`.
+fn barycentric(q: P, x: [P; 3]) -> [f64; 3] {
+    let n = tri_normal(x[0], x[1], x[2]);
+    let nn = dot(n, n).max(1e-300);
+    let w = |a: P, b: P| dot(tri_normal(a, b, q), n) / nn;
+    [w(x[1], x[2]), w(x[2], x[0]), w(x[0], x[1])]
+}
+
+/// Angle-improving flips until none applies (at most 5 sweeps).
+fn flip_all(ed: &mut Editor<'_>) {
+    for _ in 0..5 {
+        let mut any = false;
+        for (a, b) in ed.edges() {
+            any |= ed.try_flip(a, b);
+        }
+        if !any {
+            break;
+        }
+    }
+}
+
+/// Tangential relaxation of the free vertices (half a step to the neighbour centroid, normal
+/// component removed), then projection onto `reference`. A move that would flip or squash an
+/// incident triangle is skipped.
+fn relax(ed: &mut Editor<'_>, reference: Option<&Bvh>) {
+    let live: Vec<[u32; 3]> =
+        ed.t.iter()
+            .zip(&ed.alive)
+            .filter(|(_, a)| **a)
+            .map(|(t, _)| *t)
+            .collect();
+    let nrm = vertex_normals(&ed.p, &live);
+    let nb = neighbours(&live, ed.p.len());
+    let newp: Vec<P> = (0..ed.p.len())
+        .map(|i| {
+            if nb[i].is_empty() || ed.is_fixed(i as u32) {
+                return ed.p[i];
+            }
+            let mut c = [0.0; 3];
+            for &j in &nb[i] {
+                c = add(c, ed.p[j as usize]);
+            }
+            let d = sub(scale(c, 1.0 / nb[i].len() as f64), ed.p[i]);
+            let d = sub(d, scale(nrm[i], dot(d, nrm[i])));
+            let mut x = add(ed.p[i], scale(d, 0.5));
+            if let Some((_, q, _)) = reference.and_then(|r| r.closest(x, 1.0)) {
+                x = q;
+            }
+            x
+        })
+        .collect();
+    for i in 0..ed.p.len() {
+        if newp[i] == ed.p[i] {
+            continue;
+        }
+        let ok = ed.tris_of(i as u32).all(|t| {
+            let tri = ed.t[t as usize];
+            let n0 = normalize(ed.normal(&tri));
+            let q = tri.map(|v| {
+                if v as usize == i {
+                    newp[i]
+                } else {
+                    ed.p[v as usize]
+                }
+            });
+            let n1 = normalize(tri_normal(q[0], q[1], q[2]));
+            dot(n0, n1) > 0.5 && min_angle(q) > 0.05
+        });
+        if ok {
+            ed.p[i] = newp[i];
+        }
+    }
+}
+
+/// Smallest corner angle of a triangle (radians; 0 when degenerate).
+pub fn min_angle(t: [P; 3]) -> f64 {
+    let mut m = std::f64::consts::PI;
+    for k in 0..3 {
+        let u = sub(t[(k + 1) % 3], t[k]);
+        let v = sub(t[(k + 2) % 3], t[k]);
+        let l = crate::geom::norm(u) * crate::geom::norm(v);
+        if l < 1e-300 {
+            return 0.0;
+        }
+        m = m.min((dot(u, v) / l).clamp(-1.0, 1.0).acos());
+    }
+    m
+}
+
+/// Drops unused points and renumbers; also returns, per kept point, its input index.
+pub fn compact(points: &[P], tris: impl Iterator<Item = [u32; 3]>) -> (Surface, Vec<u32>) {
     let tris: Vec<[u32; 3]> = tris.collect();
     let mut map = vec![u32::MAX; points.len()];
     let mut out = Vec::new();
+    let mut from = Vec::new();
     let tris = tris
         .into_iter()
         .map(|t| {
@@ -329,12 +643,13 @@ pub fn compact(points: &[P], tris: impl Iterator<Item = [u32; 3]>) -> Surface {
                 if map[v as usize] == u32::MAX {
                     map[v as usize] = out.len() as u32;
                     out.push(points[v as usize]);
+                    from.push(v);
                 }
                 map[v as usize]
             })
         })
         .collect();
-    Surface { points: out, tris }
+    (Surface { points: out, tris }, from)
 }
 
 /// Triangle-connected pieces: label per triangle, and the count.

@@ -1,6 +1,7 @@
-//! `ca_segment`: fixed-window HU threshold inside a band around the predicted aortic root and
-//! leaflets, islands below a size removed (DeepCarve §IV-D; calcification-meshing.md §1.3
-//! steps 1–3).
+//! `ca_segment`: HU threshold inside a band around the predicted aortic root and leaflets,
+//! islands below a size removed (DeepCarve §IV-D; calcification-meshing.md §1.3 steps 1–3). The
+//! threshold adapts to the study: seeds above `max(590 HU, blood + 4σ)` measured in the
+//! predicted lumen, each island re-thresholded at its own level (see [`CaSegmentParams`]).
 
 use std::path::Path;
 use std::time::Instant;
@@ -14,16 +15,36 @@ use crate::geom::P;
 use crate::grid::{Grid, components, dilate, voxelise_tets};
 
 /// Version of the segmentation algorithm (part of the cache key with the params).
-pub const CA_SEGMENT_VERSION: u32 = 1;
+pub const CA_SEGMENT_VERSION: u32 = 2;
 
 /// Parameters of `ca_segment` (serialised into the cache key).
+///
+/// # Threshold
+/// Seeds are the band voxels in `[t_seed, hu_upper]` with `t_seed = max(hu_lower, blood +
+/// blood_k_sigma · σ)`: `blood` and `σ` are the median and the MAD-based spread of the CT
+/// sampled inside the predicted aortic lumen (DeepCarve §IV-D set the window per patient by
+/// hand because contrast differs; this measures it instead). With `island_level = Some(f)`,
+/// each seed island is then re-thresholded (26-connected, inside the band) at its own level
+/// `max(blood + grow_k_sigma · σ, blood + f · (peak − blood))`, `peak` its brightest voxel: a
+/// blurred edge crosses the true boundary at a fixed fraction of the step from blood to
+/// calcium, whereas one fixed bound makes bright nodules too fat and faint ones too thin
+/// (see [`ISLAND_LEVEL`]). Islands with fewer than `min_island_voxels` voxels are dropped
+/// last.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CaSegmentParams {
-    /// Lower HU bound (DeepCarve: ≈ 590, chosen per patient; set it per cohort).
+    /// Lower HU bound of the seeds (DeepCarve: ≈ 590, chosen per patient; a per-study
+    /// `ca_hu_threshold` replaces it and turns the adaptive parts off).
     pub hu_lower: f32,
     /// Upper HU bound; `None` = top of the range.
     pub hu_upper: Option<f32>,
+    /// Seeds must also exceed the lumen blood by this many σ; `None` = fixed `hu_lower` only.
+    pub blood_k_sigma: Option<f32>,
+    /// Re-threshold each seed island at `blood + island_level · (peak − blood)`; `None` = keep
+    /// the seed islands as they are.
+    pub island_level: Option<f32>,
+    /// … but never below blood + this many σ.
+    pub grow_k_sigma: f32,
     /// Keep calcium within this distance (mm) of the band components.
     pub band_mm: f64,
     /// Components that define the band (the aortic root and leaflets).
@@ -37,6 +58,9 @@ impl Default for CaSegmentParams {
         CaSegmentParams {
             hu_lower: 590.0,
             hu_upper: None,
+            blood_k_sigma: Some(BLOOD_K_SIGMA),
+            island_level: Some(ISLAND_LEVEL),
+            grow_k_sigma: GROW_K_SIGMA,
             band_mm: 4.0,
             band_components: ["AORTA", "LEAFLET1", "LEAFLET2", "LEAFLET3"]
                 .map(String::from)
@@ -44,6 +68,30 @@ impl Default for CaSegmentParams {
             min_island_voxels: 5,
         }
     }
+}
+
+/// Default seed margin over blood (σ). White noise exceeds 4σ in 3·10⁻⁵ of the voxels, a few
+/// isolated voxels per band, which the island filter removes.
+pub const BLOOD_K_SIGMA: f32 = 4.0;
+/// Default island level: 0.35 of the way from blood to the island's peak. A plane edge
+/// blurred symmetrically crosses its true position at 0.5, but the peak of a nodule of 1–3 mm
+/// is itself lowered by the blur and part of each nodule borders leaflet tissue (≈ 60 HU), not
+/// blood, so the level that best reproduces the truth masks sits lower: mean Dice of the
+/// segmentation against the phantom truth on seed 7, studies 1–19 with calcium, was 0.822 at
+/// 0.5, 0.878 at 0.4, 0.893 at 0.35, 0.887 at 0.3 and 0.862 at 0.25 (0.843 with the seed
+/// islands alone). Calibrated on phantoms, so a cohort of real scans may want its own value.
+pub const ISLAND_LEVEL: f32 = 0.35;
+/// Default growth floor over blood (σ).
+pub const GROW_K_SIGMA: f32 = 2.5;
+
+/// Robust blood-pool statistics inside the predicted aortic lumen.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct BloodStats {
+    pub samples: usize,
+    /// Median HU.
+    pub median_hu: f64,
+    /// 1.4826 × median absolute deviation (HU): σ of Gaussian noise, unmoved by outliers.
+    pub sigma_hu: f64,
 }
 
 /// One kept calcium island.
@@ -60,10 +108,17 @@ pub struct CaIsland {
 pub struct CaSegmentSummary {
     pub stage_version: u32,
     pub params: CaSegmentParams,
-    /// Voxels in the HU window anywhere in the CT.
+    /// Blood pool measured in the predicted lumen (`None` when not measured or no sample).
+    pub blood: Option<BloodStats>,
+    /// Seed threshold actually used (HU).
+    pub hu_seed: f32,
+    /// Voxels in `[hu_seed, hu_upper]` anywhere in the CT.
     pub n_window_voxels: usize,
-    /// … of which inside the band.
+    /// … of which inside the band (the seeds).
     pub n_band_voxels: usize,
+    /// Change in voxels from re-thresholding each island at its own level (before island
+    /// removal; negative when the islands shrank).
+    pub n_grown_voxels: isize,
     pub n_voxels: usize,
     pub volume_mm3: f64,
     pub islands: Vec<CaIsland>,
@@ -74,7 +129,63 @@ pub struct CaSegmentSummary {
     pub seconds: f64,
 }
 
+/// Samples the CT inside the predicted aortic lumen: from the centre of each inner (base) face
+/// of the `AORTA` wall, 2, 3 and 4 mm against the wall's thickness direction, keeping samples
+/// more than `clear_mm` from every heart element (`heart_vox` on `sub`, dilated here).
+fn blood_stats(
+    ct: &[f32],
+    grid: &Grid,
+    heart: &Mesh,
+    sub: &Grid,
+    lo: [usize; 3],
+    heart_vox: &[bool],
+) -> Option<BloodStats> {
+    let c = heart.component_index("AORTA")?;
+    let clear = dilate(heart_vox, sub, 1.5);
+    let mut v: Vec<f64> = Vec::new();
+    for e in heart.base_hexes(c) {
+        let x = heart.elements[e as usize].coords(&heart.nodes);
+        let Some(t) = tavr_mesh::mesh::hex_thickness(&x) else {
+            continue;
+        };
+        let c0 = [0, 1, 2].map(|a| (x[0][a] + x[1][a] + x[2][a] + x[3][a]) / 4.0);
+        for d in [2.0, 3.0, 4.0] {
+            let p = [0, 1, 2].map(|a| c0[a] - d * t[a]);
+            let q = sub.voxel(p).map(|x| x.round());
+            if (0..3).any(|a| q[a] < 0.0 || q[a] as usize >= sub.dims[a]) {
+                continue;
+            }
+            let [i, j, k] = q.map(|x| x as usize);
+            if clear[sub.idx(i, j, k)] {
+                continue;
+            }
+            v.push(f64::from(ct[grid.idx(lo[0] + i, lo[1] + j, lo[2] + k)]));
+        }
+    }
+    if v.len() < 20 {
+        return None;
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        }
+    };
+    let m = median(&mut v);
+    let mut dev: Vec<f64> = v.iter().map(|x| (x - m).abs()).collect();
+    let mad = median(&mut dev);
+    Some(BloodStats {
+        samples: v.len(),
+        median_hu: m,
+        sigma_hu: 1.4826 * mad,
+    })
+}
+
 /// Segments calcium on the CT grid. `ct`: HU, i fastest. Returns the mask (0/1) and the summary.
+/// Errors with the wanted band component names when the mesh has none of them.
 pub fn ca_segment(
     ct: &[f32],
     grid: &Grid,
@@ -83,11 +194,6 @@ pub fn ca_segment(
 ) -> Result<(Vec<i16>, CaSegmentSummary), Vec<String>> {
     let t0 = Instant::now();
     let upper = params.hu_upper.unwrap_or(f32::INFINITY);
-    let window: Vec<bool> = ct
-        .iter()
-        .map(|&v| v >= params.hu_lower && v <= upper)
-        .collect();
-    let n_window = window.iter().filter(|b| **b).count();
 
     // Band: voxelise the band components (tets, plus their nodes so thin leaflets are never
     // missed), in a box around them, and dilate by band_mm.
@@ -102,11 +208,14 @@ pub fn ca_segment(
     let mut mask = vec![0i16; grid.len()];
     let mut band_pts: Vec<P> = Vec::new();
     let mut tets: Vec<[P; 4]> = Vec::new();
+    let mut all: Vec<[P; 4]> = Vec::new();
     let (all_tets, parent) = heart.tet_split();
     for (t, &e) in all_tets.iter().zip(&parent) {
+        let x = t.map(|n| heart.nodes[n as usize]);
         if comps.contains(&heart.element_component[e as usize]) {
-            tets.push(t.map(|n| heart.nodes[n as usize]));
+            tets.push(x);
         }
+        all.push(x);
     }
     for &c in &comps {
         band_pts.extend(
@@ -117,6 +226,9 @@ pub fn ca_segment(
         );
     }
     let mut n_band = 0;
+    let mut n_grown = 0isize;
+    let mut blood = None;
+    let mut t_seed = params.hu_lower;
     let mut islands = Vec::new();
     let (mut removed, mut removed_vox) = (0, 0);
     if let Some((lo, hi)) = index_box(&band_pts, grid, params.band_mm + 1.0) {
@@ -129,13 +241,27 @@ pub fn ca_segment(
             }
         }
         let band = dilate(&b, &sub, params.band_mm);
-        let sel: Vec<bool> = (0..sub.len())
-            .map(|n| {
-                let [i, j, k] = sub.ijk(n);
-                band[n] && window[grid.idx(lo[0] + i, lo[1] + j, lo[2] + k)]
-            })
+        let hu = |n: usize| {
+            let [i, j, k] = sub.ijk(n);
+            ct[grid.idx(lo[0] + i, lo[1] + j, lo[2] + k)]
+        };
+        if params.blood_k_sigma.is_some() || params.island_level.is_some() {
+            blood = blood_stats(ct, grid, heart, &sub, lo, &voxelise_tets(&all, &sub));
+        }
+        if let (Some(k), Some(bs)) = (params.blood_k_sigma, &blood) {
+            t_seed = t_seed.max((bs.median_hu + f64::from(k) * bs.sigma_hu) as f32);
+        }
+        let mut sel: Vec<bool> = (0..sub.len())
+            .map(|n| band[n] && (t_seed..=upper).contains(&hu(n)))
             .collect();
         n_band = sel.iter().filter(|b| **b).count();
+        if let (Some(f), Some(bs)) = (params.island_level, &blood) {
+            let floor = bs.median_hu + f64::from(params.grow_k_sigma) * bs.sigma_hu;
+            let level = |peak: f32| {
+                floor.max(bs.median_hu + f64::from(f) * (f64::from(peak) - bs.median_hu)) as f32
+            };
+            n_grown = rethreshold_islands(&mut sel, &band, &sub, &hu, &level, upper);
+        }
         let (label, sizes) = components(&sel, &sub);
         let vv = grid.voxel_volume();
         let mut sums = vec![[0.0f64; 3]; sizes.len()];
@@ -166,11 +292,14 @@ pub fn ca_segment(
             }
         }
     }
+    let n_window = ct
+        .iter()
+        .filter(|&&v| (t_seed..=upper).contains(&v))
+        .count();
     let n_voxels = islands.iter().map(|i| i.voxels).sum::<usize>();
     let note = (n_voxels == 0).then(|| {
         format!(
-            "no calcium: {n_window} voxels in [{}, {}] HU, {n_band} within {} mm of {:?}, none left after removing islands < {} voxels",
-            params.hu_lower,
+            "no calcium: {n_window} voxels in [{t_seed}, {}] HU, {n_band} within {} mm of {:?}, none left after removing islands < {} voxels",
             params.hu_upper.map_or("max".to_string(), |u| u.to_string()),
             params.band_mm,
             params.band_components,
@@ -180,8 +309,11 @@ pub fn ca_segment(
     let summary = CaSegmentSummary {
         stage_version: CA_SEGMENT_VERSION,
         params: params.clone(),
+        blood,
+        hu_seed: t_seed,
         n_window_voxels: n_window,
         n_band_voxels: n_band,
+        n_grown_voxels: n_grown,
         n_voxels,
         volume_mm3: n_voxels as f64 * grid.voxel_volume(),
         islands,
@@ -191,6 +323,62 @@ pub fn ca_segment(
         seconds: t0.elapsed().as_secs_f64(),
     };
     Ok((mask, summary))
+}
+
+/// Re-thresholds every 26-connected island of `sel` at its own `level(peak)` (`peak` its
+/// brightest voxel): the island becomes the voxels of `band` with `level ≤ HU ≤ upper`
+/// connected to its own voxels at or above that level, so it grows where the seed bound was
+/// too high and shrinks where it was too low. Returns the change in voxel count.
+fn rethreshold_islands(
+    sel: &mut [bool],
+    band: &[bool],
+    g: &Grid,
+    hu: &impl Fn(usize) -> f32,
+    level: &impl Fn(f32) -> f32,
+    upper: f32,
+) -> isize {
+    let before = sel.iter().filter(|b| **b).count() as isize;
+    let (label, sizes) = components(sel, g);
+    let mut peak = vec![f32::NEG_INFINITY; sizes.len()];
+    for (n, &l) in label.iter().enumerate() {
+        if l > 0 {
+            peak[l as usize - 1] = peak[l as usize - 1].max(hu(n));
+        }
+    }
+    let level: Vec<f32> = peak.iter().map(|&p| level(p)).collect();
+    let [nx, ny, nz] = g.dims;
+    sel.iter_mut().for_each(|b| *b = false);
+    let mut stack: Vec<(usize, u32)> = Vec::new();
+    for (n, &l) in label.iter().enumerate() {
+        if l > 0 && hu(n) >= level[l as usize - 1] {
+            sel[n] = true;
+            stack.push((n, l));
+        }
+    }
+    while let Some((n, l)) = stack.pop() {
+        let [i, j, k] = g.ijk(n);
+        for dk in -1i64..=1 {
+            for dj in -1i64..=1 {
+                for di in -1i64..=1 {
+                    let (a, b, c) = (i as i64 + di, j as i64 + dj, k as i64 + dk);
+                    if a < 0 || b < 0 || c < 0 || a >= nx as i64 || b >= ny as i64 || c >= nz as i64
+                    {
+                        continue;
+                    }
+                    let m = g.idx(a as usize, b as usize, c as usize);
+                    if sel[m] || !band[m] {
+                        continue;
+                    }
+                    let v = hu(m);
+                    if v >= level[l as usize - 1] && v <= upper {
+                        sel[m] = true;
+                        stack.push((m, l));
+                    }
+                }
+            }
+        }
+    }
+    sel.iter().filter(|b| **b).count() as isize - before
 }
 
 /// CT index box containing `pts` grown by `margin_mm`, clamped to the grid.

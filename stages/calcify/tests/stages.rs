@@ -13,7 +13,8 @@ fn tetgen_worker_entry() {
 
 #[test]
 fn calcified_study_is_meshed_and_stitched() {
-    let s = common::study(6); // seed 7, study 6: three nodules, 55 truth voxels
+    // Seed 7, study 12: four nodules, 221 truth voxels, blood 413 HU; production template.
+    let s = common::study_at(12, tavr_template::Resolution::Fine);
     let dir = tempfile::tempdir().expect("tmp");
     let d = dir.path();
     common::write_inputs(&s, d);
@@ -47,6 +48,14 @@ fn calcified_study_is_meshed_and_stitched() {
     }
     assert!(sum.n_ca_tets > 0);
     assert_eq!(sum.n_nonpositive_jacobian, 0);
+    assert_eq!(sum.n_collisions, 0);
+    assert!(sum.min_scaled_jacobian > 0.0, "{sum:?}");
+    // The seed threshold adapted to the measured blood pool.
+    let blood = seg.blood.as_ref().expect("blood measured");
+    assert!(
+        (blood.median_hu - s.params.hu.blood).abs() < 15.0,
+        "{blood:?}"
+    );
     for c in sum.components.iter().filter(|c| c.kept) {
         assert!(c.shared_nodes >= 3, "{c:?}");
     }
@@ -91,29 +100,63 @@ fn calcified_study_is_meshed_and_stitched() {
         sum.n_shared_nodes
     );
 
-    // Dice on the CT grid (see README: against the segmentation minus the heart).
+    // Dice on the CT grid against the truth mask minus the voxelised heart: the subtraction
+    // removes calcium inside the heart mesh by design (README).
     let g = Grid::new(s.params.dims, s.params.affine).expect("grid");
     let vox = metrics::voxelise_mesh(&merged, Some(ca_c), &g);
     let heart_v = metrics::voxelise_mesh(heart, None, &g);
-    let segm =
-        tavr_volume::read_volume(d.join("ca_mask.nii.gz"), &Default::default()).expect("mask");
-    let seg_out: Vec<bool> = segm
-        .data
+    let truth_out: Vec<bool> = s
+        .ca_mask
         .iter()
         .zip(&heart_v)
-        .map(|(v, h)| *v > 0.5 && !*h)
+        .map(|(&v, h)| v > 0 && !*h)
         .collect();
+    let segm =
+        tavr_volume::read_volume(d.join("ca_mask.nii.gz"), &Default::default()).expect("mask");
+    let segb: Vec<bool> = segm.data.iter().map(|v| *v > 0.5).collect();
     let truth: Vec<bool> = s.ca_mask.iter().map(|&v| v > 0).collect();
-    let dsc = metrics::dice(&vox, &seg_out);
+    let dsc = metrics::dice(&vox, &truth_out);
     eprintln!(
-        "phantom-006: {secs:.2} s, {} tets, {} shared, {} collisions, DSC vs seg-heart {dsc:.3}, vs truth {:.3}",
+        "phantom-012: {secs:.2} s, {} tets, {} shared, {} collisions, min SJ {:.3}, DSC seg vs truth {:.3}, mesh vs truth-heart {dsc:.3}, vs truth {:.3}",
         sum.n_ca_tets,
         sum.n_shared_nodes,
         sum.n_collisions,
+        sum.min_scaled_jacobian,
+        metrics::dice(&segb, &truth),
         metrics::dice(&vox, &truth)
     );
-    assert!(dsc >= 0.75, "DSC {dsc}");
+    assert!(metrics::dice(&segb, &truth) >= 0.85);
+    assert!(dsc >= 0.7, "DSC {dsc}");
     assert!(secs < 30.0);
+}
+
+/// A bright blood pool (542 HU, noise σ 39 HU) no longer floods the band: the seed bound rose
+/// above 590 HU to blood + 4σ.
+#[test]
+fn bright_blood_pool_is_not_segmented() {
+    let s = common::study(7);
+    let g = Grid::new(s.params.dims, s.params.affine).expect("grid");
+    let ct: Vec<f32> = s.ct.iter().map(|&v| f32::from(v)).collect();
+    let truth: Vec<bool> = s.ca_mask.iter().map(|&v| v > 0).collect();
+    let fixed = CaSegmentParams {
+        blood_k_sigma: None,
+        island_level: None,
+        ..Default::default()
+    };
+    let (m0, s0) = tavr_calcify::ca_segment(&ct, &g, &s.patient.mesh, &fixed).expect("seg");
+    let (m1, s1) = tavr_calcify::ca_segment(&ct, &g, &s.patient.mesh, &CaSegmentParams::default())
+        .expect("seg");
+    let b = |m: &[i16]| m.iter().map(|&v| v > 0).collect::<Vec<_>>();
+    let (d0, d1) = (
+        metrics::dice(&b(&m0), &truth),
+        metrics::dice(&b(&m1), &truth),
+    );
+    eprintln!(
+        "phantom-007 (coarse): fixed 590 HU: {} voxels, DSC {d0:.3}; adaptive {:.0} HU: {} voxels, DSC {d1:.3}",
+        s0.n_voxels, s1.hu_seed, s1.n_voxels
+    );
+    assert!(s1.hu_seed > 650.0);
+    assert!(d0 < 0.3 && d1 > 0.75, "{d0} {d1}");
 }
 
 #[test]

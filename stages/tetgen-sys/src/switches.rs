@@ -15,6 +15,8 @@
 //! | `T[tol]` | coplanarity tolerance |
 //! | `S[n]` | max number of Steiner points |
 //! | `M` | no merge of coplanar facets |
+//! | `O[level][/scheme]` | mesh optimisation level 0–10 (default 2) and scheme (1 edge/face flips, 2 vertex smoothing, 4 vertex insertion/deletion; default 7) |
+//! | `o/[angle]` | max dihedral angle the optimisation aims at (`o2`, second-order tets, is refused) |
 //! | `C` | consistency check of the output |
 //! | `f` / `e` / `n` | also output faces / edges / neighbours (ignored by this wrapper) |
 //!
@@ -24,7 +26,9 @@
 /// Why a switch string was refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum SwitchError {
-    #[error("switch `{0}` is not allowed (allowed: p q a A Y d Q V T S M C f e n and numbers)")]
+    #[error(
+        "switch `{0}` is not allowed (allowed: p q a A Y d Q V T S M C O f e n, o/ and numbers)"
+    )]
     NotAllowed(char),
     #[error("empty switch string (hint: at least `p` is needed for a surface input)")]
     Empty,
@@ -32,7 +36,7 @@ pub enum SwitchError {
     LeadingDash,
 }
 
-const ALLOWED: &str = "pqaAYdQVTSMCfen";
+const ALLOWED: &str = "pqaAYdQVTSMCOfen";
 
 /// Checks a switch string (without the leading `-`).
 pub fn validate(switches: &str) -> Result<(), SwitchError> {
@@ -42,8 +46,11 @@ pub fn validate(switches: &str) -> Result<(), SwitchError> {
     if switches.starts_with('-') {
         return Err(SwitchError::LeadingDash);
     }
-    for c in switches.chars() {
-        if !(c.is_ascii_digit() || c == '.' || c == '/' || ALLOWED.contains(c)) {
+    let chars: Vec<char> = switches.chars().collect();
+    for (i, &c) in chars.iter().enumerate() {
+        // `o` only as `o/angle`: `o2` would make 10-node tets this wrapper does not read.
+        let o_slash = c == 'o' && chars.get(i + 1) == Some(&'/');
+        if !(c.is_ascii_digit() || c == '.' || c == '/' || o_slash || ALLOWED.contains(c)) {
             return Err(SwitchError::NotAllowed(c));
         }
     }
@@ -59,6 +66,7 @@ mod tests {
         assert_eq!(validate("pq1.2a0.05YQ"), Ok(()));
         assert_eq!(validate("pq1.414/10AY"), Ok(()));
         assert_eq!(validate("pdQ"), Ok(()));
+        assert_eq!(validate("pq1.3/15O7/7o/150YQ"), Ok(()));
     }
 
     #[test]
@@ -68,5 +76,6 @@ mod tests {
         assert_eq!(validate("pqk"), Err(SwitchError::NotAllowed('k')));
         assert_eq!(validate("pq o2"), Err(SwitchError::NotAllowed(' ')));
         assert_eq!(validate("pz"), Err(SwitchError::NotAllowed('z')));
+        assert_eq!(validate("pqo2"), Err(SwitchError::NotAllowed('o')));
     }
 }

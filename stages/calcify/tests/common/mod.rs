@@ -10,12 +10,18 @@ use tavr_template::Resolution;
 use tavr_tetgen_sys::WorkerCommand;
 
 pub fn study(index: usize) -> Study {
+    study_at(index, Resolution::Coarse)
+}
+
+/// Seed 7, small CT, template at `resolution` (the production `Fine` template has leaflet
+/// nodes ≈ 0.8 mm apart; `Coarse` ≈ 1.9 mm, too sparse to stitch small nodules by ≥ 3 nodes).
+pub fn study_at(index: usize, resolution: Resolution) -> Study {
     generate_study(
         index,
         &PhantomParams {
             seed: 7,
             size: Size::Small,
-            resolution: Resolution::Coarse,
+            resolution,
         },
     )
     .expect("phantom study")
