@@ -16,6 +16,7 @@ pub mod run;
 pub mod status;
 pub mod submit;
 mod deck;
+mod eval;
 mod import_torch;
 mod phantom;
 mod template;
@@ -43,6 +44,8 @@ pub enum Command {
     /// Template bundle tools.
     #[command(subcommand)]
     Template(template::TemplateCmd),
+    /// Table-I metrics of a run against truth meshes, with two baselines.
+    Eval(eval::EvalArgs),
     /// Train the heart net on a cohort with truth meshes (resumable).
     Train(train::TrainArgs),
     /// Generate a synthetic CT cohort with ground truth (demo, test and training data).
@@ -77,6 +80,7 @@ pub fn main() -> ExitCode {
         Command::Template(cmd) => template::run(cmd),
         Command::Phantom(args) => phantom::run(&args),
         Command::Train(args) => train::run(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::ImportTorch(args) => import_torch::run(&args),
         Command::ExecJob(args) => exec_job::run(&args, registry()),
         Command::Submit(args) => submit::run(&args, registry()),

@@ -30,6 +30,10 @@ pub struct PhantomArgs {
     /// Template bundle to name in the written cohort.yaml (e.g. fea_templates/default-coarse).
     #[arg(long)]
     pub template: Option<PathBuf>,
+    /// Model folder to name in the written cohort.yaml (e.g. fea_templates/default/model); the
+    /// crop stage is set to the model's input grid (`input.json`).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }
 
 pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
@@ -55,6 +59,9 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
     let ids = tavr_phantom::generate_cohort(&args.out, args.count, &params, template.as_deref(), &progress)
         .with_context(|| format!("failed to generate the phantom cohort in `{}`", args.out.display()))?;
     bar.finish_and_clear();
+    if let Some(m) = &args.model {
+        add_model(&args.out.join("cohort.yaml"), m)?;
+    }
     println!(
         "wrote {} studies and {} in {:.1} s",
         ids.len(),
@@ -62,4 +69,18 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
         start.elapsed().as_secs_f64()
     );
     Ok(PipelineExitCode::OK)
+}
+
+/// Names the model in the cohort file and sets the crop grid to the model's input.
+fn add_model(cohort: &std::path::Path, model: &std::path::Path) -> anyhow::Result<()> {
+    let dir = std::fs::canonicalize(model).with_context(|| format!("model folder `{}` not found", model.display()))?;
+    let files = tavr_infer::ModelFiles::from_dir(&dir).with_context(|| format!("model folder `{}`", dir.display()))?;
+    let mut text = std::fs::read_to_string(cohort).with_context(|| format!("reading `{}`", cohort.display()))?;
+    // JSON string syntax is valid YAML and quotes any path safely.
+    text.push_str(&format!("model: {}\n", serde_json::Value::String(dir.display().to_string())));
+    if let Some(spec) = files.input_spec()? {
+        text.push_str(&format!("stages:\n  crop:\n    size: {}\n    spacing_mm: {}\n", spec.size, spec.spacing_mm));
+    }
+    tavr_mesh::fsutil::atomic_write(cohort, text.as_bytes()).with_context(|| format!("writing `{}`", cohort.display()))?;
+    Ok(())
 }

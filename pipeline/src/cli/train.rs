@@ -29,7 +29,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Crop size: 64 (2.5 mm, the paper's half-resolution variant) or 128 (1.25 mm).
-    #[arg(long, default_value_t = 64, value_parser = clap::builder::PossibleValuesParser::new(["64", "128"]).map(|s| s.parse::<usize>().expect("64 or 128")))]
+    #[arg(long, default_value_t = 64)]
     pub input_size: usize,
     /// U-Net base width (16 in the paper).
     #[arg(long, default_value_t = 16)]
@@ -64,6 +64,9 @@ pub struct TrainArgs {
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
+    if args.input_size != 64 && args.input_size != 128 {
+        return Err(ExpectedError::Invalid(format!("--input-size must be 64 or 128, not {}", args.input_size)).into());
+    }
     let cohort = crate::cohort::load(&args.data, registry()).map_err(ExpectedError::Cohort)?;
     let mut studies = Vec::new();
     for s in &cohort.studies {
@@ -100,6 +103,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     bar.set_message(format!("preparing {} studies", studies.len()));
     let t0 = Instant::now();
     let mut last_val = String::new();
+    // Without a terminal indicatif draws nothing: log a line every 10 steps instead.
+    let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let state = tavr_train::train::train(&studies, &bundle, &params, &args.out, args.resume, args.stop_after, &mut |ev| match ev {
         Event::Started { next_step, .. } => {
             bar.set_position(next_step as u64);
@@ -112,10 +117,20 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
                 "loss {:.3} chamfer {:.3} mm² arap {:.4}/{:.4} asqrt {:.4} ({:.1} s/step){last_val}",
                 t.total, t.chamfer, t.arap_bulk, t.arap_thin, t.asqrt, r.seconds
             ));
+            if plain && (r.step + 1) % 10 == 0 {
+                eprintln!(
+                    "step {}/{}: loss {:.4} chamfer {:.4} mm² arap {:.5}/{:.5} asqrt {:.5} ({:.1} s/step)",
+                    r.step + 1, args.steps, t.total, t.chamfer, t.arap_bulk, t.arap_thin, t.asqrt, r.seconds
+                );
+            }
         }
         Event::Validated(v) => {
             last_val = format!(" | val CD {:.3} mm @ {}", v.cd_mm, v.step);
-            bar.println(format!("step {}: validation CD {:.3} mm", v.step, v.cd_mm));
+            if plain {
+                eprintln!("step {}: validation CD {:.3} mm", v.step, v.cd_mm);
+            } else {
+                bar.println(format!("step {}: validation CD {:.3} mm", v.step, v.cd_mm));
+            }
         }
         Event::Checkpoint { .. } => {}
     });

@@ -76,10 +76,34 @@ impl ModelFiles {
         Ok(ModelFiles { config, weights })
     }
 
-    /// BLAKE3 over the config (canonical JSON) and the weight file bytes, or the seed.
+    /// The crop the model was trained on, from `input.json` beside the weight file
+    /// (`{"size": 64, "spacing_mm": 2.5}`, written by `pipeline train`); `None` when absent
+    /// (reference checkpoints: the bundle's crop, 128³ at 1.25 mm).
+    pub fn input_spec(&self) -> Result<Option<InputSpec>, InferError> {
+        let (Weights::Burnpack { path } | Weights::Torch { path }) = &self.weights else {
+            return Ok(None);
+        };
+        let p = path.with_file_name(INPUT_JSON);
+        if !p.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&p).map_err(|source| InferError::Io { path: p.clone(), source })?;
+        let spec: InputSpec = serde_json::from_str(&text)
+            .map_err(|e| InferError::Model { path: p.clone(), reason: format!("bad {INPUT_JSON}: {e}") })?;
+        if spec.size < 16 || spec.size % 16 != 0 || !(spec.spacing_mm > 0.0 && spec.spacing_mm.is_finite()) {
+            return Err(InferError::Model { path: p, reason: format!("implausible input {spec:?}") });
+        }
+        Ok(Some(spec))
+    }
+
+    /// BLAKE3 over the config (canonical JSON), the input spec if any, and the weight file
+    /// bytes, or the seed.
     pub fn digest(&self) -> Result<String, InferError> {
         let mut h = blake3::Hasher::new();
         h.update(serde_json::to_string(&self.config).unwrap_or_default().as_bytes());
+        if let Some(spec) = self.input_spec()? {
+            h.update(serde_json::to_string(&spec).unwrap_or_default().as_bytes());
+        }
         match &self.weights {
             Weights::Burnpack { path } | Weights::Torch { path } => {
                 let bytes =
@@ -92,6 +116,17 @@ impl ModelFiles {
         }
         Ok(h.finalize().to_hex().to_string())
     }
+}
+
+/// File beside the weights that records the model's input crop.
+pub const INPUT_JSON: &str = "input.json";
+
+/// The crop grid a model expects.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputSpec {
+    pub size: usize,
+    pub spacing_mm: f64,
 }
 
 /// A loaded heart net on a device.

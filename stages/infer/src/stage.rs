@@ -162,12 +162,29 @@ pub fn heart_stage(
     let read_s = t_all.elapsed().as_secs_f64();
     let g = crop.geometry;
     let mut warnings = Vec::new();
-    if g.size != bundle.manifest.crop.size || (g.spacing_mm - bundle.manifest.crop.spacing_mm).abs() > 1e-9 {
+    // The model decides its input grid (`input.json`, e.g. 64³ at 2.5 mm for a half-resolution
+    // model); the template only needs the same field of view, since its frame is the crop centre.
+    let bc = &bundle.manifest.crop;
+    let (want_n, want_s, who) = match model.input_spec()? {
+        Some(i) => (i.size, i.spacing_mm, "the model"),
+        None => (bc.size, bc.spacing_mm, "the template bundle"),
+    };
+    if (want_n as f64 * want_s - bc.size as f64 * bc.spacing_mm).abs() > 1e-6 {
         return Err(InferError::Mismatch {
             reason: format!(
-                "crop is {}³ at {} mm but template bundle `{}` expects {}³ at {} mm \
-                 (hint: set the crop stage's size/spacing from the bundle manifest)",
-                g.size, g.spacing_mm, bundle.manifest.name, bundle.manifest.crop.size, bundle.manifest.crop.spacing_mm
+                "the model expects a {want_n}³ crop at {want_s} mm ({} mm across) but template bundle `{}` spans {} mm",
+                want_n as f64 * want_s,
+                bundle.manifest.name,
+                bc.size as f64 * bc.spacing_mm
+            ),
+        });
+    }
+    if g.size != want_n || (g.spacing_mm - want_s).abs() > 1e-9 {
+        return Err(InferError::Mismatch {
+            reason: format!(
+                "crop is {}³ at {} mm but {who} expects {want_n}³ at {want_s} mm \
+                 (hint: set `stages: crop: {{size: {want_n}, spacing_mm: {want_s}}}` in the cohort file)",
+                g.size, g.spacing_mm
             ),
         });
     }

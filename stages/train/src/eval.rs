@@ -325,3 +325,105 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
     let var = f.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / f.len() as f64;
     (m, var.sqrt())
 }
+
+/// Truth point clouds of a truth mesh (any frame) with the given per-component counts.
+pub fn truth_points(truth: &Mesh, counts: &[usize], seed: u64) -> Vec<Vec<[f32; 3]>> {
+    let mut rng = rng_for(seed, 0x7275_7468);
+    (0..truth.components.len())
+        .map(|c| {
+            let tris = chamfer_surface(truth, c as u16);
+            let s = sample_surface(&truth.nodes, &tris, counts[c], &mut rng);
+            sample_points(&truth.nodes, &tris, &s)
+        })
+        .collect()
+}
+
+/// One study's input to [`evaluate_study`]: predicted mesh nodes and the crop centre the
+/// prediction was made in (world RAS mm), and the truth mesh.
+pub struct EvalInput<'a> {
+    pub study: &'a str,
+    pub pred: &'a [[f64; 3]],
+    pub crop_centre: [f64; 3],
+    pub truth: &'a Mesh,
+}
+
+/// Metrics of the prediction and of both baselines (`deepcarve`, `template_rigid`,
+/// `affine_fit`), all in world mm.
+pub fn evaluate_study(prep: &Prepared, bundle_mesh: &Mesh, e: &EvalInput<'_>, seed: u64) -> Vec<StudyMetrics> {
+    let counts: Vec<usize> = prep.samples.iter().map(|s| s.len()).collect();
+    let truth_pts = truth_points(e.truth, &counts, seed);
+    let rigid: Vec<[f64; 3]> = bundle_mesh.nodes.iter().map(|x| [0, 1, 2].map(|a| x[a] + e.crop_centre[a])).collect();
+    let affine = affine_fit(prep, &rigid, &truth_pts, 30);
+    [("deepcarve", e.pred.to_vec()), ("template_rigid", rigid), ("affine_fit", affine)]
+        .into_iter()
+        .map(|(m, nodes)| study_metrics(prep, e.study, m, &nodes, &e.truth.nodes, &truth_pts))
+        .collect()
+}
+
+/// Mean ± std of every metric per method.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MethodSummary {
+    pub method: String,
+    pub studies: usize,
+    pub cd_mm: (f64, f64),
+    pub hd_mm: (f64, f64),
+    pub corr_mm: (f64, f64),
+    pub thick_diff_mm: (f64, f64),
+    /// Total over the cohort.
+    pub jac_nonpositive: usize,
+    pub one_minus_jac: (f64, f64),
+    pub skew: (f64, f64),
+}
+
+pub fn summarise(rows: &[StudyMetrics]) -> Vec<MethodSummary> {
+    let mut methods: Vec<String> = Vec::new();
+    for r in rows {
+        if !methods.contains(&r.method) {
+            methods.push(r.method.clone());
+        }
+    }
+    methods
+        .into_iter()
+        .map(|m| {
+            let rs: Vec<&StudyMetrics> = rows.iter().filter(|r| r.method == m).collect();
+            let col = |f: &dyn Fn(&StudyMetrics) -> f64| mean_std(&rs.iter().map(|r| f(r)).collect::<Vec<_>>());
+            MethodSummary {
+                method: m.clone(),
+                studies: rs.len(),
+                cd_mm: col(&|r| r.cd_mm),
+                hd_mm: col(&|r| r.hd_mm),
+                corr_mm: col(&|r| r.corr_mm),
+                thick_diff_mm: col(&|r| r.thick_diff_mm),
+                jac_nonpositive: rs.iter().map(|r| r.jac_nonpositive).sum(),
+                one_minus_jac: col(&|r| r.one_minus_jac),
+                skew: col(&|r| r.skew),
+            }
+        })
+        .collect()
+}
+
+/// CSV of all rows: one line per study × method × component plus a `mean` component line.
+pub fn rows_csv(rows: &[StudyMetrics]) -> String {
+    let mut s = String::from("study,method,component,cd_mm,hd_mm,corr_mm,thick_diff_mm,jac_nonpositive,one_minus_jac,skew\n");
+    for r in rows {
+        s.push_str(&format!(
+            "{},{},all,{:.4},{:.4},{:.4},{:.4},{},{:.4},{:.4}\n",
+            r.study, r.method, r.cd_mm, r.hd_mm, r.corr_mm, r.thick_diff_mm, r.jac_nonpositive, r.one_minus_jac, r.skew
+        ));
+        for c in &r.components {
+            s.push_str(&format!(
+                "{},{},{},{:.4},{:.4},,{},{},{:.4},{:.4}\n",
+                r.study,
+                r.method,
+                c.name,
+                c.cd_mm,
+                c.hd_mm,
+                c.thick_diff_mm.map_or(String::new(), |t| format!("{t:.4}")),
+                c.jac_nonpositive,
+                c.one_minus_jac,
+                c.skew
+            ));
+        }
+    }
+    s
+}

@@ -289,6 +289,8 @@ pub fn train_samples(
         },
     };
     write_json(&out.join("config.json"), &params.net)?;
+    let spec = tavr_infer::model::InputSpec { size: params.input_size, spacing_mm: params.spacing_mm() };
+    write_json(&out.join(tavr_infer::model::INPUT_JSON), &spec)?;
 
     let n = params.input_size;
     let s = params.spacing_mm();
