@@ -4,8 +4,9 @@
 set -euo pipefail
 
 # Debian packages: TetGen (linked through FFI by the calcification stage) and Python for the
-# golden-value check scripts (optional at test time).
-PACKAGES=(build-essential pkg-config libtet1.5-dev calculix-ccx slurmctld slurmd slurm-client munge)
+# golden-value check scripts (optional at test time); Chromium opens the QC report headless in
+# the end-to-end test.
+PACKAGES=(build-essential pkg-config libtet1.5-dev calculix-ccx slurmctld slurmd slurm-client munge chromium)
 
 missing=()
 for p in "${PACKAGES[@]}"; do

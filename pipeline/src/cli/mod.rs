@@ -19,6 +19,7 @@ mod deck;
 mod eval;
 mod import_torch;
 mod phantom;
+mod report;
 mod template;
 mod train;
 pub mod validate;
@@ -39,6 +40,8 @@ pub enum Command {
     Run(run::RunArgs),
     /// Show what is done, pending or failed for a cohort.
     Status(status::StatusArgs),
+    /// Write the cohort QC report (runs/latest/report.html): table, plots, pictures, flags.
+    Report(report::ReportArgs),
     /// Remove temp leftovers and store entries the cohort no longer uses.
     Clean(clean::CleanArgs),
     /// Template bundle tools.
@@ -76,6 +79,7 @@ pub fn main() -> ExitCode {
         Command::Validate(args) => validate::run(&args, registry()),
         Command::Run(args) => run::run(&args, registry()),
         Command::Status(args) => status::run(&args, registry()),
+        Command::Report(args) => report::run(&args, registry()),
         Command::Clean(args) => clean::run(&args, registry()),
         Command::Template(cmd) => template::run(cmd),
         Command::Phantom(args) => phantom::run(&args),

@@ -1,7 +1,7 @@
 //! The image → mesh stages on a phantom study: `heart` with a seeded, untrained test model
 //! (written by the test; real weights come from training) and `export` pictures.
 
-use super::util::run;
+use super::util::{phantom_cohort, run};
 
 #[test]
 fn heart_and_export_run_on_a_phantom_with_a_test_model() {
@@ -9,29 +9,8 @@ fn heart_and_export_run_on_a_phantom_with_a_test_model() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let bundle = root.join("fea_templates/default-coarse");
     let out = dir.path().join("cohort");
-    let (code, _, err) = run(&[
-        "phantom",
-        "--out",
-        out.to_str().expect("utf8"),
-        "--count",
-        "1",
-        "--seed",
-        "5",
-        "--template",
-        bundle.to_str().expect("utf8"),
-    ]);
-    assert_eq!(code, 0, "{err}");
-
     // A test model: reference initialisation from a seed (displacements ≈ 0), saved as burnpack.
-    let model_dir = dir.path().join("model");
-    std::fs::create_dir_all(&model_dir).expect("mkdir");
-    let files = tavr_infer::ModelFiles { config: tavr_infer::NetConfig::default(), weights: tavr_infer::Weights::Seeded { seed: 3 } };
-    let model = tavr_infer::HeartModel::load(&files, tavr_infer::BackendKind::Flex).expect("model");
-    std::fs::write(model_dir.join("weights.bpk"), model.to_burnpack().expect("bpk")).expect("write");
-    std::fs::write(model_dir.join("config.json"), serde_json::to_string(&files.config).expect("json")).expect("write");
-    let cohort = out.join("cohort.yaml");
-    let text = std::fs::read_to_string(&cohort).expect("read");
-    std::fs::write(&cohort, format!("model: \"{}\"\n{text}", model_dir.display())).expect("write");
+    let cohort = phantom_cohort(&out, 1, 5, &dir.path().join("model"));
 
     let (code, _, err) = run(&["run", cohort.to_str().expect("utf8"), "-q"]);
     assert_eq!(code, 0, "{err}");

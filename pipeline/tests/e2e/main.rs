@@ -19,3 +19,6 @@ mod heart;
 /// `pipeline submit`: dry run of 2,500 studies; a real single-node Slurm (CI, or
 /// PIPELINE_SLURM_TESTS=1).
 mod slurm;
+
+/// `pipeline report` on a phantom cohort with failing studies, opened in headless Chromium.
+mod report;

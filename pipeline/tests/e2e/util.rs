@@ -119,3 +119,36 @@ pub fn json(p: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("read {}: {e}", p.display()));
     serde_json::from_str(&text).expect("json")
 }
+
+/// Writes a test model into `dir` (`config.json`, `weights.bpk`): the reference initialisation
+/// from a seed, untrained, so its displacements are ≈ 0 and the prediction is the template.
+pub fn write_test_model(dir: &Path) {
+    std::fs::create_dir_all(dir).expect("mkdir");
+    let files = tavr_infer::ModelFiles { config: tavr_infer::NetConfig::default(), weights: tavr_infer::Weights::Seeded { seed: 3 } };
+    let model = tavr_infer::HeartModel::load(&files, tavr_infer::BackendKind::Flex).expect("model");
+    std::fs::write(dir.join("weights.bpk"), model.to_burnpack().expect("bpk")).expect("write");
+    std::fs::write(dir.join("config.json"), serde_json::to_string(&files.config).expect("json")).expect("write");
+}
+
+/// `pipeline phantom --count N --seed S` with the coarse bundle into `out`, then `model:`
+/// prepended to its cohort file. Returns the cohort file.
+pub fn phantom_cohort(out: &Path, count: usize, seed: u64, model_dir: &Path) -> PathBuf {
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse");
+    let (code, _, err) = run(&[
+        "phantom",
+        "--out",
+        out.to_str().expect("utf8"),
+        "--count",
+        &count.to_string(),
+        "--seed",
+        &seed.to_string(),
+        "--template",
+        bundle.to_str().expect("utf8"),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    write_test_model(model_dir);
+    let cohort = out.join("cohort.yaml");
+    let text = std::fs::read_to_string(&cohort).expect("read");
+    std::fs::write(&cohort, format!("model: \"{}\"\n{text}", model_dir.display())).expect("write");
+    cohort
+}

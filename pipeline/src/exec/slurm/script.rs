@@ -84,7 +84,8 @@ pub fn task_script(env: &ScriptEnv<'_>, group: &str, stages: &[&str], directives
     s
 }
 
-/// The cohort report job: `pipeline status --json` into `runs/<id>/report.json`.
+/// The cohort report job: `pipeline status --json` into `runs/<id>/report.json`, then the QC
+/// report page `runs/<id>/report.html` (`pipeline report`).
 pub fn report_script(env: &ScriptEnv<'_>, directives: &[String]) -> String {
     let mut s = String::new();
     header(&mut s, directives, &["`pipeline submit`: cohort report, after every array of this submission (afterany)."]);
@@ -93,6 +94,7 @@ pub fn report_script(env: &ScriptEnv<'_>, directives: &[String]) -> String {
     let tmp = env.run_dir.join(".report.json.tmp");
     let _ = writeln!(s, "{} status {} --json > {}", q(env.pipeline), q(env.cohort), q(&tmp));
     let _ = writeln!(s, "mv {} {}", q(&tmp), q(&report));
+    let _ = writeln!(s, "{} report {} --out {}", q(env.pipeline), q(env.cohort), q(&env.run_dir.join("report.html")));
     s
 }
 

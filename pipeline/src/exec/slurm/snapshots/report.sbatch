@@ -13,3 +13,4 @@ module load cuda/12.2
 export OMP_NUM_THREADS=$SLURM_CPUS_PER_TASK
 /opt/pipeline/bin/pipeline status /data/cohorts/demo/cohort.yaml --json > '/scratch/demo work/runs/20261213T120000Z-42/.report.json.tmp'
 mv '/scratch/demo work/runs/20261213T120000Z-42/.report.json.tmp' '/scratch/demo work/runs/20261213T120000Z-42/report.json'
+/opt/pipeline/bin/pipeline report /data/cohorts/demo/cohort.yaml --out '/scratch/demo work/runs/20261213T120000Z-42/report.html'

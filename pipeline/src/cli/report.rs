@@ -1,0 +1,130 @@
+//! `pipeline report cohort.yaml`: the cohort QC report (`runs/latest/report.html`). Reads the
+//! store, the study states and the run records; writes only the page and its image folder.
+//!
+//! Each study × stage is what `status` would say: done (its store entry), failed (the last
+//! attempt's error from `state/`, or why it is blocked), skipped (an upstream stage failed) or
+//! pending. Times come from the run records (`runs/*/summary.json`): the newest attempt with the
+//! job's current cache key; Slurm tasks record none.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use crate::cohort;
+use crate::errors::ExpectedError;
+use crate::exit_codes::PipelineExitCode;
+use crate::plan::{self, Action, PlanOptions, Reason};
+use crate::stages::Registry;
+use crate::store::digest::DigestCache;
+use crate::store::Store;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReportArgs {
+    /// The cohort file.
+    pub cohort: PathBuf,
+    /// Where to write the page (default: `runs/latest/report.html` in the work dir); the
+    /// images go into `<name>_files/` beside it.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Put every image into the page (one self-contained file) instead of beside it.
+    #[arg(long)]
+    pub embed: bool,
+}
+
+/// (study, stage, key) → seconds, from every run's `summary.json` (later runs win).
+fn recorded_durations(store: &Store) -> HashMap<(String, String, String), f64> {
+    let mut out = HashMap::new();
+    let Ok(rd) = std::fs::read_dir(store.runs_dir()) else { return out };
+    // Run ids start with the UTC start time, so name order is time order.
+    let mut runs: Vec<PathBuf> = rd.flatten().filter(|e| e.file_type().is_ok_and(|t| t.is_dir())).map(|e| e.path()).collect();
+    runs.sort();
+    for run in runs {
+        let Ok(bytes) = std::fs::read(run.join("summary.json")) else { continue };
+        let Ok(v) = serde_json::from_slice::<serde_json::Value>(&bytes) else { continue };
+        for study in v["studies"].as_array().into_iter().flatten() {
+            let Some(id) = study["id"].as_str() else { continue };
+            for st in study["stages"].as_array().into_iter().flatten() {
+                if let (Some(stage), Some(key), Some(d)) = (st["stage"].as_str(), st["key"].as_str(), st["duration_s"].as_f64()) {
+                    out.insert((id.to_string(), stage.to_string(), key.to_string()), d);
+                }
+            }
+        }
+    }
+    out
+}
+
+pub fn run(args: &ReportArgs, registry: &'static Registry) -> anyhow::Result<u8> {
+    let cohort = cohort::load(&args.cohort, registry).map_err(ExpectedError::from)?;
+    let store = Store::new(&cohort.work_dir);
+    // Like `status`: no lock, nothing written to the store; the digest cache is not saved.
+    let digests = DigestCache::open(store.digest_cache_path());
+    let plan = plan::plan(&cohort, registry, &store, &digests, &PlanOptions::default()).map_err(ExpectedError::from)?;
+    let out = match &args.out {
+        Some(p) => p.clone(),
+        None => {
+            let latest = store.runs_dir().join("latest");
+            if !latest.is_dir() {
+                return Err(ExpectedError::Invalid(format!(
+                    "`{}` has no finished run (hint: `pipeline run` first, or give `--out PATH`)",
+                    cohort.work_dir.display()
+                ))
+                .into());
+            }
+            latest.join("report.html")
+        }
+    };
+    let durations = recorded_durations(&store);
+    let stage_ids: Vec<String> =
+        registry.ids().into_iter().filter(|id| plan.jobs.iter().any(|j| j.stage == *id)).map(str::to_string).collect();
+
+    // Study-major, stages topological: a job's upstream jobs have their state already.
+    let mut states: Vec<Option<tavr_report::StageState>> = Vec::with_capacity(plan.jobs.len());
+    for job in &plan.jobs {
+        use tavr_report::StageState as S;
+        let upstream_bad = job.deps.iter().find(|&&d| matches!(states[d], Some(S::Failed { .. } | S::Skipped { .. })));
+        let state = match &job.action {
+            Action::NotSelected => None,
+            Action::Fresh => job.key.as_ref().map(|k| S::Done { dir: store.out_dir(k) }),
+            Action::Blocked { error } => Some(S::Failed { error: format!("blocked: {error}") }),
+            Action::Run { .. } if upstream_bad.is_some() => {
+                let up = upstream_bad.map_or("", |&d| plan.jobs[d].stage);
+                Some(S::Skipped { reason: format!("upstream `{up}` did not finish") })
+            }
+            Action::Run { reason: Reason::PreviousFailed { error } } => Some(S::Failed { error: error.clone() }),
+            Action::Run { reason } => Some(S::Pending { reason: reason.to_string() }),
+        };
+        states.push(state);
+    }
+    let studies = cohort
+        .studies
+        .iter()
+        .map(|s| tavr_report::StudyInput {
+            id: s.info.id.clone(),
+            ct: s.info.ct.clone(),
+            truth: s.truth.clone(),
+            stages: plan
+                .jobs
+                .iter()
+                .zip(&states)
+                .filter(|(j, _)| j.study == s.info.id)
+                .filter_map(|(j, st)| {
+                    let duration_s =
+                        j.key.as_ref().and_then(|k| durations.get(&(j.study.clone(), j.stage.to_string(), k.0.clone())).copied());
+                    st.clone().map(|state| tavr_report::StageInput { stage: j.stage.to_string(), state, duration_s })
+                })
+                .collect(),
+        })
+        .collect();
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    let input = tavr_report::CohortInput {
+        cohort: cohort.name.clone(),
+        generated: crate::report::rfc3339(now.as_secs()),
+        work_dir: cohort.work_dir.clone(),
+        stages: stage_ids,
+        notes: plan.notes.clone(),
+        studies,
+    };
+    let opts = tavr_report::ReportOptions { embed: args.embed, ..Default::default() };
+    let done = tavr_report::write_report(&input, &out, &opts)?;
+    println!("report: {} ({} studies, {} flagged, {} images)", done.html.display(), done.studies, done.flagged, done.images);
+    Ok(PipelineExitCode::OK)
+}
