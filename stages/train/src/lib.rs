@@ -16,6 +16,7 @@ pub mod data;
 pub mod eval;
 pub mod geometry;
 pub mod loss;
+pub mod plot;
 pub mod train;
 
 use std::path::PathBuf;

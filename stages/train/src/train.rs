@@ -209,7 +209,8 @@ pub fn train(
         let text = std::fs::read_to_string(&p).map_err(io(&p))?;
         let st: CheckpointState =
             serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", p.display())))?;
-        if &st.params != params {
+        // `steps` may change between invocations (extend or end a run); nothing else may.
+        if (TrainParams { steps: 0, ..st.params.clone() }) != (TrainParams { steps: 0, ..params.clone() }) {
             return Err(TrainError::Model(format!(
                 "{}: the checkpoint was made with other settings; resume with the same ones or use a new --out",
                 p.display()
@@ -360,7 +361,8 @@ pub fn train_samples(
             break;
         }
     }
-    if val_samples.is_empty() && state.next_step == params.steps {
+    write_logs(out, &state)?;
+    if val_samples.is_empty() && state.next_step >= params.steps {
         // No validation set: the final weights are the model.
         let bytes = weights_bytes(&net.valid())?;
         let p = out.join("weights.bpk");
@@ -435,6 +437,9 @@ fn write_logs(out: &Path, st: &CheckpointState) -> Result<(), TrainError> {
     }
     let p = out.join("val.csv");
     tavr_mesh::fsutil::atomic_write(&p, v.as_bytes()).map_err(io(&p))?;
+    let svg = crate::plot::loss_svg(&st.history, &st.validations).map_err(TrainError::Model)?;
+    let p = out.join("loss_curve.svg");
+    tavr_mesh::fsutil::atomic_write(&p, svg.as_bytes()).map_err(io(&p))?;
     Ok(())
 }
 

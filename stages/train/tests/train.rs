@@ -252,7 +252,7 @@ fn killed_and_resumed_training_follows_the_uninterrupted_trajectory() {
     }
     // The loss moved (the optimiser did something), and the model folder is complete.
     assert!(full.history[3].terms.total != full.history[0].terms.total);
-    for f in ["config.json", "weights.bpk", "log.csv", "val.csv", "checkpoint/LATEST"] {
+    for f in ["config.json", "input.json", "weights.bpk", "log.csv", "val.csv", "loss_curve.svg", "checkpoint/LATEST"] {
         assert!(dir.path().join(f).exists(), "{f} missing");
     }
 }
