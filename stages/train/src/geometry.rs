@@ -73,9 +73,10 @@ pub fn sample_points(nodes: &[[f64; 3]], tris: &[[u32; 3]], samples: &[(u32, [f3
         .collect()
 }
 
-/// Points per component of the Chamfer term: `density · area`, clamped to `[min, max]`.
+/// Points per component of the Chamfer term: `density · area`, clamped to `[min, max]` (the
+/// cap wins when `min > max`).
 pub fn point_count(area_mm2: f64, density: f64, min: usize, max: usize) -> usize {
-    ((area_mm2 * density).round() as usize).clamp(min, max)
+    ((area_mm2 * density).round() as usize).max(min).min(max)
 }
 
 /// Tets of the hex split with everything the mesh-quality energies need.
