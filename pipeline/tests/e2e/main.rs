@@ -22,3 +22,6 @@ mod slurm;
 
 /// `pipeline report` on a phantom cohort with failing studies, opened in headless Chromium.
 mod report;
+
+/// `pipeline train` (stop, refuse to overwrite, resume) and `pipeline eval` with baselines.
+mod train;

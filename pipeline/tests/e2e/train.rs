@@ -1,0 +1,80 @@
+//! `pipeline train` (kill-free stop, refusal to overwrite, resume), the model folder, and
+//! `pipeline eval` on a held-out phantom run with the trained model.
+
+use std::path::Path;
+
+use crate::util::{json, run};
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf8")
+}
+
+#[test]
+fn train_resume_and_eval_on_phantoms() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let root = tmp.path();
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse");
+    let data = root.join("train");
+    let (code, _, err) =
+        run(&["phantom", "--out", s(&data), "--count", "3", "--seed", "11", "--template", s(&bundle)]);
+    assert_eq!(code, 0, "{err}");
+    let model = root.join("model");
+    let args = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "train", "--data", s(&data.join("cohort.yaml")), "--bundle", s(&bundle), "--out", s(&model),
+            "--input-size", "64", "--base-filters", "2", "--steps", "3", "--checkpoint-every", "1",
+            "--validate-every", "2", "--max-points", "300", "--lr", "1e-3",
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+        v.extend(extra.iter().map(|x| x.to_string()));
+        v
+    };
+    let call = |a: Vec<String>| run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+
+    // Two steps, then stop (as a kill after a checkpoint would leave it).
+    let (code, _, err) = call(args(&["--stop-after", "2"]));
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(std::fs::read_to_string(model.join("checkpoint/LATEST")).expect("LATEST").trim(), "step-0000002");
+    // Without --resume nothing is overwritten.
+    let (code, _, err) = call(args(&[]));
+    assert_ne!(code, 0);
+    assert!(err.contains("already holds a checkpoint") && err.contains("--resume"), "{err}");
+    let (code, out, err) = call(args(&["--resume"]));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("trained 3 of 3 steps"), "{out}");
+    let log = std::fs::read_to_string(model.join("log.csv")).expect("log");
+    assert_eq!(log.lines().count(), 4, "{log}");
+    for f in ["config.json", "input.json", "weights.bpk", "val.csv", "loss_curve.svg", "train.json"] {
+        assert!(model.join(f).exists(), "{f}");
+    }
+    let input = json(&model.join("input.json"));
+    assert_eq!(input["size"], 64);
+    assert_eq!(input["spacing_mm"], 2.5);
+
+    // A held-out study (other seed) through the heart stage with the trained model, then eval.
+    let held = root.join("held");
+    let (code, _, err) = run(&[
+        "phantom", "--out", s(&held), "--count", "1", "--seed", "12", "--template", s(&bundle), "--model", s(&model),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let cohort = held.join("cohort.yaml");
+    let (code, _, err) = run(&["run", s(&cohort), "--only", "heart", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = run(&["eval", s(&cohort)]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("deepcarve") && out.contains("template_rigid") && out.contains("affine_fit"), "{out}");
+    let summary = json(&held.join("work/eval/summary.json"));
+    let methods = summary["methods"].as_array().expect("methods");
+    assert_eq!(methods.len(), 3);
+    for m in methods {
+        let cd = m["cd_mm"][0].as_f64().expect("cd");
+        assert!(cd.is_finite() && cd > 0.0 && cd < 50.0, "{m}");
+    }
+    // The oracle affine fit is at least as close as the rigid template it starts from.
+    let cd = |name: &str| methods.iter().find(|m| m["method"] == name).expect(name)["cd_mm"][0].as_f64().expect("cd");
+    assert!(cd("affine_fit") <= cd("template_rigid") + 1e-6, "affine {} rigid {}", cd("affine_fit"), cd("template_rigid"));
+    let csv = std::fs::read_to_string(held.join("work/eval/metrics.csv")).expect("csv");
+    assert_eq!(csv.lines().count(), 1 + 3 * 6, "{csv}");
+}
