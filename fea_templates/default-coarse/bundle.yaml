@@ -11,7 +11,7 @@ hu_window:
 - -158.0
 - 864.0
 mesh: template.inp
-mesh_digest: 594d1b020665e89829d1562428227153029b2cdf320b9cb0e8398c21e3ad0c02
+mesh_digest: 7069d09ac7659513c16e900c5bfc4a3a30fb21af0d048d3971e92b8ea01fff6f
 n_nodes: 11661
 n_elements: 8316
 components:

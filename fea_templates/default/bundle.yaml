@@ -11,7 +11,7 @@ hu_window:
 - -158.0
 - 864.0
 mesh: template.inp
-mesh_digest: 59dd6055565eeb1a2791a3ad80bed5fe81e4acdba8fb5ee67277eeedbf55e58e
+mesh_digest: 3627e25772b0e7d2c04bb4eafab2b176cf7dc4961966c10930ca5bdb20f6ddc8
 n_nodes: 107769
 n_elements: 87192
 components:

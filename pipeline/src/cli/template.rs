@@ -1,9 +1,13 @@
-//! `pipeline template build`: generate the procedural default template bundle.
+//! `pipeline template build`: generate the procedural default template bundle;
+//! `pipeline template deck`: generate (or check) a bundle's Abaqus template deck `tavr/`.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Subcommand;
+use tavr_deck::template_deck::{self, DIR};
+use tavr_deck::TemplateDeckParams;
+use tavr_template::bundle::Bundle;
 use tavr_template::{bundle, procedural, Resolution};
 
 use crate::exit_codes::PipelineExitCode;
@@ -21,6 +25,19 @@ pub enum TemplateCmd {
         /// Mesh resolution: `coarse` (≈ 12k nodes, tests) or `fine` (≈ 110k nodes, production).
         #[arg(long, default_value = "coarse")]
         resolution: Resolution,
+    },
+    /// Generate the Abaqus TAVR template deck `<bundle>/tavr/` (stent, sheath, materials,
+    /// steps) that the deck stage swaps study nodes into.
+    ///
+    /// A pure function of the bundle: `fea_templates/*/tavr/` are this command's output, and
+    /// `--check` verifies a committed one byte for byte without writing.
+    Deck {
+        /// Only compare with the committed deck; exit 96 when it is stale.
+        #[arg(long)]
+        check: bool,
+        /// Bundle directories.
+        #[arg(required = true)]
+        bundles: Vec<PathBuf>,
     },
 }
 
@@ -42,6 +59,32 @@ pub fn run(cmd: TemplateCmd) -> anyhow::Result<u8> {
                 q.n_nonpositive(),
             );
             Ok(PipelineExitCode::OK)
+        }
+        TemplateCmd::Deck { check, bundles } => {
+            let p = TemplateDeckParams::default();
+            let mut stale = false;
+            for dir in bundles {
+                let b = Bundle::load(&dir).with_context(|| format!("failed to load the bundle `{}`", dir.display()))?;
+                let tavr = dir.join(DIR);
+                if check {
+                    let current = template_deck::is_current(&b, &p)?;
+                    println!("{}: {}", tavr.display(), if current { "up to date" } else { "stale (run `pipeline template deck` on the bundle)" });
+                    stale |= !current;
+                } else {
+                    let m = template_deck::write(&b, &p)?;
+                    println!(
+                        "wrote {}: {} heart nodes, stent {} nodes / {} hexes, sheath {} nodes, {} keyword lines",
+                        tavr.display(),
+                        m.n_heart_nodes,
+                        m.n_stent_nodes,
+                        m.n_stent_elements,
+                        m.n_sheath_nodes,
+                        m.n_keyword_lines
+                    );
+                }
+            }
+            // A stale committed deck is an invalid input bundle.
+            Ok(if stale { PipelineExitCode::CONFIG_INVALID } else { PipelineExitCode::OK })
         }
     }
 }

@@ -12,6 +12,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use rustc_hash::{FxHashMap, FxHashSet};
+
 use serde::{Deserialize, Serialize};
 use tavr_mesh::{ElementKind, Mesh};
 use tavr_template::bundle::Bundle;
@@ -213,7 +215,7 @@ pub(crate) fn write_mesh_blocks(
 
 /// Checks ids are in range and unique across heart and calcification.
 pub(crate) fn check_ids(bundle: &Bundle, split: &Split, reserved_from: u64) -> Result<(), DeckError> {
-    let mut nodes: HashSet<u64> = bundle.mesh.node_ids.iter().copied().collect();
+    let mut nodes: FxHashSet<u64> = bundle.mesh.node_ids.iter().copied().collect();
     for &(id, _) in &split.ca.nodes {
         if id == 0 || id >= reserved_from {
             return Err(DeckError::IdCollision { what: "calcification node", id, other: "the reserved device id range" });
@@ -222,7 +224,7 @@ pub(crate) fn check_ids(bundle: &Bundle, split: &Split, reserved_from: u64) -> R
             return Err(DeckError::IdCollision { what: "calcification node", id, other: "a template node" });
         }
     }
-    let mut elems: HashSet<u64> = bundle.mesh.element_ids.iter().copied().collect();
+    let mut elems: FxHashSet<u64> = bundle.mesh.element_ids.iter().copied().collect();
     for &(id, _) in &split.ca.tets {
         if id == 0 || id >= reserved_from {
             return Err(DeckError::IdCollision { what: "calcification element", id, other: "the reserved device id range" });
@@ -315,7 +317,7 @@ pub(crate) fn axis_line(a: V3, b: V3) -> Result<String, DeckError> {
 /// Connected pieces of the heart + calcification mesh that contain no node of a radial ring.
 pub fn floating_pieces(bundle: &Bundle, split: &Split) -> usize {
     let t = &bundle.mesh;
-    let mut index: HashMap<u64, usize> = t.node_ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+    let mut index: FxHashMap<u64, usize> = t.node_ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
     for (k, (id, _)) in split.ca.nodes.iter().enumerate() {
         index.insert(*id, t.nodes.len() + k);
     }

@@ -11,6 +11,8 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use rustc_hash::FxHashMap;
+
 use serde::{Deserialize, Serialize};
 use tavr_mesh::Mesh;
 use tavr_template::bundle::Bundle;
@@ -19,7 +21,7 @@ use crate::error::DeckError;
 use crate::geom::{RootFrame, V3};
 use crate::study::{self, CA_ELSET};
 use crate::template_deck::{self as td, TemplateDeck};
-use crate::text::{check_deck, is_keyword_line, keyword_of, DeckWriter};
+use crate::text::{check_deck, is_keyword_line, keyword_of, node_line, DeckWriter};
 
 /// Parameters of the deck stage (hashed into its cache key).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -75,7 +77,8 @@ pub struct DeckSummary {
 }
 
 /// Builds the study deck text (no files written). With `TAVR_DECK_PROFILE` set, prints the
-/// time of each phase to stderr (split, rewrite, rule check, strict read-back, comparison).
+/// time of each phase to stderr (split, rewrite, rule check + strict read-back + digest, which
+/// run in parallel, comparison).
 pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckParams) -> Result<(String, DeckSummary), DeckError> {
     if !(p.depth_below_annulus_mm.is_finite() && p.depth_below_annulus_mm.abs() < 100.0) {
         return Err(DeckError::Param { field: "depth_below_annulus_mm", reason: format!("{} is not a depth in mm", p.depth_below_annulus_mm) });
@@ -99,7 +102,8 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
     }
 
     // New coordinates by id.
-    let mut coord: HashMap<u64, V3> = HashMap::with_capacity(t.nodes.len() + dev.stent.part.nodes.len() + dev.sheath.nodes.len());
+    let n_coord = t.nodes.len() + dev.stent.part.nodes.len() + dev.sheath.nodes.len();
+    let mut coord: FxHashMap<u64, V3> = FxHashMap::with_capacity_and_hasher(n_coord, Default::default());
     for (id, x) in t.node_ids.iter().zip(&split.heart_nodes) {
         coord.insert(*id, *x);
     }
@@ -176,7 +180,7 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
                 let (id, _) = line.split_once(',').ok_or_else(|| tl(i + 1, "node line without a comma".into()))?;
                 let id: u64 = id.trim().parse().map_err(|_| tl(i + 1, format!("bad node id `{id}`")))?;
                 let x = coord.get(&id).ok_or_else(|| tl(i + 1, format!("no coordinates for node {id}")))?;
-                w.node_lines("node", &[id], std::slice::from_ref(x))?;
+                node_line(&mut w.out, "node", id, x)?;
                 swapped += 1;
             }
             "TRANSFORM" => {
@@ -200,11 +204,15 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
         });
     }
     lap("rewrite");
-    check_deck(&w.out, tpl.manifest.n_keyword_lines + inserted_keywords)?;
-    lap("rules");
-
-    // Read back (rule 7) and measure what the deck says.
-    let parsed = tavr_mesh::inp::parse_inp(&w.out)?.mesh;
+    // The rule check, the strict read-back (rule 7) and the digest read the finished text
+    // independently: run them side by side.
+    let text = w.out.as_str();
+    let (rules, (parsed, digest)) = rayon::join(
+        || check_deck(text, tpl.manifest.n_keyword_lines + inserted_keywords),
+        || rayon::join(|| tavr_mesh::inp::parse_inp(text), || blake3::hash(text.as_bytes())),
+    );
+    rules?;
+    let parsed = parsed?.mesh;
     let n_nodes = coord.len() + ca.nodes.len();
     let n_elements = t.elements.len() + tpl.manifest.n_stent_elements + tpl.manifest.n_sheath_elements + ca.tets.len();
     if parsed.nodes.len() != n_nodes || parsed.elements.len() != n_elements {
@@ -212,13 +220,13 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
             reason: format!("read back {} nodes / {} elements, wrote {n_nodes} / {n_elements}", parsed.nodes.len(), parsed.elements.len()),
         });
     }
-    lap("read back");
+    lap("rules, read back and digest");
     let mut lowest = f64::INFINITY;
-    let ca_x: HashMap<u64, V3> = ca.nodes.iter().copied().collect();
+    let ca_x: FxHashMap<u64, V3> = ca.nodes.iter().copied().collect();
     for (id, x) in parsed.node_ids.iter().zip(&parsed.nodes) {
         let want = coord.get(id).or_else(|| ca_x.get(id)).ok_or_else(|| DeckError::SelfCheck { reason: format!("unexpected node {id}") })?;
         for a in 0..3 {
-            if (x[a] - want[a]).abs() > 5e-13 * want[a].abs().max(1.0) {
+            if (x[a] - want[a]).abs() > tavr_mesh::inp_text::MAX_REL_ERROR * want[a].abs() {
                 return Err(DeckError::SelfCheck { reason: format!("node {id} reads back as {x:?}, not {want:?}") });
             }
         }
@@ -246,7 +254,7 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
         n_ca_elements: ca.tets.len(),
         bundle_digest: bundle.digest.clone(),
         template_deck_digest: tpl.manifest.deck_digest.clone(),
-        deck_digest: blake3::hash(w.out.as_bytes()).to_hex().to_string(),
+        deck_digest: digest.to_hex().to_string(),
         params: p.clone(),
     };
     Ok((w.out, summary))

@@ -20,7 +20,7 @@ pub enum DeckError {
         #[source]
         source: std::io::Error,
     },
-    #[error("template deck `{path}` is not usable: {reason} (hint: regenerate it with `cargo run --release -p tavr-deck --bin tavr-deck-template -- <bundle dir>`)")]
+    #[error("template deck `{path}` is not usable: {reason} (hint: regenerate it with `pipeline template deck <bundle dir>`)")]
     Template { path: PathBuf, reason: String },
     #[error("template deck `{path}` line {line}: {reason}")]
     TemplateLine { path: PathBuf, line: usize, reason: String },

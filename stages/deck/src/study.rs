@@ -2,7 +2,7 @@
 //! template, study coordinates) and the calcification part (extra tets, sharing node ids with
 //! the heart where stitched).
 
-use std::collections::{HashMap, HashSet};
+use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 
 use tavr_mesh::{ElementKind, Mesh};
 use tavr_template::bundle::Bundle;
@@ -74,7 +74,7 @@ pub fn split(mesh: &Mesh, bundle: &Bundle) -> Result<Split, DeckError> {
     let template_elem: HashSet<u64> = t.element_ids.iter().copied().collect();
     let mut ca = CaPart::default();
     let mut ca_nodes: Vec<u32> = Vec::new();
-    let mut shared: HashSet<u64> = HashSet::new();
+    let mut shared: HashSet<u64> = HashSet::default();
     for (i, e) in mesh.elements.iter().enumerate() {
         let id = mesh.element_ids[i];
         if template_elem.contains(&id) {

@@ -416,7 +416,7 @@ pub fn generate(bundle: &Bundle, p: &TemplateDeckParams) -> Result<(String, Temp
     }
     let manifest = TemplateManifest {
         format: FORMAT,
-        generator: "cargo run --release -p tavr-deck --bin tavr-deck-template -- <bundle dir>".into(),
+        generator: "pipeline template deck <bundle dir>".into(),
         bundle_name: bundle.manifest.name.clone(),
         bundle_digest: bundle.digest.clone(),
         deck_file: DECK_FILE.into(),
@@ -447,6 +447,15 @@ pub fn write(bundle: &Bundle, p: &TemplateDeckParams) -> Result<TemplateManifest
     json.push('\n');
     wr(path, json.as_bytes())?;
     Ok(manifest)
+}
+
+/// Whether `<bundle dir>/tavr/` is byte for byte what [`write`] would write now.
+pub fn is_current(bundle: &Bundle, p: &TemplateDeckParams) -> Result<bool, DeckError> {
+    let (text, manifest) = generate(bundle, p)?;
+    let dir = bundle.dir.join(DIR);
+    let json = serde_json::to_string_pretty(&manifest).map_err(|source| DeckError::Json { path: dir.join(MANIFEST_FILE), source })? + "\n";
+    Ok(std::fs::read(dir.join(DECK_FILE)).ok().as_deref() == Some(text.as_bytes())
+        && std::fs::read(dir.join(MANIFEST_FILE)).ok().as_deref() == Some(json.as_bytes()))
 }
 
 /// A loaded, verified template deck.

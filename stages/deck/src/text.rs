@@ -7,9 +7,9 @@
 //! can reach a deck except through [`DeckWriter::keyword`] (the injection tests rely on this).
 
 use std::collections::HashMap;
-use std::fmt::Write as _;
 
-use tavr_mesh::inp::{validate_name, MAX_LINE, SET_ENTRIES_PER_LINE};
+use tavr_mesh::inp::{validate_name, MAX_LINE};
+use tavr_mesh::inp_text::{push_element_line, push_id_lines, push_node_line};
 
 use crate::error::DeckError;
 
@@ -27,39 +27,10 @@ pub const ALLOWED_KEYWORDS: &[&str] = &[
 /// Tokens that must never appear outside comments (robustness-rules.md §2.2–2.3).
 const FORBIDDEN: &[&str] = &["INCLUDE", "INPUT=", "PARAMETER", "<", ">"];
 
-/// Widest number token a solver reads: Abaqus' input syntax allows at most 20 characters per
-/// floating-point number, and ccx 2.20 reads only the first 20 characters of a field (measured:
-/// `-1.234567890123457e-10`, 22 characters, gives `*ERROR reading *NODE`). tavr-mesh's
-/// `{:>23.15e}` node format can exceed this, so decks use [`push_coord`] instead.
-pub const MAX_NUMBER: usize = 20;
-
-/// Writes `x` (finite, |x| ≤ [`MAX_ABS`]) as at most 20 characters, right-aligned in 20: the
-/// shortest exact representation when it fits, else the most digits that fit (≥ 13
-/// significant digits, relative error ≤ 5e-13; 15–16 digits for values between 1e-9 and 1e9).
-pub fn push_coord(out: &mut String, x: f64) {
-    let exact = format!("{x:e}");
-    if exact.len() <= MAX_NUMBER {
-        let _ = write!(out, "{exact:>20}");
-        return;
-    }
-    for p in (12..=15).rev() {
-        let s = format!("{x:.p$e}");
-        if s.len() <= MAX_NUMBER || p == 12 {
-            let _ = write!(out, "{s:>20}");
-            return;
-        }
-    }
-}
-
-/// Largest magnitude we write. Rounding to 16 digits turns values near `f64::MAX` into a token
-/// that reads back as infinity (`1.797693134862316e308`), and nothing in a heart deck is within
-/// 30 orders of magnitude of this bound.
-pub const MAX_ABS: f64 = 1e30;
-
-/// Whether a value may be written.
-pub fn writable(x: f64) -> bool {
-    x.is_finite() && x.abs() <= MAX_ABS
-}
+/// Numbers, ids and data lines come from tavr-mesh's shared deck formatter: every number at
+/// most 20 characters (Abaqus' limit; ccx 2.20 reads no more), exact whenever that fits
+/// (tavr_mesh::inp_text).
+pub use tavr_mesh::inp_text::{push_coord, writable, MAX_ABS, MAX_NUMBER};
 
 /// Material or load constant: finite only, `{:.9e}` (≤ 17 characters; §2.3 rule 4).
 pub fn num(field: &'static str, x: f64) -> Result<String, DeckError> {
@@ -128,52 +99,33 @@ impl DeckWriter {
         self.out.push('\n');
     }
 
-    /// `*NODE` data lines `id, x, y, z`.
+    /// `*NODE` data lines `id,x,y,z` (numbers of at most 20 characters).
     pub fn node_lines(&mut self, field: &'static str, ids: &[u64], xs: &[[f64; 3]]) -> Result<(), DeckError> {
         for (&id, x) in ids.iter().zip(xs) {
-            for v in x {
-                if !writable(*v) {
-                    return Err(DeckError::NonFinite { field, id, value: *v });
-                }
-            }
-            let _ = write!(self.out, "{id},");
-            push_coord(&mut self.out, x[0]);
-            self.out.push(',');
-            push_coord(&mut self.out, x[1]);
-            self.out.push(',');
-            push_coord(&mut self.out, x[2]);
-            self.out.push('\n');
+            node_line(&mut self.out, field, id, x)?;
         }
         Ok(())
     }
 
     /// Element data lines `id, n1, …` (≤ 9 entries for the linear solids we write).
     pub fn element_line(&mut self, id: u64, nodes: impl IntoIterator<Item = u64>) {
-        let _ = write!(self.out, "{id}");
-        for n in nodes {
-            let _ = write!(self.out, ", {n}");
-        }
-        self.out.push('\n');
+        push_element_line(&mut self.out, id, nodes);
     }
 
-    /// An id or label list, at most 16 entries per line (§2.3 rule 5).
-    pub fn list<T: std::fmt::Display>(&mut self, items: impl IntoIterator<Item = T>) {
-        let mut k = 0;
-        for it in items {
-            if k == SET_ENTRIES_PER_LINE {
-                self.out.push('\n');
-                k = 0;
-            }
-            if k > 0 {
-                self.out.push_str(", ");
-            }
-            let _ = write!(self.out, "{it}");
-            k += 1;
-        }
-        if k > 0 {
-            self.out.push('\n');
-        }
+    /// An id list, at most 16 entries per line (§2.3 rule 5).
+    pub fn list(&mut self, ids: impl IntoIterator<Item = u64>) {
+        push_id_lines(&mut self.out, ids);
     }
+}
+
+/// One checked `*NODE` data line into `out`.
+#[inline]
+pub fn node_line(out: &mut String, field: &'static str, id: u64, x: &[f64; 3]) -> Result<(), DeckError> {
+    if let Some(&value) = x.iter().find(|v| !writable(**v)) {
+        return Err(DeckError::NonFinite { field, id, value });
+    }
+    push_node_line(out, id, x);
+    Ok(())
 }
 
 /// Whether a line is read as a keyword line by Abaqus and ccx (first non-blank `*`, not `**`).
@@ -189,6 +141,18 @@ pub fn keyword_of(line: &str) -> String {
     head.chars().filter(|c| !c.is_ascii_whitespace()).collect::<String>().to_ascii_uppercase()
 }
 
+/// Bytes of number-only data lines (see [`check_deck`]).
+const NUMERIC_BYTE: [bool; 256] = {
+    let mut t = [false; 256];
+    let ok = b"0123456789+-.,eE ";
+    let mut i = 0;
+    while i < ok.len() {
+        t[ok[i] as usize] = true;
+        i += 1;
+    }
+    t
+};
+
 /// Checks finished deck text: LF-terminated 7-bit ASCII lines of at most 256 characters, no
 /// CR, keywords only from [`ALLOWED_KEYWORDS`], no forbidden tokens outside comments, and
 /// exactly `expected_keywords` keyword lines.
@@ -201,6 +165,12 @@ pub fn check_deck(text: &str, expected_keywords: usize) -> Result<(), DeckError>
         let bad = |rule: &'static str| DeckError::DeckRule { line: i + 1, rule, text: line.chars().take(120).collect() };
         if line.len() > MAX_LINE {
             return Err(bad("at most 256 characters per line"));
+        }
+        // Fast path for the data lines that make up nearly all of a deck: digits, signs,
+        // points, exponents, commas and blanks can neither spell a forbidden token nor start a
+        // keyword (one table lookup per byte instead of an upper-cased copy per line).
+        if line.bytes().all(|b| NUMERIC_BYTE[b as usize]) {
+            continue;
         }
         if !line.bytes().all(|b| (0x20..0x7f).contains(&b)) {
             return Err(bad("printable 7-bit ASCII only, LF line ends"));
@@ -234,29 +204,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn numbers_are_bounded_and_finite() {
+    fn non_finite_and_huge_numbers_are_refused() {
         for x in [1e-300, 5e-324, 1e22, -0.0, -MAX_ABS, -f64::MIN_POSITIVE] {
-            let mut s = String::new();
-            push_coord(&mut s, x);
-            assert!(s.len() <= MAX_NUMBER, "{s}");
-            let back = s.trim().parse::<f64>().expect("parses");
-            assert!((back - x).abs() <= 5e-13 * x.abs(), "{x} -> {s}");
             assert!(num("x", x).expect("finite").len() <= 17);
+            let mut w = DeckWriter::default();
+            w.node_lines("node", &[1], &[[0.0, x, 0.0]]).expect("writable");
+            assert!(w.out.trim_end().split(',').skip(1).all(|f| f.len() <= MAX_NUMBER), "{}", w.out);
         }
         for x in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, f64::MAX, 1e31] {
             assert!(num("x", x).is_err());
             assert!(DeckWriter::default().node_lines("node", &[1], &[[0.0, x, 0.0]]).is_err());
-        }
-    }
-
-    #[test]
-    fn coordinates_keep_their_digits() {
-        for x in [2.779065676536939, -5.1036272464641345, -1.234567890123457e-10, 123.456, 0.1, -0.0] {
-            let mut s = String::new();
-            push_coord(&mut s, x);
-            let back: f64 = s.trim().parse().expect("parses");
-            assert!(s.trim().len() <= MAX_NUMBER);
-            assert!((back - x).abs() <= 5e-16 * x.abs().max(1.0) * 10.0 || (back - x).abs() <= 5e-15 * x.abs(), "{x} -> {s}");
         }
     }
 

@@ -40,15 +40,21 @@ fn cohort_decks_match_their_studies_and_solve() {
         let path = dir.path().join("tavr.inp");
         let text = std::fs::read_to_string(&path).expect("tavr.inp");
         let deck = tavr_mesh::inp::parse_inp(&text).expect("our reader").mesh;
-        // Node coordinates equal the study's (ids kept); ≤ 20-character numbers keep ≥ 15
-        // significant digits in this range (text.rs push_coord).
+        // Node coordinates equal the study's (ids kept): exactly for 0.1 <= |x| < 1e15, else to
+        // the ≤ 20-character format's bound (tavr_mesh::inp_text).
         let by_id: HashMap<u64, [f64; 3]> = deck.node_ids.iter().copied().zip(deck.nodes.iter().copied()).collect();
+        let mut exact = 0;
         for (id, x) in m.node_ids.iter().zip(&m.nodes) {
             let y = by_id[id];
             for a in 0..3 {
-                assert!((x[a] - y[a]).abs() <= 1e-13 * x[a].abs().max(1.0), "node {id}: {x:?} vs {y:?}");
+                if (0.1..1e15).contains(&x[a].abs()) {
+                    assert_eq!(x[a].to_bits(), y[a].to_bits(), "node {id}: {x:?} vs {y:?}");
+                    exact += 1;
+                }
+                assert!((x[a] - y[a]).abs() <= tavr_mesh::inp_text::MAX_REL_ERROR * x[a].abs(), "node {id}: {x:?} vs {y:?}");
             }
         }
+        assert!(exact as f64 >= 0.99 * 3.0 * m.nodes.len() as f64, "{exact} exact coordinates");
         let m_t = &tpl.manifest;
         let n_ca_nodes = m.nodes.len() - b.mesh.nodes.len();
         assert_eq!(deck.nodes.len(), m_t.n_heart_nodes + m_t.n_stent_nodes + m_t.n_sheath_nodes + n_ca_nodes);

@@ -12,7 +12,7 @@ fn check(name: &str) {
     let b = Bundle::load(&util::bundle_dir(name)).expect("bundle");
     let (text, manifest) = template_deck::generate(&b, &TemplateDeckParams::default()).expect("generate");
     let dir = util::bundle_dir(name).join(DIR);
-    let hint = format!("hint: run `cargo run --release -p tavr-deck --bin tavr-deck-template -- fea_templates/{name}`");
+    let hint = format!("hint: run `pipeline template deck fea_templates/{name}`");
     let committed = std::fs::read(dir.join(DECK_FILE)).expect("committed template deck");
     assert!(committed == text.as_bytes(), "fea_templates/{name}/{DIR}/{DECK_FILE} differs from a fresh generation ({hint})");
     let json = serde_json::to_string_pretty(&manifest).expect("json") + "\n";
@@ -20,6 +20,7 @@ fn check(name: &str) {
     assert!(committed == json.as_bytes(), "fea_templates/{name}/{DIR}/{MANIFEST_FILE} differs ({hint})");
     let tpl = template_deck::load(&b).expect("load");
     assert_eq!(tpl.manifest, manifest);
+    assert!(template_deck::is_current(&b, &TemplateDeckParams::default()).expect("check"));
 }
 
 #[test]

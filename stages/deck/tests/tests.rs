@@ -14,6 +14,3 @@ mod deck;
 
 /// Deck-injection tests: hostile names, numbers and ids.
 mod injection;
-
-/// Write speed against meshio's Abaqus writer (prints the ratio when meshio is importable).
-mod bench;

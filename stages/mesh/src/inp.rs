@@ -14,10 +14,12 @@
 //! It then re-parses its own output and compares it with the mesh (§2.3 rule 7).
 //!
 //! # Number format
-//! Coordinates are written as `{:>23.15e}`: 16 significant digits in a fixed 23-character field
-//! (`-1.234567890123457e-300` is the widest), so the relative round-trip error is at most
-//! 6.2 × 10⁻¹⁶ (5 × 10⁻¹⁶ from rounding to 16 digits plus 1.1 × 10⁻¹⁶ from reading back into
-//! binary); the self-check and the tests assert it, and ≤ 1e-15 across the crate.
+//! Node lines are `id,x,y,z` with each coordinate at most 20 characters, from the shared
+//! formatter [`crate::inp_text`]: the shortest text that reads back exactly whenever it fits in
+//! 20 characters (always for 0.1 ≤ |x| < 10¹⁵), else the most digits that fit (≥ 13
+//! significant digits, relative error ≤ [`crate::inp_text::MAX_REL_ERROR`] ≈ 5 · 10⁻¹³).
+//! Abaqus allows at most 20 characters per number and ccx 2.20 reads no more. Coordinates must
+//! be finite with |x| ≤ 10³⁰. The self-check and the tests assert these bounds.
 //!
 //! # Reading
 //! [`parse_inp`] understands `*HEADING`, `*NODE` (optional `NSET=`), `*ELEMENT` (`TYPE=`
@@ -38,13 +40,17 @@
 //! [`UNASSIGNED_COMPONENT`]. Integration variants (C3D8R, C3D8I, C3D4H, …) are read as their
 //! node layout and written back as the plain type (C3D8, C3D4, …).
 
+use std::collections::hash_map::Entry;
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt::Write as _;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
+use rustc_hash::{FxHashMap, FxHashSet};
+
 use crate::element::{Element, ElementKind};
 use crate::fsutil::atomic_write;
+use crate::inp_text::{push_element_line, push_id_lines, push_node_line, writable, MAX_ABS, MAX_REL_ERROR};
 use crate::mesh::{ComponentKind, Mesh};
 
 /// Largest id Abaqus accepts.
@@ -140,7 +146,7 @@ pub enum InpError {
     IdOutOfRange { what: &'static str, id: u64 },
     #[error("{what} id {id} is used twice")]
     DuplicateId { what: &'static str, id: u64 },
-    #[error("node {node_id} has a non-finite coordinate ({value})")]
+    #[error("node {node_id} has a coordinate that cannot be written ({value}; finite values with |x| <= {MAX_ABS:e} only)")]
     NonFinite { node_id: u64, value: f64 },
     #[error("invalid heading: {reason}")]
     BadHeading { reason: String },
@@ -208,7 +214,7 @@ pub fn to_inp_string(mesh: &Mesh, heading: Option<&str>) -> Result<String, InpEr
 
     out.push_str("*NODE\n");
     for (x, id) in mesh.nodes.iter().zip(&mesh.node_ids) {
-        let _ = writeln!(out, "{id}, {:>23.15e}, {:>23.15e}, {:>23.15e}", x[0], x[1], x[2]);
+        push_node_line(&mut out, *id, x);
     }
 
     // One block per component × kind, components in order, kinds in a fixed order.
@@ -220,22 +226,17 @@ pub fn to_inp_string(mesh: &Mesh, heading: Option<&str>) -> Result<String, InpEr
         let name = &mesh.components[*comp as usize].name;
         let _ = writeln!(out, "*ELEMENT, TYPE={}, ELSET={name}", kind.abaqus_name());
         for &i in elems {
-            // At most 9 entries (id + 8 nodes): always one line of at most 16 entries.
-            let _ = write!(out, "{}", mesh.element_ids[i]);
-            for &n in mesh.elements[i].nodes() {
-                let _ = write!(out, ", {}", mesh.node_ids[n as usize]);
-            }
-            out.push('\n');
+            push_element_line(&mut out, mesh.element_ids[i], mesh.elements[i].nodes().iter().map(|&n| mesh.node_ids[n as usize]));
         }
     }
 
     for (name, members) in &mesh.element_sets {
         let _ = writeln!(out, "*ELSET, ELSET={name}");
-        write_id_lines(&mut out, members.iter().map(|&e| mesh.element_ids[e as usize]));
+        push_id_lines(&mut out, members.iter().map(|&e| mesh.element_ids[e as usize]));
     }
     for (name, members) in &mesh.node_sets {
         let _ = writeln!(out, "*NSET, NSET={name}");
-        write_id_lines(&mut out, members.iter().map(|&n| mesh.node_ids[n as usize]));
+        push_id_lines(&mut out, members.iter().map(|&n| mesh.node_ids[n as usize]));
     }
 
     if let Some(bad) = out.lines().position(|l| l.len() > MAX_LINE || !l.is_ascii()) {
@@ -244,15 +245,6 @@ pub fn to_inp_string(mesh: &Mesh, heading: Option<&str>) -> Result<String, InpEr
     let back = parse_inp(&out).map_err(|e| InpError::SelfCheck { reason: e.to_string() })?;
     compare_meshes(mesh, &back.mesh).map_err(|reason| InpError::SelfCheck { reason })?;
     Ok(out)
-}
-
-fn write_id_lines(out: &mut String, ids: impl Iterator<Item = u64>) {
-    let ids: Vec<u64> = ids.collect();
-    for chunk in ids.chunks(SET_ENTRIES_PER_LINE) {
-        let line: Vec<String> = chunk.iter().map(|i| i.to_string()).collect();
-        out.push_str(&line.join(", "));
-        out.push('\n');
-    }
 }
 
 fn check_heading(h: &str) -> Result<Vec<&str>, InpError> {
@@ -297,7 +289,7 @@ fn validate_for_write(mesh: &Mesh) -> Result<(), InpError> {
         }
     }
     for (what, ids) in [("node", &mesh.node_ids), ("element", &mesh.element_ids)] {
-        let mut seen = HashSet::with_capacity(ids.len());
+        let mut seen = FxHashSet::with_capacity_and_hasher(ids.len(), Default::default());
         for &id in ids {
             if id == 0 || id > MAX_ID {
                 return Err(InpError::IdOutOfRange { what, id });
@@ -308,14 +300,15 @@ fn validate_for_write(mesh: &Mesh) -> Result<(), InpError> {
         }
     }
     for (x, &id) in mesh.nodes.iter().zip(&mesh.node_ids) {
-        if let Some(&value) = x.iter().find(|v| !v.is_finite()) {
+        if let Some(&value) = x.iter().find(|v| !writable(**v)) {
             return Err(InpError::NonFinite { node_id: id, value });
         }
     }
     Ok(())
 }
 
-/// Compares a mesh with its re-read deck by ids: coordinates to 1e-15 relative, connectivity,
+/// Compares a mesh with its re-read deck by ids: coordinates to the number format's bound
+/// ([`MAX_REL_ERROR`] relative; exact for 0.1 ≤ |x| < 10¹⁵), connectivity,
 /// components, kinds and sets exactly (sets as ordered lists after dropping repeats).
 pub(crate) fn compare_meshes(a: &Mesh, b: &Mesh) -> Result<(), String> {
     if a.nodes.len() != b.nodes.len() || a.elements.len() != b.elements.len() {
@@ -327,13 +320,13 @@ pub(crate) fn compare_meshes(a: &Mesh, b: &Mesh) -> Result<(), String> {
             b.elements.len()
         ));
     }
-    let bn: HashMap<u64, usize> = b.node_ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
-    let be: HashMap<u64, usize> = b.element_ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+    let bn: FxHashMap<u64, usize> = b.node_ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+    let be: FxHashMap<u64, usize> = b.element_ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
     for (i, &id) in a.node_ids.iter().enumerate() {
         let j = *bn.get(&id).ok_or(format!("node {id} is missing"))?;
         for k in 0..3 {
             let (u, v) = (a.nodes[i][k], b.nodes[j][k]);
-            if (u - v).abs() > 1e-15 * u.abs().max(f64::MIN_POSITIVE) {
+            if (u - v).abs() > MAX_REL_ERROR * u.abs() {
                 return Err(format!("node {id} coordinate {k}: {u:e} became {v:e}"));
             }
         }
@@ -455,9 +448,12 @@ struct Parser {
     mesh: Mesh,
     heading: Vec<String>,
     blocks: Vec<KeywordBlock>,
-    node_index: HashMap<u64, (u32, usize)>,
-    element_index: HashMap<u64, (u32, usize)>,
+    node_index: FxHashMap<u64, (u32, usize)>,
+    element_index: FxHashMap<u64, (u32, usize)>,
     comp_kinds: HashMap<String, ComponentKind>,
+    /// Members of each set so far (by the set's key in the mesh), for dropping repeats.
+    node_set_members: FxHashMap<String, FxHashSet<u32>>,
+    element_set_members: FxHashMap<String, FxHashSet<u32>>,
     line: usize,
     keyword: String,
 }
@@ -479,21 +475,7 @@ impl Parser {
     }
 
     fn parse_id(&self, tok: &str) -> Result<u64, InpError> {
-        match tok.parse::<u64>() {
-            Ok(v) if (1..=MAX_ID).contains(&v) => Ok(v),
-            _ => Err(self.err(ParseProblem::BadId { token: tok.to_string() })),
-        }
-    }
-
-    fn parse_f64(&self, tok: &str) -> Result<f64, InpError> {
-        // Fortran exponents (1.0D+3) are valid Abaqus input.
-        let t = tok.replace(['d', 'D'], "e");
-        let ok = !t.is_empty()
-            && t.bytes().all(|b| b.is_ascii_digit() || matches!(b, b'+' | b'-' | b'.' | b'e' | b'E'));
-        match t.parse::<f64>() {
-            Ok(v) if ok && v.is_finite() => Ok(v),
-            _ => Err(self.err(ParseProblem::BadNumber { token: tok.to_string() })),
-        }
+        id_token(tok).map_err(|problem| self.err(problem))
     }
 
     fn set_name(&self, v: Option<&str>, parameter: &'static str) -> Result<String, InpError> {
@@ -503,12 +485,22 @@ impl Parser {
         Ok(name.to_string())
     }
 
-    /// Adds members to a node or element set (extending an existing one, as Abaqus does).
-    fn add_to_set(&mut self, node: bool, name: &str, members: Vec<u32>) {
-        let sets = if node { &mut self.mesh.node_sets } else { &mut self.mesh.element_sets };
-        let key = sets.keys().find(|k| k.eq_ignore_ascii_case(name)).cloned().unwrap_or_else(|| name.to_string());
-        let set = sets.entry(key).or_default();
-        let mut seen: HashSet<u32> = set.iter().copied().collect();
+    /// Adds members to a node or element set (extending an existing one, as Abaqus does),
+    /// dropping repeats. Each set keeps a hash set of its members while parsing, so a member
+    /// costs one lookup however long the set is.
+    fn add_to_set(&mut self, node: bool, name: &str, members: impl IntoIterator<Item = u32>) {
+        let (sets, seen) = if node {
+            (&mut self.mesh.node_sets, &mut self.node_set_members)
+        } else {
+            (&mut self.mesh.element_sets, &mut self.element_set_members)
+        };
+        let key = if sets.contains_key(name) {
+            name.to_string()
+        } else {
+            sets.keys().find(|k| k.eq_ignore_ascii_case(name)).cloned().unwrap_or_else(|| name.to_string())
+        };
+        let set = sets.entry(key.clone()).or_default();
+        let seen = seen.entry(key).or_default();
         set.extend(members.into_iter().filter(|m| seen.insert(*m)));
     }
 
@@ -575,10 +567,188 @@ impl Parser {
     }
 }
 
-/// Splits a data line into trimmed tokens; a trailing comma gives a trailing empty token.
-fn tokens(line: &str) -> Vec<&str> {
-    line.split(',').map(str::trim).collect()
+/// An id in 1..=[`MAX_ID`].
+#[inline]
+fn id_token(tok: &str) -> Result<u64, ParseProblem> {
+    // Fast path for the common 1–9 plain digits (at most MAX_ID); anything else goes through
+    // `parse`, which also accepts a `+` and leading zeros.
+    let b = tok.as_bytes();
+    if !b.is_empty() && b.len() <= 9 && b.iter().all(u8::is_ascii_digit) {
+        let v = b.iter().fold(0u64, |v, &c| v * 10 + u64::from(c - b'0'));
+        if v >= 1 {
+            return Ok(v);
+        }
+    }
+    match tok.parse::<u64>() {
+        Ok(v) if (1..=MAX_ID).contains(&v) => Ok(v),
+        _ => Err(ParseProblem::BadId { token: tok.to_string() }),
+    }
 }
+
+/// A finite number.
+#[inline]
+fn f64_token(tok: &str) -> Result<f64, ParseProblem> {
+    // Only digits, signs, points and exponents (no `inf`, `NaN`); Fortran exponents (1.0D+3)
+    // are valid Abaqus input. One pass for both checks.
+    let mut ok = !tok.is_empty();
+    let mut fortran = false;
+    for b in tok.bytes() {
+        match b {
+            b'0'..=b'9' | b'+' | b'-' | b'.' | b'e' | b'E' => {}
+            b'd' | b'D' => fortran = true,
+            _ => ok = false,
+        }
+    }
+    let replaced;
+    let t = if fortran {
+        replaced = tok.replace(['d', 'D'], "e");
+        replaced.as_str()
+    } else {
+        tok
+    };
+    match t.parse::<f64>() {
+        Ok(v) if ok && v.is_finite() => Ok(v),
+        _ => Err(ParseProblem::BadNumber { token: tok.to_string() }),
+    }
+}
+
+/// What one line of a `*NODE` or `*ELEMENT` block holds (parsed in parallel, applied in order).
+enum DataLine<T> {
+    /// Empty line.
+    Skip,
+    /// `**` comment (may carry a component kind).
+    Comment,
+    Data(T),
+    Bad(ParseProblem),
+}
+
+/// Classifies a raw line of a data block as the sequential reader does: comments first (they
+/// may hold any bytes), then the 7-bit check, then empty lines.
+fn data_line<'a, T>(raw: &'a str, toks: &mut Vec<&'a str>, parse: impl FnOnce(&[&str]) -> Result<T, ParseProblem>) -> DataLine<T> {
+    let trimmed = raw.trim();
+    if trimmed.starts_with("**") {
+        return DataLine::Comment;
+    }
+    if !raw.is_ascii() {
+        return DataLine::Bad(ParseProblem::NonAscii);
+    }
+    if trimmed.is_empty() {
+        return DataLine::Skip;
+    }
+    fill_tokens(trimmed, toks);
+    trim_trailing_empty(toks);
+    match parse(toks) {
+        Ok(v) => DataLine::Data(v),
+        Err(e) => DataLine::Bad(e),
+    }
+}
+
+/// `id, x, y, z[, direction cosines]` of a `*NODE` data line.
+fn node_data(toks: &[&str]) -> Result<(u64, [f64; 3]), ParseProblem> {
+    let id = id_token(toks[0])?;
+    let coords = &toks[1..];
+    if coords.len() < 3 || coords.len() > 6 {
+        return Err(ParseProblem::CoordinateCount { node: id, found: coords.len() });
+    }
+    let mut x = [0.0; 3];
+    for (k, t) in coords.iter().enumerate() {
+        // Values after the three coordinates are direction cosines: checked, unused.
+        let v = f64_token(t)?;
+        if k < 3 {
+            x[k] = v;
+        }
+    }
+    Ok((id, x))
+}
+
+/// `id, n1, …` of a complete element (all its tokens, continuation lines joined).
+fn element_data(
+    toks: &[&str],
+    kind: ElementKind,
+    type_name: &str,
+    node_index: &FxHashMap<u64, (u32, usize)>,
+) -> Result<(u64, [u32; 8]), ParseProblem> {
+    let id = id_token(toks[0])?;
+    if toks.len() != 1 + kind.n_nodes() {
+        return Err(ParseProblem::NodeCount {
+            element: id,
+            element_type: type_name.to_string(),
+            expected: kind.n_nodes(),
+            found: toks.len() - 1,
+        });
+    }
+    let mut conn = [0u32; 8];
+    for (c, t) in conn.iter_mut().zip(&toks[1..]) {
+        let nid = id_token(t)?;
+        let &(idx, _) = node_index.get(&nid).ok_or(ParseProblem::UnknownNode { element: id, node: nid })?;
+        *c = idx;
+    }
+    Ok((id, conn))
+}
+
+/// Lines per parallel task of a data block (below this, one thread parses the block).
+const PAR_LINES: usize = 4096;
+
+/// Parses the data lines `lines[from..]` of a block up to the next keyword line in parallel
+/// and returns them with the index of that keyword line.
+fn par_data_lines<T: Send>(lines: &[&str], from: usize, parse: impl Fn(&[&str]) -> Result<T, ParseProblem> + Sync) -> (Vec<DataLine<T>>, usize) {
+    use rayon::prelude::*;
+    let end = lines[from..]
+        .iter()
+        .position(|l| {
+            let t = l.trim_start();
+            t.starts_with('*') && !t.starts_with("**")
+        })
+        .map_or(lines.len(), |k| from + k);
+    let out = lines[from..end]
+        .par_iter()
+        .with_min_len(PAR_LINES)
+        .map_init(|| Vec::with_capacity(16), |toks, raw| data_line(raw, toks, &parse))
+        .collect();
+    (out, end)
+}
+
+/// Splits a data line into trimmed tokens in `out`; a trailing comma gives a trailing empty
+/// token.
+/// Same result as `line.split(',').map(str::trim)` on the ASCII lines it is called with: commas
+/// found by memchr's vectorised iterator over the whole line, fields trimmed of the ASCII
+/// blanks `str::trim` removes (the std version costs a memchr call per field and a
+/// Unicode-aware trim; a byte loop was no faster, callgrind).
+fn fill_tokens<'a>(line: &'a str, out: &mut Vec<&'a str>) {
+    out.clear();
+    let mut start = 0;
+    for k in memchr::memchr_iter(b',', line.as_bytes()) {
+        out.push(trim_blank(&line[start..k]));
+        start = k + 1;
+    }
+    out.push(trim_blank(&line[start..]));
+}
+
+#[inline]
+fn trim_blank(s: &str) -> &str {
+    let b = s.as_bytes();
+    let (mut i, mut j) = (0, b.len());
+    while i < j && BLANK[b[i] as usize] {
+        i += 1;
+    }
+    while j > i && BLANK[b[j - 1] as usize] {
+        j -= 1;
+    }
+    // Only ASCII bytes were removed, so the slice is on char boundaries.
+    &s[i..j]
+}
+
+/// The ASCII bytes `str::trim` removes.
+const BLANK: [bool; 256] = {
+    let mut t = [false; 256];
+    t[b' ' as usize] = true;
+    t[b'\t' as usize] = true;
+    t[b'\n' as usize] = true;
+    t[b'\r' as usize] = true;
+    t[0x0b] = true;
+    t[0x0c] = true;
+    t
+};
 
 /// Parses keyword text (possibly joined continuation lines) into keyword and parameters.
 fn parse_keyword(text: &str) -> (String, Vec<(String, Option<String>)>) {
@@ -595,6 +765,107 @@ fn parse_keyword(text: &str) -> (String, Vec<(String, Option<String>)>) {
     (keyword, params)
 }
 
+/// A `**` comment line: our writer's component comments carry the thin/bulk kind.
+fn comment_line(p: &mut Parser, trimmed: &str) {
+    let mut w = trimmed.trim_start_matches('*').split_whitespace();
+    if let (Some("component"), Some(name), Some(kind), None) = (w.next(), w.next(), w.next(), w.next()) {
+        let kind = match kind {
+            "thin" => Some(ComponentKind::Thin),
+            "bulk" => Some(ComponentKind::Bulk),
+            _ => None,
+        };
+        if let Some(kind) = kind {
+            p.comp_kinds.insert(name.to_ascii_uppercase(), kind);
+        }
+    }
+}
+
+/// Applies the parsed lines of a data block (from line index `from`) in file order: comments
+/// and empty lines as the sequential reader treats them, the first bad line as the error.
+fn apply_data_lines<T>(
+    p: &mut Parser,
+    lines: &[&str],
+    from: usize,
+    items: Vec<DataLine<T>>,
+    mut apply: impl FnMut(&mut Parser, T) -> Result<(), InpError>,
+) -> Result<(), InpError> {
+    for (k, item) in items.into_iter().enumerate() {
+        p.line = from + k + 1;
+        match item {
+            DataLine::Skip => {}
+            DataLine::Comment => comment_line(p, lines[from + k].trim()),
+            DataLine::Bad(problem) => return Err(p.err(problem)),
+            DataLine::Data(v) => apply(p, v)?,
+        }
+    }
+    Ok(())
+}
+
+/// The data lines of a `*NODE` block from line index `from`, parsed in parallel and applied
+/// in file order (first error by line, duplicates against everything before). Returns the
+/// index of the next keyword line.
+fn node_block(p: &mut Parser, lines: &[&str], from: usize, nset: Option<&str>) -> Result<usize, InpError> {
+    let (items, end) = par_data_lines(lines, from, node_data);
+    p.mesh.nodes.reserve(items.len());
+    p.mesh.node_ids.reserve(items.len());
+    apply_data_lines(p, lines, from, items, |p, (id, x)| {
+        let idx = p.mesh.nodes.len() as u32;
+        match p.node_index.entry(id) {
+            Entry::Occupied(e) => {
+                let first_line = e.get().1;
+                return Err(p.err(ParseProblem::DuplicateNode { id, first_line }));
+            }
+            Entry::Vacant(e) => {
+                e.insert((idx, p.line));
+            }
+        }
+        p.mesh.nodes.push(x);
+        p.mesh.node_ids.push(id);
+        if let Some(n) = nset {
+            p.add_to_set(true, n, [idx]);
+        }
+        Ok(())
+    })?;
+    Ok(end)
+}
+
+/// Adds a parsed element (its first line is `p.line`), refusing a duplicate id.
+fn push_element(p: &mut Parser, id: u64, kind: ElementKind, conn: &[u32; 8], comp: u16) -> Result<(), InpError> {
+    let idx = p.mesh.elements.len() as u32;
+    match p.element_index.entry(id) {
+        Entry::Occupied(e) => {
+            let first_line = e.get().1;
+            return Err(p.err(ParseProblem::DuplicateElement { id, first_line }));
+        }
+        Entry::Vacant(e) => {
+            e.insert((idx, p.line));
+        }
+    }
+    p.mesh.elements.push(Element::new(kind, &conn[..kind.n_nodes()]));
+    p.mesh.element_ids.push(id);
+    p.mesh.element_component.push(comp);
+    Ok(())
+}
+
+/// The data lines of an `*ELEMENT` block from line index `from` when no element is continued
+/// over lines (then every line is one element): parsed in parallel, applied in file order.
+/// `None` when a data line ends with a comma (the sequential reader joins those).
+fn element_block(p: &mut Parser, lines: &[&str], from: usize, kind: ElementKind, type_name: &str, comp: u16) -> Result<Option<usize>, InpError> {
+    let continued = lines[from..]
+        .iter()
+        .map(|l| l.trim())
+        .take_while(|t| !t.starts_with('*') || t.starts_with("**"))
+        .any(|t| !t.starts_with("**") && t.ends_with(','));
+    if continued {
+        return Ok(None);
+    }
+    let index = &p.node_index;
+    let (items, end) = par_data_lines(lines, from, |toks| element_data(toks, kind, type_name, index));
+    p.mesh.elements.reserve(items.len());
+    apply_data_lines(p, lines, from, items, |p, (id, conn)| push_element(p, id, kind, &conn, comp))?;
+    Ok(Some(end))
+}
+
 /// Parses a flat deck (see the module docs for what is accepted and refused).
 pub fn parse_inp(text: &str) -> Result<InpDeck, InpError> {
     let lines: Vec<&str> = text.lines().collect();
@@ -602,15 +873,19 @@ pub fn parse_inp(text: &str) -> Result<InpDeck, InpError> {
         mesh: Mesh::new(),
         heading: Vec::new(),
         blocks: Vec::new(),
-        node_index: HashMap::new(),
-        element_index: HashMap::new(),
+        node_index: FxHashMap::with_capacity_and_hasher(text.len() / 80, Default::default()),
+        element_index: FxHashMap::with_capacity_and_hasher(text.len() / 80, Default::default()),
         comp_kinds: HashMap::new(),
+        node_set_members: FxHashMap::default(),
+        element_set_members: FxHashMap::default(),
         line: 0,
         keyword: String::new(),
     };
     let mut block = Block::None;
     // Pending element data continued over lines: (first line, tokens so far).
-    let mut pending: Vec<String> = Vec::new();
+    let mut pending: Vec<&str> = Vec::new();
+    // Tokens of the current data line (one buffer for all lines).
+    let mut toks: Vec<&str> = Vec::with_capacity(16);
     let mut pending_line = 0usize;
     let mut i = 0usize;
     while i < lines.len() {
@@ -619,18 +894,7 @@ pub fn parse_inp(text: &str) -> Result<InpDeck, InpError> {
         i += 1;
         let trimmed = raw.trim();
         if trimmed.starts_with("**") {
-            // Our writer's component comments carry the thin/bulk kind.
-            let mut w = trimmed.trim_start_matches('*').split_whitespace();
-            if let (Some("component"), Some(name), Some(kind), None) = (w.next(), w.next(), w.next(), w.next()) {
-                let kind = match kind {
-                    "thin" => Some(ComponentKind::Thin),
-                    "bulk" => Some(ComponentKind::Bulk),
-                    _ => None,
-                };
-                if let Some(kind) = kind {
-                    p.comp_kinds.insert(name.to_ascii_uppercase(), kind);
-                }
-            }
+            comment_line(&mut p, trimmed);
             continue;
         }
         if !raw.is_ascii() {
@@ -665,6 +929,16 @@ pub fn parse_inp(text: &str) -> Result<InpDeck, InpError> {
             let kb = KeywordBlock { keyword: keyword.clone(), params, line: first_line, data_lines: i..i };
             block = start_block(&mut p, &kb)?;
             p.blocks.push(kb);
+            // The bulk of a deck: node and element lines, parsed block-wise in parallel.
+            match &block {
+                Block::Node { nset } => i = node_block(&mut p, &lines, i, nset.as_deref())?,
+                Block::Element { kind, type_name, comp } => {
+                    if let Some(end) = element_block(&mut p, &lines, i, *kind, type_name, *comp)? {
+                        i = end;
+                    }
+                }
+                _ => {}
+            }
             continue;
         }
 
@@ -673,80 +947,32 @@ pub fn parse_inp(text: &str) -> Result<InpDeck, InpError> {
             Block::None => return Err(p.err(ParseProblem::DataBeforeKeyword)),
             Block::Skip => {}
             Block::Heading => p.heading.push(raw.trim_end().to_string()),
-            Block::Node { nset } => {
-                let nset = nset.clone();
-                let toks: Vec<&str> = trim_trailing_empty(tokens(trimmed));
-                let id = p.parse_id(toks[0])?;
-                let coords = &toks[1..];
-                if coords.len() < 3 || coords.len() > 6 {
-                    return Err(p.err(ParseProblem::CoordinateCount { node: id, found: coords.len() }));
-                }
-                let mut x = [0.0; 3];
-                for (k, t) in coords.iter().enumerate() {
-                    // Values after the three coordinates are direction cosines: checked, unused.
-                    let v = p.parse_f64(t)?;
-                    if k < 3 {
-                        x[k] = v;
-                    }
-                }
-                if let Some(&(_, first_line)) = p.node_index.get(&id) {
-                    return Err(p.err(ParseProblem::DuplicateNode { id, first_line }));
-                }
-                let idx = p.mesh.nodes.len() as u32;
-                p.mesh.nodes.push(x);
-                p.mesh.node_ids.push(id);
-                p.node_index.insert(id, (idx, p.line));
-                if let Some(n) = nset {
-                    p.add_to_set(true, &n, vec![idx]);
-                }
-            }
+            // Consumed by node_block when the keyword was read.
+            Block::Node { .. } => {}
+            // Elements continued over lines (element_block declined the block).
             Block::Element { kind, type_name, comp } => {
-                let (kind, type_name, comp) = (*kind, type_name.clone(), *comp);
-                let toks = tokens(trimmed);
+                let (kind, comp) = (*kind, *comp);
+                fill_tokens(trimmed, &mut toks);
                 let continued = toks.last().is_some_and(|t| t.is_empty());
                 if pending.is_empty() {
                     pending_line = p.line;
                 }
-                pending.extend(trim_trailing_empty(toks).into_iter().map(str::to_string));
-                let need = 1 + kind.n_nodes();
-                if continued && pending.len() < need {
+                trim_trailing_empty(&mut toks);
+                pending.extend_from_slice(&toks);
+                if continued && pending.len() < 1 + kind.n_nodes() {
                     continue;
                 }
-                let toks = std::mem::take(&mut pending);
                 let line_here = p.line;
                 p.line = pending_line;
-                let id = p.parse_id(&toks[0])?;
-                if toks.len() != need {
-                    return Err(p.err(ParseProblem::NodeCount {
-                        element: id,
-                        element_type: type_name,
-                        expected: kind.n_nodes(),
-                        found: toks.len() - 1,
-                    }));
-                }
-                let mut conn = Vec::with_capacity(kind.n_nodes());
-                for t in &toks[1..] {
-                    let nid = p.parse_id(t)?;
-                    let &(idx, _) = p
-                        .node_index
-                        .get(&nid)
-                        .ok_or_else(|| p.err(ParseProblem::UnknownNode { element: id, node: nid }))?;
-                    conn.push(idx);
-                }
-                if let Some(&(_, first_line)) = p.element_index.get(&id) {
-                    return Err(p.err(ParseProblem::DuplicateElement { id, first_line }));
-                }
-                let idx = p.mesh.elements.len() as u32;
-                p.mesh.elements.push(Element::new(kind, &conn));
-                p.mesh.element_ids.push(id);
-                p.mesh.element_component.push(comp);
-                p.element_index.insert(id, (idx, p.line));
+                let (id, conn) = element_data(&pending, kind, type_name, &p.node_index).map_err(|e| p.err(e))?;
+                pending.clear();
+                push_element(&mut p, id, kind, &conn, comp)?;
                 p.line = line_here;
             }
             Block::Set { node, name, generate } => {
-                let (node, name, generate) = (*node, name.clone(), *generate);
-                let toks = trim_trailing_empty(tokens(trimmed));
-                p.set_data(node, &name, generate, &toks)?;
+                fill_tokens(trimmed, &mut toks);
+                trim_trailing_empty(&mut toks);
+                p.set_data(*node, name, *generate, &toks)?;
             }
         }
     }
@@ -781,14 +1007,13 @@ pub fn parse_inp(text: &str) -> Result<InpDeck, InpError> {
     Ok(InpDeck { heading: p.heading, mesh: p.mesh, blocks: p.blocks })
 }
 
-fn trim_trailing_empty(mut toks: Vec<&str>) -> Vec<&str> {
+fn trim_trailing_empty(toks: &mut Vec<&str>) {
     while toks.last().is_some_and(|t| t.is_empty()) {
         toks.pop();
     }
     if toks.is_empty() {
         toks.push("");
     }
-    toks
 }
 
 fn start_block(p: &mut Parser, kb: &KeywordBlock) -> Result<Block, InpError> {
@@ -894,13 +1119,20 @@ mod tests {
     }
 
     #[test]
-    fn number_format_is_fixed_width_and_precise() {
-        for v in [0.0, -0.0, 1e-300, 5e-324, 1e22, -123.456, -1.2345e300, f64::MIN_POSITIVE] {
-            let s = format!("{v:>23.15e}");
-            assert_eq!(s.len(), 23, "{s}");
-            let back: f64 = s.trim().parse().expect("parse");
-            assert!((back - v).abs() <= 6.2e-16 * v.abs(), "{v} -> {s}");
+    fn node_lines_use_20_character_numbers() {
+        let m = sample_mesh();
+        let text = to_inp_string(&m, None).expect("write");
+        let node_lines: Vec<&str> = text.lines().skip_while(|l| *l != "*NODE").skip(1).take_while(|l| !l.starts_with('*')).collect();
+        assert_eq!(node_lines.len(), m.nodes.len());
+        for l in node_lines {
+            let fields: Vec<&str> = l.split(',').collect();
+            assert_eq!(fields.len(), 4, "{l}");
+            assert!(fields[1..].iter().all(|f| f.len() <= crate::inp_text::MAX_NUMBER), "{l}");
         }
+        // Out of range for the format: rejected before writing.
+        let mut m = sample_mesh();
+        m.nodes[1][2] = 1e31;
+        assert!(matches!(to_inp_string(&m, None), Err(InpError::NonFinite { node_id: 23, .. })));
     }
 
     #[test]
@@ -1051,6 +1283,48 @@ E1, Tets,
     }
 
     #[test]
+    fn parallel_blocks_report_the_first_error_in_file_order() {
+        // Blocks longer than PAR_LINES are parsed in parallel; errors must still be the first
+        // by line, and duplicates are found against all earlier lines.
+        let n = 3 * PAR_LINES;
+        let mut text = String::from("*NODE\n");
+        for i in 1..=n {
+            text.push_str(&format!("{i}, {i}.5, 0, 0\n"));
+        }
+        text.push_str("*ELEMENT, TYPE=C3D4, ELSET=T\n");
+        for i in 1..=n - 3 {
+            text.push_str(&format!("{i}, {}, {}, {}, {}\n", i, i + 1, i + 2, i + 3));
+        }
+        let lines: Vec<String> = text.lines().map(str::to_string).collect();
+        let with = |edits: &[(usize, &str)]| {
+            let mut l = lines.clone();
+            for (k, v) in edits {
+                l[*k] = v.to_string();
+            }
+            l.join("\n") + "\n"
+        };
+        let deck = parse_inp(&text).expect("clean");
+        assert_eq!((deck.mesh.nodes.len(), deck.mesh.elements.len()), (n, n - 3));
+        assert_eq!(deck.mesh.nodes[n - 1], [n as f64 + 0.5, 0.0, 0.0]);
+        let (l, k, p) = parse_err(&with(&[(9000, "9000, 1, x, 0"), (10_000, "5, 0, 0, 0")]));
+        assert_eq!((l, k.as_str()), (9001, "NODE"));
+        assert!(matches!(p, ParseProblem::BadNumber { .. }));
+        let (l, _, p) = parse_err(&with(&[(10_000, "5, 0, 0, 0"), (11_000, "7, 0, 0")]));
+        assert_eq!(l, 10_001);
+        assert!(matches!(p, ParseProblem::DuplicateNode { id: 5, first_line: 6 }));
+        let e0 = n + 2; // index of the first element line
+        let (l, k, p) = parse_err(&with(&[(e0 + 5000, "5001, 1, 2, 3, 99999"), (e0 + 6000, "1, 1, 2, 3, 4")]));
+        assert_eq!((l, k.as_str()), (e0 + 5001, "ELEMENT"));
+        assert!(matches!(p, ParseProblem::UnknownNode { element: 5001, node: 99999 }));
+        let (l, _, p) = parse_err(&with(&[(e0 + 6000, "1, 1, 2, 3, 4"), (e0 + 7000, "7001, 1, 2, 3, \u{e9}")]));
+        assert_eq!(l, e0 + 6001);
+        assert!(matches!(p, ParseProblem::DuplicateElement { id: 1, first_line }  if first_line == e0 + 1));
+        // A component comment inside the node block still sets the kind.
+        let deck = parse_inp(&text.replacen("*NODE\n", "*NODE\n** component T thin\n", 1)).expect("comment");
+        assert_eq!(deck.mesh.components[0].kind, ComponentKind::Thin);
+    }
+
+    #[test]
     fn file_round_trip_and_read_errors() {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("mesh.inp");
@@ -1074,7 +1348,8 @@ E1, Tets,
         fn coord() -> impl Strategy<Value = f64> {
             prop_oneof![
                 -1000.0f64..1000.0,
-                (any::<bool>(), 1.0f64..10.0, -300i32..300).prop_map(|(neg, m, e)| {
+                // Up to the writer's bound |x| <= 1e30.
+                (any::<bool>(), 1.0f64..10.0, -300i32..30).prop_map(|(neg, m, e)| {
                     let v = m * 10f64.powi(e);
                     if neg { -v } else { v }
                 }),
@@ -1148,7 +1423,11 @@ E1, Tets,
                     let j = back.mesh.node_ids.iter().position(|&x| x == id).expect("id");
                     for k in 0..3 {
                         let (a, b) = (m.nodes[i][k], back.mesh.nodes[j][k]);
-                        prop_assert!((a - b).abs() <= 6.2e-16 * a.abs(), "{a:e} -> {b:e}");
+                        // inp_text.rs: exact for 0.1 <= |x| < 1e15, else >= 13 digits.
+                        if (0.1..1e15).contains(&a.abs()) {
+                            prop_assert!(a.to_bits() == b.to_bits(), "{a:e} -> {b:e}");
+                        }
+                        prop_assert!((a - b).abs() <= crate::inp_text::MAX_REL_ERROR * a.abs(), "{a:e} -> {b:e}");
                     }
                 }
             }
@@ -1160,6 +1439,14 @@ E1, Tets,
 
         proptest! {
             #![proptest_config(ProptestConfig { cases: 512, .. ProptestConfig::default() })]
+
+            #[test]
+            fn tokenizer_equals_split_and_trim(s in "[ \t\r\x0b\x0c,a-z0-9.é]{0,40}") {
+                let mut toks = Vec::new();
+                fill_tokens(&s, &mut toks);
+                let want: Vec<&str> = s.split(',').map(str::trim).collect();
+                prop_assert_eq!(toks, want);
+            }
 
             #[test]
             fn random_text_never_panics(s in "(\\*|,|[0-9]|\\.|e|-|\n| |[A-Z=]){0,400}") {

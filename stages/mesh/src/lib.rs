@@ -7,6 +7,7 @@
 //! - [`quality`]: Verdict-compatible quality metrics (scaled Jacobian, skew, volume,
 //!   thickness) per element and summarised per component.
 //! - [`inp`]: Abaqus `.inp` writer and strict reader for flat decks.
+//! - [`inp_text`]: the ≤ 20-character number, id and data-line formatter of every deck writer.
 //! - [`vtu`]: VTK `.vtu` writer and reader (via vtkio) with quality cell data.
 //!
 //! All file writes are atomic (temporary file in the same directory, fsync, rename).
@@ -14,6 +15,7 @@
 pub mod element;
 pub mod fsutil;
 pub mod inp;
+pub mod inp_text;
 pub mod mesh;
 pub mod quality;
 pub mod vtu;
