@@ -21,10 +21,13 @@
 //! - [`field_tensor`]: the same on burn tensors, differentiable (for training).
 //! - [`model`]: weights (`.bpk`, PyTorch `.pt`, seeded), [`HeartModel::predict`].
 //! - [`stage`]: the `heart` stage and `heart.json`.
+//! - [`train_ops`]: differentiable host ops for training on autodiff flex (3×3×3 conv,
+//!   InstanceNorm + LReLU, LReLU) as a burn backend extension; [`net`] uses them there.
 //!
 //! # Backends
 //! `flex` (default, CPU) and `wgpu` (cargo feature, off by default: it costs ≈ 22 min to
-//! build). burn types appear only in [`net`], [`field_tensor`] and [`HeartModel::net`]; the
+//! build). burn types appear only in [`net`], [`field_tensor`], [`train_ops`] and
+//! [`HeartModel::net`]; the
 //! stage API is plain Rust. On Mesa's lavapipe the wgpu path runs 64³ inputs; 128³ fails there
 //! (lavapipe caps storage buffers at 128 MiB and a `2b × 128³` f32 activation is 256 MiB).
 //! On real GPUs cubecl requests the adapter's own limits, i.e. its maximum buffer size.
@@ -35,11 +38,13 @@
 
 mod backend;
 mod cpu_conv;
+mod host_norm;
 pub mod field;
 pub mod field_tensor;
 pub mod model;
 pub mod net;
 pub mod stage;
+pub mod train_ops;
 
 use std::path::PathBuf;
 

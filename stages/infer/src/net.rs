@@ -18,7 +18,7 @@ use burn::nn::Initializer;
 use burn::nn::PaddingConfig3d;
 use burn::nn::conv::{Conv3d, Conv3dConfig};
 use burn::tensor::activation::leaky_relu;
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use burn::tensor::{DType, Device, Distribution, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 /// LeakyReLU negative slope of the reference (`nn.LeakyReLU()` default).
@@ -225,51 +225,94 @@ pub fn instance_norm(x: Tensor<5>) -> Tensor<5> {
 /// `LReLU(IN(x))`, the only way the reference uses InstanceNorm.
 ///
 /// With `host` set (flex inference, no autodiff) this runs as one fused pass on the host
-/// buffer with f64 statistics: burn-flex's f32 reductions sum 16³…128³ values with visibly
-/// larger rounding than PyTorch (the 64³ golden logits drifted by 9e−5 with them), and the fused
-/// pass replaces about eight tensor passes. Otherwise it is made of burn ops (differentiable,
-/// any backend).
+/// buffer with f64 statistics ([`crate::host_norm`]): burn-flex's f32 reductions sum 16³…128³
+/// values with visibly larger rounding than PyTorch, and the fused pass replaces about eight
+/// tensor passes. On autodiff flex it is the differentiable host op of [`crate::train_ops`].
+/// Otherwise it is made of burn ops (differentiable, any backend).
 pub fn norm_lrelu(x: Tensor<5>, host: bool) -> Tensor<5> {
-    if !host || x.device().is_autodiff() {
-        return lrelu(instance_norm(x));
+    norm_lrelu_with(x, if host { Kernels::Host } else { Kernels::Train })
+}
+
+/// Whether `x` takes the host ops under `kernels` (flex, f32), and whether with autodiff.
+fn host_ops(x: &Tensor<5>, kernels: Kernels) -> Option<bool> {
+    if kernels == Kernels::Burn || x.dtype() != DType::F32 {
+        return None;
     }
-    use rayon::prelude::*;
-    let dims = x.dims();
     let device = x.device();
-    let spatial = dims[2] * dims[3] * dims[4];
-    let mut data = x.into_data();
-    let Ok(v) = data.as_mut_slice::<f32>() else {
-        return lrelu(instance_norm(Tensor::from_data(data, &device)));
-    };
-    v.par_chunks_mut(spatial).for_each(|ch| {
-        let sum: f64 = ch.chunks(4096).map(|c| c.iter().map(|&a| a as f64).sum::<f64>()).sum();
-        let mean = sum / spatial as f64;
-        let var: f64 = ch
-            .chunks(4096)
-            .map(|c| c.iter().map(|&a| (a as f64 - mean) * (a as f64 - mean)).sum::<f64>())
-            .sum::<f64>()
-            / spatial as f64;
-        let inv = 1.0 / (var + IN_EPS).sqrt();
-        let (m, s) = (mean as f32, inv as f32);
-        let slope = LRELU_SLOPE as f32;
-        for a in ch.iter_mut() {
-            let y = (*a - m) * s;
-            *a = if y >= 0.0 { y } else { y * slope };
+    if !crate::train_ops::is_flex(&device) {
+        return None;
+    }
+    match (device.is_autodiff(), kernels) {
+        (true, _) => Some(true),
+        (false, Kernels::Host) => Some(false),
+        _ => None,
+    }
+}
+
+fn norm_lrelu_with(x: Tensor<5>, kernels: Kernels) -> Tensor<5> {
+    match host_ops(&x, kernels) {
+        None => lrelu(instance_norm(x)),
+        Some(true) => crate::train_ops::norm_lrelu(x),
+        Some(false) => {
+            let dims = x.dims();
+            let device = x.device();
+            let mut data = x.into_data();
+            let Ok(v) = data.as_mut_slice::<f32>() else {
+                return lrelu(instance_norm(Tensor::from_data(data, &device)));
+            };
+            crate::host_norm::norm_lrelu(v, dims[2] * dims[3] * dims[4]);
+            Tensor::from_data(data, &device)
         }
-    });
-    Tensor::from_data(data, &device)
+    }
+}
+
+/// LeakyReLU; the differentiable host op on autodiff flex (burn's `leaky_relu` backward is a
+/// `mask_where` over a comparison), burn's op otherwise.
+fn lrelu_with(x: Tensor<5>, kernels: Kernels) -> Tensor<5> {
+    match host_ops(&x, kernels) {
+        Some(true) => crate::train_ops::lrelu(x),
+        _ => lrelu(x),
+    }
+}
+
+/// Which kernels the forward pass runs ([`HeartNet::forward_kernels`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernels {
+    /// burn ops only: any backend, differentiable; the reference the others are tested
+    /// against.
+    Burn,
+    /// On autodiff flex, the differentiable host 3×3×3 convolution of [`crate::train_ops`];
+    /// burn ops everywhere else (what training uses).
+    Train,
+    /// On plain flex, the non-differentiable host convolution of [`crate::cpu_conv`] and the
+    /// fused norm of [`norm_lrelu`] (inference); on autodiff flex as [`Kernels::Train`]; burn
+    /// ops on other backends.
+    Host,
 }
 
 /// `conv.forward(x)`; with `host` set and a 3×3×3 kernel, through the direct host
-/// convolution of [`crate::cpu_conv`] (flex inference only, not differentiable).
+/// convolution of [`crate::cpu_conv`] (flex inference only, not differentiable). On an autodiff
+/// flex device the 3×3×3 convolutions run the differentiable host op of [`crate::train_ops`].
 pub fn conv_forward(conv: &Conv3d, x: Tensor<5>, host: bool) -> Tensor<5> {
+    conv_with(conv, x, if host { Kernels::Host } else { Kernels::Train })
+}
+
+fn conv_with(conv: &Conv3d, x: Tensor<5>, kernels: Kernels) -> Tensor<5> {
     let k3 = conv.kernel_size == [3, 3, 3] && conv.groups == 1 && conv.bias.is_none();
     let s = conv.stride;
-    if !host || !k3 || s[0] != s[1] || s[1] != s[2] || x.device().is_autodiff() {
+    let host = host_ops(&x, kernels);
+    let k1 = conv.kernel_size == [1, 1, 1] && conv.groups == 1 && conv.bias.is_none();
+    if k1 && s == [1, 1, 1] && host == Some(true) {
+        return conv1x1(conv, x);
+    }
+    if !k3 || s[0] != s[1] || s[1] != s[2] || host.is_none() {
         return conv.forward(x);
     }
-    let [n, cin, d, h, w] = x.dims();
+    if host == Some(true) {
+        return crate::train_ops::conv3x3(x, conv.weight.val(), s[0]);
+    }
     let device = x.device();
+    let [n, cin, d, h, w] = x.dims();
     let wdata = conv.weight.val().into_data();
     let xdata = x.into_data();
     let (Ok(xs), Ok(ws), 1) = (xdata.as_slice::<f32>(), wdata.as_slice::<f32>(), n) else {
@@ -278,6 +321,17 @@ pub fn conv_forward(conv: &Conv3d, x: Tensor<5>, host: bool) -> Tensor<5> {
     let cout = conv.weight.dims()[0];
     let (out, [od, oh, ow]) = crate::cpu_conv::conv3x3(xs, cin, [d, h, w], ws, cout, s[0]);
     Tensor::from_data(TensorData::new(out, [1, cout, od, oh, ow]), &device)
+}
+
+/// A bias-free 1×1×1 convolution as a batched matmul `W [C_out, C_in] · x [C_in, D·H·W]`:
+/// the same values, but burn-flex's conv3d weight backward for it convolves with a kernel the
+/// size of the whole volume (im2col), ~7 % of a 64³ training step; matmul's backward is two
+/// gemms.
+fn conv1x1(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
+    let [n, cin, d, h, w] = x.dims();
+    let cout = conv.weight.dims()[0];
+    let wm = conv.weight.val().reshape([1, cout, cin]).expand([n, cout, cin]);
+    wm.matmul(x.reshape([n, cin, d * h * w])).reshape([n, cout, d, h, w])
 }
 
 /// Nearest-neighbour ×2 upsampling: every voxel becomes a 2×2×2 block. Written with reshape
@@ -301,9 +355,17 @@ impl HeartNet {
     }
 
     /// Forward pass; `training` turns on Dropout3d (whole channels, p = `self.dropout`);
-    /// `host` fuses InstanceNorm + LeakyReLU on the host buffer (flex inference only; see
-    /// [`norm_lrelu`]).
+    /// `host` fuses InstanceNorm + LeakyReLU on the host buffer and runs the 3×3×3
+    /// convolutions on the host (flex inference; see [`norm_lrelu`], [`conv_forward`]). On an
+    /// autodiff flex device the 3×3×3 convolutions always take the differentiable host op
+    /// ([`Kernels::Train`]).
     pub fn forward_with(&self, x: Tensor<5>, training: bool, host: bool) -> Tensor<5> {
+        self.forward_kernels(x, training, if host { Kernels::Host } else { Kernels::Train })
+    }
+
+    /// Forward pass with an explicit kernel choice ([`Kernels::Burn`] is the all-burn
+    /// reference).
+    pub fn forward_kernels(&self, x: Tensor<5>, training: bool, kernels: Kernels) -> Tensor<5> {
         let drop = |t: Tensor<5>| {
             if training && self.dropout > 0.0 {
                 channel_dropout(t, self.dropout)
@@ -311,8 +373,9 @@ impl HeartNet {
                 t
             }
         };
-        let nl = |t: Tensor<5>| norm_lrelu(t, host);
-        let cv = |conv: &Conv3d, t: Tensor<5>| conv_forward(conv, t, host);
+        let nl = |t: Tensor<5>| norm_lrelu_with(t, kernels);
+        let lrelu = |t: Tensor<5>| lrelu_with(t, kernels);
+        let cv = |conv: &Conv3d, t: Tensor<5>| conv_with(conv, t, kernels);
         let nlc = |conv: &Conv3d, t: Tensor<5>| cv(conv, nl(t));
         let cnl = |conv: &Conv3d, t: Tensor<5>| nl(cv(conv, t));
         let nluc = |conv: &Conv3d, t: Tensor<5>| nl(cv(conv, upsample2(nl(t))));
@@ -344,31 +407,31 @@ impl HeartNet {
         let t = drop(t);
         let t = nlc(&self.norm_lrelu_conv_c5, t) + r;
         let t = nluc(&self.norm_lrelu_upscale_conv_norm_lrelu_l0, t);
-        let t = nl(self.conv3d_l0.forward(t));
+        let t = nl(cv(&self.conv3d_l0, t));
 
         // Decoder: decoder features first, skip second.
         let t = Tensor::cat(vec![t, context_4], 1);
         let t = cnl(&self.conv_norm_lrelu_l1, t);
-        let t = self.conv3d_l1.forward(t);
+        let t = cv(&self.conv3d_l1, t);
         let t = nluc(&self.norm_lrelu_upscale_conv_norm_lrelu_l1, t);
 
         let t = Tensor::cat(vec![t, context_3], 1);
         let ds2 = cnl(&self.conv_norm_lrelu_l2, t);
-        let t = self.conv3d_l2.forward(ds2.clone());
+        let t = cv(&self.conv3d_l2, ds2.clone());
         let t = nluc(&self.norm_lrelu_upscale_conv_norm_lrelu_l2, t);
 
         let t = Tensor::cat(vec![t, context_2], 1);
         let ds3 = cnl(&self.conv_norm_lrelu_l3, t);
-        let t = self.conv3d_l3.forward(ds3.clone());
+        let t = cv(&self.conv3d_l3, ds3.clone());
         let t = nluc(&self.norm_lrelu_upscale_conv_norm_lrelu_l3, t);
 
         let t = Tensor::cat(vec![t, context_1], 1);
         let t = cnl(&self.conv_norm_lrelu_l4, t);
-        let out_pred = self.conv3d_l4.forward(t);
+        let out_pred = cv(&self.conv3d_l4, t);
 
         // Deep supervision.
-        let a = upsample2(self.ds2_1x1_conv3d.forward(ds2));
-        let a = a + self.ds3_1x1_conv3d.forward(ds3);
+        let a = upsample2(cv(&self.ds2_1x1_conv3d, ds2));
+        let a = a + cv(&self.ds3_1x1_conv3d, ds3);
         out_pred + upsample2(a)
     }
 }

@@ -4,6 +4,8 @@
 mod golden;
 /// The `heart` stage end to end on a synthetic CT.
 mod stage;
+/// The differentiable host convolution against burn's conv3d autodiff.
+mod train_ops;
 /// Shared helpers.
 mod util;
 /// wgpu against flex (feature `wgpu`, ignored unless PIPELINE_GPU_TESTS=1 or lavapipe present).

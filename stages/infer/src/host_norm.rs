@@ -1,0 +1,95 @@
+//! Host kernels of `LReLU(InstanceNorm(x))` and `LReLU(x)`, forward and backward, on
+//! channels-first f32 buffers (`[N·C][spatial]`); used by flex inference ([`crate::net`]) and
+//! the differentiable flex ops of [`crate::train_ops`].
+//!
+//! Statistics are accumulated in f64: burn-flex's f32 reductions sum 16³…128³ values with
+//! visibly larger rounding than PyTorch (the 64³ golden logits drifted by 9e−5 with them).
+
+use rayon::prelude::*;
+
+use crate::net::{IN_EPS, LRELU_SLOPE};
+
+/// f64 sum over a channel in chunks (keeps the adds vectorisable per chunk).
+fn sum64(v: impl Iterator<Item = f64>) -> f64 {
+    v.sum()
+}
+
+/// In place `v ← LReLU((v − μ)/√(σ² + ε))` per channel of `spatial` values (biased
+/// variance); returns `1/√(σ² + ε)` per channel.
+pub(crate) fn norm_lrelu(v: &mut [f32], spatial: usize) -> Vec<f32> {
+    let slope = LRELU_SLOPE as f32;
+    v.par_chunks_mut(spatial)
+        .map(|ch| {
+            let n = spatial as f64;
+            let mean = ch.chunks(4096).map(|c| sum64(c.iter().map(|&a| a as f64))).sum::<f64>() / n;
+            let var = ch
+                .chunks(4096)
+                .map(|c| sum64(c.iter().map(|&a| (a as f64 - mean) * (a as f64 - mean))))
+                .sum::<f64>()
+                / n;
+            let inv = 1.0 / (var + IN_EPS).sqrt();
+            let (m, s) = (mean as f32, inv as f32);
+            for a in ch.iter_mut() {
+                let y = (*a - m) * s;
+                *a = if y >= 0.0 { y } else { y * slope };
+            }
+            s
+        })
+        .collect()
+}
+
+/// In place `g ← ∂L/∂x` of [`norm_lrelu`] from `g = ∂L/∂y`, its output `y` and `inv`:
+/// with `ĝ = g·LReLU'(x̂)` and `x̂` recovered from `y` (LeakyReLU keeps the sign),
+/// `∂L/∂x = inv·(ĝ − mean(ĝ) − x̂·mean(ĝ·x̂))` (the InstanceNorm backward, exact with ε).
+pub(crate) fn norm_lrelu_backward(g: &mut [f32], y: &[f32], inv: &[f32]) {
+    assert_eq!(g.len(), y.len(), "norm backward sizes");
+    let spatial = g.len() / inv.len();
+    let slope = LRELU_SLOPE as f32;
+    g.par_chunks_mut(spatial).zip(y.par_chunks(spatial)).zip(inv.par_iter()).for_each(
+        |((g, y), &s)| {
+            let n = spatial as f64;
+            let (mut s1, mut s2) = (0f64, 0f64);
+            for (gc, yc) in g.chunks_mut(4096).zip(y.chunks(4096)) {
+                let (mut a1, mut a2) = (0f32, 0f32);
+                for (gi, &yi) in gc.iter_mut().zip(yc) {
+                    let (gh, xh) = if yi >= 0.0 { (*gi, yi) } else { (*gi * slope, yi / slope) };
+                    *gi = gh;
+                    a1 += gh;
+                    a2 += gh * xh;
+                }
+                s1 += a1 as f64;
+                s2 += a2 as f64;
+            }
+            let (m1, m2) = ((s1 / n) as f32, (s2 / n) as f32);
+            for (gi, &yi) in g.iter_mut().zip(y) {
+                let xh = if yi >= 0.0 { yi } else { yi / slope };
+                *gi = s * (*gi - m1 - xh * m2);
+            }
+        },
+    );
+}
+
+/// In place LeakyReLU.
+pub(crate) fn lrelu(v: &mut [f32]) {
+    let slope = LRELU_SLOPE as f32;
+    v.par_chunks_mut(1 << 16).for_each(|c| {
+        for a in c {
+            if *a < 0.0 {
+                *a *= slope;
+            }
+        }
+    });
+}
+
+/// In place `g ← g·LReLU'(x)` from the output `y` (same sign as `x`).
+pub(crate) fn lrelu_backward(g: &mut [f32], y: &[f32]) {
+    assert_eq!(g.len(), y.len(), "lrelu backward sizes");
+    let slope = LRELU_SLOPE as f32;
+    g.par_chunks_mut(1 << 16).zip(y.par_chunks(1 << 16)).for_each(|(g, y)| {
+        for (gi, &yi) in g.iter_mut().zip(y) {
+            if yi < 0.0 {
+                *gi *= slope;
+            }
+        }
+    });
+}
