@@ -97,17 +97,24 @@ pub fn prepare(
         ));
     }
     let corner = c.geometry.corner();
-    let nodes: Vec<[f64; 3]> = truth.nodes.iter().map(|x| [0, 1, 2].map(|a| x[a] - corner[a])).collect();
-    let mut rng = rng_for(seed, 0x7275_7468); // "ruth"
-    let pts = (0..template.components.len())
-        .map(|comp| {
-            let tris = chamfer_surface(&truth, comp as u16);
-            let s = sample_surface(&nodes, &tris, counts[comp], &mut rng);
-            sample_points(&nodes, &tris, &s)
-        })
-        .collect();
+    let mut truth = truth;
+    truth.map_nodes(|x| [0, 1, 2].map(|a| x[a] - corner[a]));
+    let pts = truth_points(&truth, counts, seed);
     let input = c.to_c_order();
-    Ok(Sample { id: study.id.clone(), geometry: c.geometry, input, truth: pts, truth_nodes: nodes })
+    Ok(Sample { id: study.id.clone(), geometry: c.geometry, input, truth: pts, truth_nodes: truth.nodes })
+}
+
+/// Truth point clouds of a truth mesh (any frame) with the given per-component counts, on the
+/// surfaces the Chamfer term compares; the same seed gives the same points.
+pub fn truth_points(truth: &Mesh, counts: &[usize], seed: u64) -> Vec<Vec<[f32; 3]>> {
+    let mut rng = rng_for(seed, 0x7275_7468); // "ruth"
+    (0..truth.components.len())
+        .map(|c| {
+            let tris = chamfer_surface(truth, c as u16);
+            let s = sample_surface(&truth.nodes, &tris, counts[c], &mut rng);
+            sample_points(&truth.nodes, &tris, &s)
+        })
+        .collect()
 }
 
 /// Prepares studies in parallel (each one reads and crops a CT); the first failure names its

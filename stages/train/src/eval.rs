@@ -15,7 +15,7 @@ use tavr_infer::BsplineGrid;
 use tavr_mesh::{ComponentKind, Mesh};
 use tavr_volume::CropParams;
 
-use crate::data::{component_counts, Sample};
+use crate::data::{component_counts, truth_points, Sample};
 use crate::geometry::{chamfer_surface, rng_for, sample_points, sample_surface, TetSet};
 use crate::loss::LossConsts;
 use crate::train::TrainParams;
@@ -107,7 +107,7 @@ impl Prepared {
     }
 
     /// Mean symmetric Chamfer distance (mm) of the net's prediction on a validation sample.
-    pub fn predict_cd(&self, net: &HeartNet, s: &Sample, _grid: &BsplineGrid, steps: u32) -> Result<f64, TrainError> {
+    pub fn predict_cd(&self, net: &HeartNet, s: &Sample, steps: u32) -> Result<f64, TrainError> {
         let nodes = self.predict_nodes(net, &s.input, steps)?;
         Ok(self.surface_metrics(&nodes, &s.truth).iter().map(|m| m.cd_mm).sum::<f64>() / self.surfaces.len() as f64)
     }
@@ -324,18 +324,6 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
     let m = f.iter().sum::<f64>() / f.len() as f64;
     let var = f.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / f.len() as f64;
     (m, var.sqrt())
-}
-
-/// Truth point clouds of a truth mesh (any frame) with the given per-component counts.
-pub fn truth_points(truth: &Mesh, counts: &[usize], seed: u64) -> Vec<Vec<[f32; 3]>> {
-    let mut rng = rng_for(seed, 0x7275_7468);
-    (0..truth.components.len())
-        .map(|c| {
-            let tris = chamfer_surface(truth, c as u16);
-            let s = sample_surface(&truth.nodes, &tris, counts[c], &mut rng);
-            sample_points(&truth.nodes, &tris, &s)
-        })
-        .collect()
 }
 
 /// One study's input to [`evaluate_study`]: predicted mesh nodes and the crop centre the

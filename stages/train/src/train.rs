@@ -335,7 +335,7 @@ pub fn train_samples(
             let valid = net.valid();
             let per: Vec<f64> = val_samples
                 .iter()
-                .map(|vs| prep.predict_cd(&valid, vs, &grid, params.scaling_steps))
+                .map(|vs| prep.predict_cd(&valid, vs, params.scaling_steps))
                 .collect::<Result<_, _>>()?;
             let cd = per.iter().sum::<f64>() / per.len() as f64;
             let vr = ValRecord { step: state.next_step, cd_mm: cd, per_study: per };
