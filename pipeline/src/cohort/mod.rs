@@ -188,16 +188,47 @@ fn resolve(raw: RawCohort, file: &Path, registry: &Registry) -> Result<Cohort, C
             truth: s.truth.as_deref().map(at),
         });
     }
+    let template = raw.template.as_deref().map(at);
+    // The shipped default: a bundle's own `model/` folder serves when the cohort names no model.
+    let model = match raw.model.as_deref() {
+        Some(m) => Some(at(m)),
+        None => template.as_deref().map(|t| t.join(BUNDLE_MODEL_DIR)).filter(|m| m.join("weights.bpk").is_file()),
+    };
+    let mut stages = raw.stages;
+    if let Some(m) = model.as_deref().filter(|m| m.is_dir()) {
+        model_crop_defaults(m, &mut stages).map_err(invalid)?;
+    }
     Ok(Cohort {
         file: file.to_owned(),
         name: raw.cohort,
         work_dir: at(&raw.work_dir),
-        template: raw.template.as_deref().map(at),
-        model: raw.model.as_deref().map(at),
-        stages: raw.stages,
+        template,
+        model,
+        stages,
         resources: raw.resources,
         studies,
     })
+}
+
+/// A template bundle's folder of default weights (`fea_templates/default-coarse/model/`), used
+/// when a cohort names the bundle but no `model:`.
+pub const BUNDLE_MODEL_DIR: &str = "model";
+
+/// A model trained on its own crop grid (`input.json`, written by `pipeline train`) sets the
+/// crop stage's `size` and `spacing_mm` unless the cohort sets them: a 64³ model at 2.5 mm then
+/// runs without the user knowing its grid. Per-study overrides still win (and the heart stage
+/// rejects a crop that does not match the model).
+fn model_crop_defaults(model: &Path, stages: &mut BTreeMap<String, serde_json::Value>) -> Result<(), String> {
+    let files = tavr_infer::ModelFiles::from_dir(model).map_err(|e| format!("model `{}`: {e}", model.display()))?;
+    let Some(spec) = files.input_spec().map_err(|e| format!("model `{}`: {e}", model.display()))? else {
+        return Ok(());
+    };
+    let crop = stages.entry("crop".into()).or_insert_with(|| serde_json::json!({}));
+    if let Some(map) = crop.as_object_mut() {
+        map.entry("size").or_insert(spec.size.into());
+        map.entry("spacing_mm").or_insert(spec.spacing_mm.into());
+    }
+    Ok(())
 }
 
 /// Study ids become directory names and appear in decks: keep them boring.
@@ -409,6 +440,38 @@ studies:
         assert_eq!(c.options_for(&c.studies[0], "b"), serde_json::json!({"scale": 2}));
         assert_eq!(c.options_for(&c.studies[1], "b"), serde_json::json!({"scale": 5}));
         assert_eq!(c.options_for(&c.studies[1], "a"), serde_json::json!({}));
+    }
+
+    #[test]
+    fn a_bundles_model_folder_is_the_default_and_sets_the_crop_grid() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let bundle = dir.path().join("bundle");
+        let model = bundle.join(BUNDLE_MODEL_DIR);
+        std::fs::create_dir_all(&model).expect("mkdir");
+        std::fs::write(model.join("weights.bpk"), b"not read here").expect("write");
+        std::fs::write(model.join("input.json"), br#"{"size": 64, "spacing_mm": 2.5}"#).expect("write");
+        let file = dir.path().join("cohort.yaml");
+        let studies = "studies:\n  - { id: s1, ct: s1.nii.gz }\n";
+        let c = parse(&format!("cohort: x\nwork_dir: w\ntemplate: bundle\n{studies}"), &file, testing::registry())
+            .expect("valid");
+        assert_eq!(c.model.as_deref(), Some(model.as_path()));
+        assert_eq!(c.stages["crop"], serde_json::json!({"size": 64, "spacing_mm": 2.5}));
+
+        // The cohort's own crop settings win (the test registry has no `crop` stage, so the
+        // merge is checked on the map), and so does its own model.
+        let mut stages = BTreeMap::from([("crop".to_string(), serde_json::json!({"size": 96}))]);
+        model_crop_defaults(&model, &mut stages).expect("defaults");
+        assert_eq!(stages["crop"], serde_json::json!({"size": 96, "spacing_mm": 2.5}));
+        let c = parse(&format!("cohort: x\nwork_dir: w\ntemplate: bundle\nmodel: elsewhere\n{studies}"), &file, testing::registry())
+            .expect("valid");
+        assert_eq!(c.model.as_deref(), Some(dir.path().join("elsewhere").as_path()));
+        assert!(!c.stages.contains_key("crop"), "an explicit model that is not a folder sets nothing");
+
+        // A bundle without weights: no model.
+        std::fs::remove_file(model.join("weights.bpk")).expect("rm");
+        let c = parse(&format!("cohort: x\nwork_dir: w\ntemplate: bundle\n{studies}"), &file, testing::registry())
+            .expect("valid");
+        assert_eq!(c.model, None);
     }
 
     fn syntax(text: &str) -> (usize, String) {
