@@ -77,7 +77,10 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<u8> {
             prep_for = Some((n, Prepared::new(&bundle, &p)?));
         }
         let prep = &prep_for.as_ref().expect("prepared").1;
-        let input = EvalInput { study: id, pred: &pred.nodes, crop_centre: summary.crop.centre, truth: &truth };
+        // The rigid baseline sits where the pipeline's `crop` stage put the crop (the heart
+        // stage's first pass), not where re-centring ended: that centre came from the model.
+        let crop_centre = summary.first_crop.unwrap_or(summary.crop).centre;
+        let input = EvalInput { study: id, pred: &pred.nodes, crop_centre, truth: &truth };
         rows.extend(eval::evaluate_study(prep, &bundle.mesh, &input, 7));
         eprintln!("evaluated {id}");
     }

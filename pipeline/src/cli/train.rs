@@ -37,7 +37,8 @@ pub struct TrainArgs {
     /// Total optimiser steps (batch 1).
     #[arg(long, default_value_t = 1000)]
     pub steps: usize,
-    /// Adam learning rate (1e-4 in the reference).
+    /// Adam learning rate (1e-4 in the reference); may be changed on `--resume` (recorded in
+    /// train.json's `lr_changes`).
     #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
     /// Dropout3d rate (0.4 in the reference).
@@ -55,6 +56,14 @@ pub struct TrainArgs {
     /// Cap on points per component.
     #[arg(long, default_value_t = 20_000)]
     pub max_points: usize,
+    /// Training crops sit on the truth's centre, moved by up to this much per axis each step;
+    /// 0 (default): the `crop` stage's automatic locator, as at inference. A model trained with
+    /// jitter is meant for the heart stage's `recentre_passes`.
+    #[arg(long, default_value_t = 0.0)]
+    pub centre_jitter_mm: f64,
+    /// Probability of the B-spline deformation augmentation per step (reference: 0.9).
+    #[arg(long, default_value_t = 0.9)]
+    pub augment_chance: f64,
     /// Continue the run in `--out` from its latest checkpoint.
     #[arg(long)]
     pub resume: bool,
@@ -89,8 +98,10 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         seed: args.seed,
         checkpoint_every: args.checkpoint_every.max(1),
         validate_every: args.validate_every.max(1),
+        centre_jitter_mm: args.centre_jitter_mm,
         ..TrainParams::default()
     };
+    params.augment.chance = args.augment_chance;
     params.net = tavr_infer::NetConfig { dropout: args.dropout, ..tavr_infer::NetConfig::heart(args.base_filters) };
     params.sampling.points_per_mm2 = args.points_per_mm2;
     params.sampling.max_points = args.max_points;
@@ -147,6 +158,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         "params": params,
         "crop": { "size": params.input_size, "spacing_mm": params.spacing_mm() },
         "steps_done": state.next_step,
+        "lr_changes": state.lr_changes,
         "train_studies": state.train_ids,
         "val_studies": state.val_ids,
         "best_val_cd_mm": state.best_cd_mm,

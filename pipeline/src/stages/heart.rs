@@ -32,15 +32,20 @@ impl Stage for Heart {
     const ID: &'static str = "heart";
     const VERSION: u32 = tavr_infer::HEART_STAGE_VERSION;
     const UPSTREAM: &'static [&'static str] = &["crop"];
-    const READS: Reads = Reads { bundle: true, weights: true, ..Reads::NONE };
+    // The CT too: the re-centring passes re-crop it (tavr_infer::HeartParams::recentre_passes).
+    const READS: Reads = Reads { ct: true, bundle: true, weights: true, ..Reads::NONE };
     const RESOURCES: ResourceClass = ResourceClass::Gpu;
 
     fn run(ctx: &JobContext<'_, Self::Params>, out_dir: &Path) -> Result<(), StageError> {
         let bundle_dir = ctx.require_bundle()?;
         let bundle = tavr_template::bundle::Bundle::load(bundle_dir).map_err(StageError::invalid_input)?;
         let model = model_files(ctx.require_weights()?)?;
-        tavr_infer::heart_stage(ctx.upstream("crop")?, &bundle, &model, ctx.params, out_dir)
+        let ct = tavr_infer::CtSource { path: &ctx.study.ct, frame: ctx.study.frame };
+        let summary = tavr_infer::heart_stage(ctx.upstream("crop")?, Some(ct), &bundle, &model, ctx.params, out_dir)
             .map_err(|e| if e.is_invalid_input() { StageError::invalid_input(e) } else { StageError::external(e) })?;
-        Ok(())
+        match &summary.ct_blake3 {
+            Some(d) => ctx.check_source(d),
+            None => Ok(()),
+        }
     }
 }

@@ -6,7 +6,7 @@
 //!
 //! # Stage API (what the orchestrator calls)
 //! ```text
-//! heart_stage(crop_dir, &Bundle, &ModelFiles, &HeartParams, out_dir) -> Result<HeartSummary, InferError>
+//! heart_stage(crop_dir, Option<CtSource>, &Bundle, &ModelFiles, &HeartParams, out_dir) -> Result<HeartSummary, InferError>
 //!     writes out_dir/heart.vtu, then out_dir/heart.json
 //! import_torch(checkpoint.pt, &NetConfig, out.bpk) -> Result<ImportReport, InferError>
 //! ```
@@ -52,7 +52,7 @@ pub use backend::BackendKind;
 pub use field::BsplineGrid;
 pub use model::{HeartModel, ImportReport, ModelFiles, Prediction, Weights, import_torch};
 pub use net::NetConfig;
-pub use stage::{
+pub use stage::{CtSource, PassRecord, 
     HEART_JSON, HEART_RECORD_FORMAT, HEART_STAGE_VERSION, HEART_VTU, HeartParams, HeartSummary,
     heart_stage,
 };
@@ -61,6 +61,9 @@ pub use stage::{
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum InferError {
+    /// Re-cropping the CT for a re-centring pass failed.
+    #[error("re-centring: could not re-crop `{path}`: {reason}")]
+    Recrop { path: PathBuf, reason: String },
     /// Reading a file or writing an output failed.
     #[error("i/o error on `{path}`")]
     Io {

@@ -1,7 +1,7 @@
 //! The `heart` stage: crop in, deformed template out (deepcarve-method.md §7.4 steps 5–10).
 //!
 //! ```text
-//! heart_stage(crop_dir, &Bundle, &ModelFiles, &HeartParams, out_dir) -> Result<HeartSummary, InferError>
+//! heart_stage(crop_dir, Option<CtSource>, &Bundle, &ModelFiles, &HeartParams, out_dir) -> Result<HeartSummary, InferError>
 //!     reads  crop_dir/crop.json + crop.nii.gz (tavr_volume::Crop::read)
 //!     writes out_dir/heart.vtu  (template connectivity, nodes in world RAS mm)
 //!            out_dir/heart.json (HeartSummary), last; every file atomic
@@ -40,12 +40,37 @@ pub struct HeartParams {
     pub backend: BackendKind,
     /// Scaling-and-squaring steps (reference: 10).
     pub scaling_steps: u32,
+    /// Re-centring passes after the first (deepcarve-method.md §7.2: run → re-centre on the
+    /// prediction's bounding-box centre → run again): each re-crops the CT around the previous
+    /// prediction. Needs the CT (the pipeline passes it). Default 0 (keep the `crop` stage's
+    /// crop): it helps a model trained on crops placed around the heart
+    /// (`pipeline train --centre-jitter-mm`), but a model trained on the automatic locator's
+    /// crops (the shipped one) has learnt the locator's bias and drifts by it on every pass.
+    pub recentre_passes: u32,
+    /// Stop re-centring once the suggested move is shorter than this (mm).
+    pub recentre_tol_mm: f64,
 }
 
 impl Default for HeartParams {
     fn default() -> Self {
-        HeartParams { backend: BackendKind::Flex, scaling_steps: SCALING_STEPS }
+        HeartParams { backend: BackendKind::Flex, scaling_steps: SCALING_STEPS, recentre_passes: 0, recentre_tol_mm: 1.0 }
     }
+}
+
+/// The CT a heart stage may re-crop for its re-centring passes.
+#[derive(Clone, Copy, Debug)]
+pub struct CtSource<'a> {
+    pub path: &'a Path,
+    pub frame: Option<usize>,
+}
+
+/// One pass of the heart net.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PassRecord {
+    /// Crop centre of this pass, world RAS mm.
+    pub crop_centre: [f64; 3],
+    /// Predicted bounding-box centre − crop centre, mm.
+    pub shift_mm: f64,
 }
 
 /// Summary statistics of a set of values.
@@ -125,7 +150,17 @@ pub struct ModelRecord {
 pub struct HeartSummary {
     pub record_format: u32,
     pub stage_version: u32,
+    /// The crop of the pass whose mesh was written (the last).
     pub crop: CropGeometry,
+    /// The `crop` stage's crop (the first pass); equal to `crop` without re-centring.
+    #[serde(default)]
+    pub first_crop: Option<CropGeometry>,
+    /// Every pass, in order.
+    #[serde(default)]
+    pub passes: Vec<PassRecord>,
+    /// BLAKE3 of the CT bytes read for re-centring (the orchestrator checks it against the plan).
+    #[serde(default)]
+    pub ct_blake3: Option<String>,
     pub template: TemplateRecord,
     pub model: ModelRecord,
     pub params: HeartParams,
@@ -152,6 +187,7 @@ pub const HEART_JSON: &str = "heart.json";
 /// Runs the heart net on a crop and warps the bundle's template (module docs).
 pub fn heart_stage(
     crop_dir: &Path,
+    ct: Option<CtSource<'_>>,
     bundle: &Bundle,
     model: &ModelFiles,
     params: &HeartParams,
@@ -212,10 +248,160 @@ pub fn heart_stage(
     let net = HeartModel::load(model, params.backend)?;
     let load_model_s = t.elapsed().as_secs_f64();
 
+    // First pass on the crop stage's crop, then re-centring passes on fresh crops of the CT.
+    let first = g;
+    let mut geom = g;
+    let mut w = warp(&net, &crop.to_c_order(), &geom, bundle, params)?;
+    let mut passes = vec![PassRecord { crop_centre: geom.centre, shift_mm: norm(&w.shift) }];
+    let mut vol: Option<tavr_volume::Volume> = None;
+    let mut ct_blake3 = None;
+    let mut net_s = w.net_s;
+    let mut field_s = w.field_s;
+    let mut warp_s = w.warp_s;
+    for _ in 0..params.recentre_passes {
+        let Some(src) = ct else { break };
+        if norm(&w.shift) < params.recentre_tol_mm {
+            break;
+        }
+        if vol.is_none() {
+            let opts = tavr_volume::ReadOptions { digest: true, ..tavr_volume::ReadOptions::frame(src.frame) };
+            let v = tavr_volume::read_volume(src.path, &opts).map_err(|e| InferError::Recrop {
+                path: src.path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+            ct_blake3 = v.info.digest.as_ref().map(|d| d.blake3.clone());
+            vol = Some(v);
+        }
+        let Some(v) = vol.as_ref() else { break };
+        let cp = tavr_volume::CropParams {
+            size: geom.size,
+            spacing_mm: geom.spacing_mm,
+            fill_hu: crop.fill_hu,
+            window: crop.window,
+            centre: Some(w.centre),
+            ..tavr_volume::CropParams::default()
+        };
+        let c = tavr_volume::crop(v, &cp)
+            .map_err(|e| InferError::Recrop { path: src.path.to_path_buf(), reason: e.to_string() })?;
+        geom = c.geometry;
+        w = warp(&net, &c.to_c_order(), &geom, bundle, params)?;
+        net_s += w.net_s;
+        field_s += w.field_s;
+        warp_s += w.warp_s;
+        passes.push(PassRecord { crop_centre: geom.centre, shift_mm: norm(&w.shift) });
+    }
+    if passes.len() > 1 && passes.last().is_some_and(|p| p.shift_mm > passes[0].shift_mm) {
+        warnings.push(format!(
+            "re-centring did not converge: the last pass still suggests a {:.1} mm move (first: {:.1} mm)",
+            passes[passes.len() - 1].shift_mm, passes[0].shift_mm
+        ));
+    }
+    let Warp { mesh, mags, mean, out_before, out_after, bmin, bmax, centre, shift, field_max_mm, elem_disp, .. } = w;
+    if out_after > 0 {
+        warnings.push(format!("{out_after} nodes lie outside the crop after the warp (hint: re-centre)"));
+    }
+    let g = geom;
+
+    let t = Instant::now();
+    std::fs::create_dir_all(out_dir).map_err(|source| InferError::Io { path: out_dir.to_path_buf(), source })?;
+    let vtu = out_dir.join(HEART_VTU);
+    tavr_mesh::vtu::write_vtu(&mesh, &vtu, &[("displacement_mm", &elem_disp)])
+        .map_err(|e| InferError::Mesh { path: vtu.clone(), reason: e.to_string() })?;
+    let mut summary = HeartSummary {
+        record_format: HEART_RECORD_FORMAT,
+        stage_version: HEART_STAGE_VERSION,
+        crop: g,
+        first_crop: Some(first),
+        passes,
+        ct_blake3,
+        template: TemplateRecord { name: bundle.manifest.name.clone(), digest: bundle.digest.clone() },
+        model: ModelRecord {
+            digest,
+            config: model.config.clone(),
+            weights: match model.weights {
+                crate::model::Weights::Burnpack { .. } => "burnpack",
+                crate::model::Weights::Torch { .. } => "torch",
+                crate::model::Weights::Seeded { .. } => "seeded",
+            }
+            .into(),
+            backend: params.backend,
+        },
+        params: params.clone(),
+        n_nodes: mesh.nodes.len(),
+        n_elements: mesh.elements.len(),
+        displacement: DisplacementStats {
+            magnitude_mm: Stats::of(mags),
+            mean_mm: mean,
+            field_max_mm,
+            nodes_outside_before: out_before,
+            nodes_outside_after: out_after,
+        },
+        recentre: Recentre {
+            bbox_min: bmin,
+            bbox_max: bmax,
+            centre,
+            shift_mm: shift,
+            shift_norm_mm: (shift[0] * shift[0] + shift[1] * shift[1] + shift[2] * shift[2]).sqrt(),
+        },
+        timings: Timings {
+            read_s,
+            load_model_s,
+            net_s,
+            field_s,
+            warp_s,
+            write_s: 0.0,
+            total_s: 0.0,
+        },
+        outputs: vec![PathBuf::from(HEART_VTU), PathBuf::from(HEART_JSON)],
+        warnings,
+    };
+    summary.timings.write_s = t.elapsed().as_secs_f64();
+    summary.timings.total_s = t_all.elapsed().as_secs_f64();
+    let json_path = out_dir.join(HEART_JSON);
+    let mut text = serde_json::to_vec_pretty(&summary)
+        .map_err(|e| InferError::Mesh { path: json_path.clone(), reason: e.to_string() })?;
+    text.push(b'\n');
+    tavr_mesh::fsutil::atomic_write(&json_path, &text)
+        .map_err(|source| InferError::Io { path: json_path.clone(), source })?;
+    Ok(summary)
+}
+
+impl HeartSummary {
+    /// Reads `dir/heart.json` back.
+    pub fn read(dir: &Path) -> Result<HeartSummary, InferError> {
+        let p = dir.join(HEART_JSON);
+        let text = std::fs::read_to_string(&p).map_err(|source| InferError::Io { path: p.clone(), source })?;
+        serde_json::from_str(&text).map_err(|e| InferError::Mesh { path: p, reason: e.to_string() })
+    }
+}
+
+/// One pass: the net on a crop and the template warped by its field (world RAS mm).
+struct Warp {
+    mesh: tavr_mesh::Mesh,
+    mags: Vec<f64>,
+    mean: [f64; 3],
+    out_before: usize,
+    out_after: usize,
+    bmin: [f64; 3],
+    bmax: [f64; 3],
+    /// Bounding-box centre of the warped mesh and its offset from the crop centre.
+    centre: [f64; 3],
+    shift: [f64; 3],
+    field_max_mm: f64,
+    elem_disp: Vec<f64>,
+    net_s: f64,
+    field_s: f64,
+    warp_s: f64,
+}
+
+fn norm(v: &[f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+fn warp(net: &HeartModel, input: &[f32], g: &CropGeometry, bundle: &Bundle, params: &HeartParams) -> Result<Warp, InferError> {
+    let g = *g;
     let n = g.size;
-    let input = crop.to_c_order();
-    let pred = net.predict(&input, n, params.scaling_steps)?;
-    drop(input);
+    let pred = net.predict(input, n, params.scaling_steps)?;
 
     let t = Instant::now();
     let s = g.spacing_mm;
@@ -262,79 +448,23 @@ pub fn heart_stage(
             (a * a + b * b + c * c).sqrt() * half_n * s
         })
         .fold(0.0, f64::max);
-    if out_after > 0 {
-        warnings.push(format!("{out_after} nodes lie outside the crop after the warp (hint: re-centre)"));
-    }
     let centre = [0, 1, 2].map(|a| 0.5 * (bmin[a] + bmax[a]));
     let shift = [0, 1, 2].map(|a| centre[a] - g.centre[a]);
     let warp_s = t.elapsed().as_secs_f64();
-
-    let t = Instant::now();
-    std::fs::create_dir_all(out_dir).map_err(|source| InferError::Io { path: out_dir.to_path_buf(), source })?;
-    let vtu = out_dir.join(HEART_VTU);
-    tavr_mesh::vtu::write_vtu(&mesh, &vtu, &[("displacement_mm", &elem_disp)])
-        .map_err(|e| InferError::Mesh { path: vtu.clone(), reason: e.to_string() })?;
-    let mut summary = HeartSummary {
-        record_format: HEART_RECORD_FORMAT,
-        stage_version: HEART_STAGE_VERSION,
-        crop: g,
-        template: TemplateRecord { name: bundle.manifest.name.clone(), digest: bundle.digest.clone() },
-        model: ModelRecord {
-            digest,
-            config: model.config.clone(),
-            weights: match model.weights {
-                crate::model::Weights::Burnpack { .. } => "burnpack",
-                crate::model::Weights::Torch { .. } => "torch",
-                crate::model::Weights::Seeded { .. } => "seeded",
-            }
-            .into(),
-            backend: params.backend,
-        },
-        params: params.clone(),
-        n_nodes: mesh.nodes.len(),
-        n_elements: mesh.elements.len(),
-        displacement: DisplacementStats {
-            magnitude_mm: Stats::of(mags),
-            mean_mm: mean,
-            field_max_mm,
-            nodes_outside_before: out_before,
-            nodes_outside_after: out_after,
-        },
-        recentre: Recentre {
-            bbox_min: bmin,
-            bbox_max: bmax,
-            centre,
-            shift_mm: shift,
-            shift_norm_mm: (shift[0] * shift[0] + shift[1] * shift[1] + shift[2] * shift[2]).sqrt(),
-        },
-        timings: Timings {
-            read_s,
-            load_model_s,
-            net_s: pred.net_s,
-            field_s: pred.field_s,
-            warp_s,
-            write_s: 0.0,
-            total_s: 0.0,
-        },
-        outputs: vec![PathBuf::from(HEART_VTU), PathBuf::from(HEART_JSON)],
-        warnings,
-    };
-    summary.timings.write_s = t.elapsed().as_secs_f64();
-    summary.timings.total_s = t_all.elapsed().as_secs_f64();
-    let json_path = out_dir.join(HEART_JSON);
-    let mut text = serde_json::to_vec_pretty(&summary)
-        .map_err(|e| InferError::Mesh { path: json_path.clone(), reason: e.to_string() })?;
-    text.push(b'\n');
-    tavr_mesh::fsutil::atomic_write(&json_path, &text)
-        .map_err(|source| InferError::Io { path: json_path.clone(), source })?;
-    Ok(summary)
-}
-
-impl HeartSummary {
-    /// Reads `dir/heart.json` back.
-    pub fn read(dir: &Path) -> Result<HeartSummary, InferError> {
-        let p = dir.join(HEART_JSON);
-        let text = std::fs::read_to_string(&p).map_err(|source| InferError::Io { path: p.clone(), source })?;
-        serde_json::from_str(&text).map_err(|e| InferError::Mesh { path: p, reason: e.to_string() })
-    }
+    Ok(Warp {
+        mesh,
+        mags,
+        mean,
+        out_before,
+        out_after,
+        bmin,
+        bmax,
+        centre,
+        shift,
+        field_max_mm,
+        elem_disp,
+        net_s: pred.net_s,
+        field_s: pred.field_s,
+        warp_s,
+    })
 }

@@ -48,7 +48,7 @@ fn heart_stage_writes_warped_template_in_world_mm() {
     let bundle = coarse_bundle_64();
     let model = ModelFiles { config: NetConfig::heart(8), weights: Weights::Torch { path: checkpoint() } };
     let out = tmp.path().join("heart");
-    let s = heart_stage(&crop_dir, &bundle, &model, &HeartParams::default(), &out).expect("heart stage");
+    let s = heart_stage(&crop_dir, None, &bundle, &model, &HeartParams::default(), &out).expect("heart stage");
 
     assert_eq!(s.n_nodes, bundle.mesh.nodes.len());
     let back = HeartSummary::read(&out).expect("heart.json");
@@ -81,7 +81,7 @@ fn seeded_model_gives_near_identity_and_says_so() {
     let bundle = coarse_bundle_64();
     let model = ModelFiles { config: NetConfig::heart(4), weights: Weights::Seeded { seed: 7 } };
     let out = tmp.path().join("heart");
-    let s = heart_stage(&crop_dir, &bundle, &model, &HeartParams::default(), &out).expect("heart stage");
+    let s = heart_stage(&crop_dir, None, &bundle, &model, &HeartParams::default(), &out).expect("heart stage");
     // Only ds3 (U(±1e−3)) is non-zero at init: well under a voxel (2.5 mm).
     assert!(s.displacement.magnitude_mm.max < 2.5, "{:?}", s.displacement);
     assert!(s.warnings.iter().any(|w| w.contains("not trained")), "{:?}", s.warnings);
@@ -95,7 +95,7 @@ fn crop_size_mismatch_is_invalid_input() {
     let mut bundle = coarse_bundle_64();
     bundle.manifest.crop.size = 128;
     let model = ModelFiles { config: NetConfig::heart(4), weights: Weights::Seeded { seed: 1 } };
-    let err = heart_stage(&crop_dir, &bundle, &model, &HeartParams::default(), &tmp.path().join("o"))
+    let err = heart_stage(&crop_dir, None, &bundle, &model, &HeartParams::default(), &tmp.path().join("o"))
         .expect_err("mismatch");
     assert!(matches!(err, InferError::Mismatch { .. }), "{err}");
     assert!(err.is_invalid_input());
@@ -111,7 +111,34 @@ fn wgpu_without_feature_is_a_clear_error() {
     let crop_dir = make_crop(tmp.path(), [0.0; 3]);
     let model = ModelFiles { config: NetConfig::heart(4), weights: Weights::Seeded { seed: 1 } };
     let params = HeartParams { backend: BackendKind::Wgpu, ..HeartParams::default() };
-    let err = heart_stage(&crop_dir, &coarse_bundle_64(), &model, &params, &tmp.path().join("o"))
+    let err = heart_stage(&crop_dir, None, &coarse_bundle_64(), &model, &params, &tmp.path().join("o"))
         .expect_err("not built");
     assert!(format!("{err}").contains("--features wgpu"), "{err}");
+}
+
+#[test]
+fn recentring_passes_re_crop_the_ct_around_the_previous_prediction() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let centre = [3.0, -4.0, 5.0];
+    let crop_dir = make_crop(tmp.path(), centre);
+    let ct = tmp.path().join("ct.nii.gz");
+    let bundle = coarse_bundle_64();
+    let model = ModelFiles { config: NetConfig::heart(8), weights: Weights::Torch { path: checkpoint() } };
+    let one = heart_stage(&crop_dir, None, &bundle, &model, &HeartParams::default(), &tmp.path().join("one")).expect("one pass");
+    assert_eq!(one.passes.len(), 1);
+    assert_eq!(one.ct_blake3, None);
+
+    let params = HeartParams { recentre_passes: 2, recentre_tol_mm: 0.0, ..HeartParams::default() };
+    let src = tavr_infer::CtSource { path: &ct, frame: None };
+    let three = heart_stage(&crop_dir, Some(src), &bundle, &model, &params, &tmp.path().join("three")).expect("three passes");
+    assert_eq!(three.passes.len(), 3);
+    assert_eq!(three.first_crop, Some(one.crop));
+    assert_eq!(three.passes[0].crop_centre, centre);
+    // Pass 2 is centred where pass 1's prediction was, and the written mesh is the last pass's.
+    for a in 0..3 {
+        assert!((three.passes[1].crop_centre[a] - one.recentre.centre[a]).abs() < 1e-9);
+    }
+    assert_eq!(three.crop.centre, three.passes[2].crop_centre);
+    assert!(three.ct_blake3.as_deref().is_some_and(|d| d.len() == 64));
+    assert!((three.passes[0].shift_mm - one.recentre.shift_norm_mm).abs() < 1e-9);
 }

@@ -175,6 +175,10 @@ fn weights(net: &HeartNet) -> Vec<(&'static str, Tensor<5>)> {
 /// 1.4e−3…2.5e−3 from the convolutions alone. The burn side is the noisier one:
 /// `host_norm_gradient_is_closer_to_f64_than_burn_ops` (6e−8 vs 1e−6), and its 64³ logits
 /// drift by ~1e−4 against PyTorch (tests/golden.rs). A wrong gradient would differ by O(1).
+/// Each path is deterministic for a given thread schedule, but rayon splits its reductions by
+/// work stealing, so the rounding moves with the load: `conv3d_c1_1` (first layer, a sum over
+/// all voxels with heavy cancellation) measured 1.6e−3 alone and 6.8e−3 beside the other tests
+/// of this binary on 2 busy cores; hence 1e−2.
 #[test]
 fn heart_net_gradients_match_burn_path() {
     let device = Device::flex().autodiff();
@@ -207,6 +211,6 @@ fn heart_net_gradients_match_burn_path() {
     assert!(rel_diff(&y, &y0) < 1e-4, "logits {}", rel_diff(&y, &y0));
     for ((name, a), (_, b)) in g.iter().zip(&g0) {
         let d = rel_l2(a, b);
-        assert!(d < 5e-3, "{name}: gradient differs by {d} (relative L2)");
+        assert!(d < 1e-2, "{name}: gradient differs by {d} (relative L2)");
     }
 }

@@ -1,8 +1,12 @@
 //! Training and evaluation samples: the crop the heart stage would see, plus the truth surfaces
 //! as point clouds in crop millimetres (see [`crate::geometry`] for frames).
 //!
-//! The crop is made exactly as the `crop` stage makes it at inference (same locator, same
-//! window, same resampling), so training sees the inputs the product will feed the net.
+//! The crop is made as the `crop` stage makes it at inference (same window, same resampling).
+//! Its centre is either the stage's automatic locator ([`CropCentre::Locator`]) or the truth
+//! mesh's bounding-box centre (the template frame's origin) moved by a known offset
+//! ([`CropCentre::Truth`]): training on crops jittered around the truth teaches the net to undo
+//! an offset without learning the locator's bias, which is what the heart stage's re-centring
+//! passes need (deepcarve-method.md §7.2: place roughly → run → re-centre → run again).
 
 use std::path::{Path, PathBuf};
 
@@ -51,6 +55,39 @@ pub struct Sample {
     pub truth: Vec<Vec<[f32; 3]>>,
     /// Truth mesh nodes in crop mm (for metrics that use correspondence: landmarks, thickness).
     pub truth_nodes: Vec<[f64; 3]>,
+    /// Extra voxels on every side: `input` is `(n + 2·margin)³` and each training step takes an
+    /// `n³` window at a random offset ([`Sample::window`]). 0 for validation and evaluation.
+    pub margin: usize,
+}
+
+impl Sample {
+    /// The `n³` window whose first voxel is `start` (each in `0..=2·margin`) and the truth
+    /// points in that window's frame.
+    pub fn window(&self, n: usize, start: [usize; 3]) -> (Vec<f32>, Vec<Vec<[f32; 3]>>) {
+        let m = n + 2 * self.margin;
+        debug_assert_eq!(self.input.len(), m * m * m);
+        let mut out = Vec::with_capacity(n * n * n);
+        for i in 0..n {
+            for j in 0..n {
+                let row = ((start[0] + i) * m + start[1] + j) * m + start[2];
+                out.extend_from_slice(&self.input[row..row + n]);
+            }
+        }
+        let s = self.geometry.spacing_mm as f32;
+        let off = start.map(|v| v as f32 * s);
+        let truth = self.truth.iter().map(|c| c.iter().map(|p| [0, 1, 2].map(|a| p[a] - off[a])).collect()).collect();
+        (out, truth)
+    }
+}
+
+/// Where a training crop is centred.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CropCentre {
+    /// The `crop` stage's automatic locator (what inference's first pass sees).
+    Locator,
+    /// The truth mesh's bounding-box centre plus `offset_vox` voxels, with `margin` extra
+    /// voxels on every side (see [`Sample::margin`]).
+    Truth { margin: usize, offset_vox: [i64; 3] },
 }
 
 /// Per-component point counts from the template's Chamfer surfaces.
@@ -70,16 +107,13 @@ pub fn prepare(
     crop: &CropParams,
     counts: &[usize],
     seed: u64,
+    centre: CropCentre,
 ) -> Result<Sample, TrainError> {
     let bad = |what: &str, path: &Path, e: String| TrainError::Data {
         study: study.id.clone(),
         path: path.to_path_buf(),
         reason: format!("{what}: {e}"),
     };
-    let vol = tavr_volume::read_volume(&study.ct, &ReadOptions::default())
-        .map_err(|e| bad("reading the CT", &study.ct, e.to_string()))?;
-    let c = tavr_volume::crop(&vol, crop).map_err(|e| bad("cropping the CT", &study.ct, e.to_string()))?;
-    drop(vol);
     let truth = tavr_mesh::vtu::read_vtu_with(&study.truth, Some(&template.components))
         .map_err(|e| bad("reading the truth mesh", &study.truth, e.to_string()))?
         .mesh;
@@ -96,12 +130,37 @@ pub fn prepare(
             ),
         ));
     }
+    let (crop, margin) = match centre {
+        CropCentre::Locator => (crop.clone(), 0),
+        CropCentre::Truth { margin, offset_vox } => {
+            let c = bbox_centre(&truth.nodes);
+            let centre = [0, 1, 2].map(|a| c[a] + offset_vox[a] as f64 * crop.spacing_mm);
+            (CropParams { size: crop.size + 2 * margin, centre: Some(centre), ..crop.clone() }, margin)
+        }
+    };
+    let vol = tavr_volume::read_volume(&study.ct, &ReadOptions::default())
+        .map_err(|e| bad("reading the CT", &study.ct, e.to_string()))?;
+    let c = tavr_volume::crop(&vol, &crop).map_err(|e| bad("cropping the CT", &study.ct, e.to_string()))?;
+    drop(vol);
     let corner = c.geometry.corner();
     let mut truth = truth;
     truth.map_nodes(|x| [0, 1, 2].map(|a| x[a] - corner[a]));
     let pts = truth_points(&truth, counts, seed);
     let input = c.to_c_order();
-    Ok(Sample { id: study.id.clone(), geometry: c.geometry, input, truth: pts, truth_nodes: truth.nodes })
+    Ok(Sample { id: study.id.clone(), geometry: c.geometry, input, truth: pts, truth_nodes: truth.nodes, margin })
+}
+
+/// Centre of the axis-aligned bounding box of `nodes` (the template frame's origin).
+pub fn bbox_centre(nodes: &[[f64; 3]]) -> [f64; 3] {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for x in nodes {
+        for a in 0..3 {
+            lo[a] = lo[a].min(x[a]);
+            hi[a] = hi[a].max(x[a]);
+        }
+    }
+    [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]))
 }
 
 /// Truth point clouds of a truth mesh (any frame) with the given per-component counts, on the
@@ -118,13 +177,15 @@ pub fn truth_points(truth: &Mesh, counts: &[usize], seed: u64) -> Vec<Vec<[f32; 
 }
 
 /// Prepares studies in parallel (each one reads and crops a CT); the first failure names its
-/// study and file. `progress` is called once per finished study.
+/// study and file. `centre(i)` places study `i`'s crop; `progress` is called once per finished
+/// study.
 pub fn prepare_all(
     studies: &[LabelledStudy],
     template: &Mesh,
     crop: &CropParams,
     sampling: &SamplingParams,
     seed: u64,
+    centre: &(dyn Fn(usize) -> CropCentre + Sync),
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<Sample>, TrainError> {
     let counts = component_counts(template, sampling);
@@ -132,9 +193,48 @@ pub fn prepare_all(
         .par_iter()
         .enumerate()
         .map(|(i, s)| {
-            let r = prepare(s, template, crop, &counts, seed.wrapping_add(i as u64));
+            let r = prepare(s, template, crop, &counts, seed.wrapping_add(i as u64), centre(i));
             progress();
             r
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_window_is_the_sub_block_and_moves_the_truth_with_it() {
+        let (n, margin) = (3, 2);
+        let m = n + 2 * margin;
+        let value = |i: usize, j: usize, k: usize| (100 * i + 10 * j + k) as f32;
+        let mut input = Vec::new();
+        for i in 0..m {
+            for j in 0..m {
+                for k in 0..m {
+                    input.push(value(i, j, k));
+                }
+            }
+        }
+        let s = Sample {
+            id: "s".into(),
+            geometry: CropGeometry { size: m, spacing_mm: 2.5, centre: [0.0; 3] },
+            input,
+            truth: vec![vec![[10.0, 5.0, 2.5]]],
+            truth_nodes: Vec::new(),
+            margin,
+        };
+        let start = [1, 4, 0];
+        let (w, t) = s.window(n, start);
+        assert_eq!(w.len(), n * n * n);
+        for i in 0..n {
+            for j in 0..n {
+                for k in 0..n {
+                    assert_eq!(w[(i * n + j) * n + k], value(i + start[0], j + start[1], k + start[2]));
+                }
+            }
+        }
+        assert_eq!(t, vec![vec![[7.5, -5.0, 2.5]]]);
+    }
 }

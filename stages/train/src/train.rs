@@ -21,6 +21,7 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::store::{BurnpackStore, ModuleSnapshot};
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use rand::seq::SliceRandom;
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 use tavr_infer::net::HeartNet;
 use tavr_infer::{BsplineGrid, NetConfig};
@@ -28,6 +29,7 @@ use tavr_infer::{BsplineGrid, NetConfig};
 use crate::augment::{self, AugmentParams};
 use crate::data::{LabelledStudy, Sample, SamplingParams};
 use crate::eval::Prepared;
+use crate::data::CropCentre;
 use crate::geometry::rng_for;
 use crate::loss::{LossTerms, LossWeights};
 use crate::TrainError;
@@ -52,6 +54,12 @@ pub struct TrainParams {
     pub sampling: SamplingParams,
     pub augment: AugmentParams,
     pub loss: LossWeights,
+    /// Training crops are centred on the truth mesh's bounding-box centre and moved by up to
+    /// this much per axis at every step (uniform, whole voxels); validation crops by up to half
+    /// of it (a fixed offset per study). 0: every crop comes from the `crop` stage's automatic
+    /// locator, as inference's first pass. Absent from older checkpoints, which used 0.
+    #[serde(default)]
+    pub centre_jitter_mm: f64,
 }
 
 impl Default for TrainParams {
@@ -71,6 +79,7 @@ impl Default for TrainParams {
             sampling: SamplingParams::default(),
             augment: AugmentParams::default(),
             loss: LossWeights::default(),
+            centre_jitter_mm: 0.0,
         }
     }
 }
@@ -78,6 +87,11 @@ impl Default for TrainParams {
 impl TrainParams {
     pub fn spacing_mm(&self) -> f64 {
         self.fov_mm / self.input_size as f64
+    }
+
+    /// [`TrainParams::centre_jitter_mm`] in whole voxels.
+    pub fn jitter_vox(&self) -> usize {
+        (self.centre_jitter_mm.max(0.0) / self.spacing_mm()).round() as usize
     }
 }
 
@@ -113,6 +127,9 @@ pub struct CheckpointState {
     pub elapsed_s: f64,
     /// Parameter ids of the net in module order (the Adam state is keyed by them).
     pub param_ids: Vec<u64>,
+    /// Learning-rate changes made on resume, as (first step, lr); `params.lr` is the current one.
+    #[serde(default)]
+    pub lr_changes: Vec<(usize, f64)>,
 }
 
 /// Progress events for the CLI.
@@ -209,8 +226,9 @@ pub fn train(
         let text = std::fs::read_to_string(&p).map_err(io(&p))?;
         let st: CheckpointState =
             serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", p.display())))?;
-        // `steps` may change between invocations (extend or end a run); nothing else may.
-        if (TrainParams { steps: 0, ..st.params.clone() }) != (TrainParams { steps: 0, ..params.clone() }) {
+        // `steps` and `lr` may change between invocations (extend or end a run, lower the rate;
+        // a change is recorded in `lr_changes`); nothing else may.
+        if (TrainParams { steps: 0, lr: 0.0, ..st.params.clone() }) != (TrainParams { steps: 0, lr: 0.0, ..params.clone() }) {
             return Err(TrainError::Model(format!(
                 "{}: the checkpoint was made with other settings; resume with the same ones or use a new --out",
                 p.display()
@@ -239,9 +257,20 @@ pub fn train(
 
     let prep = Prepared::new(bundle, params)?;
     let crop = prep.crop_params();
-    let samples: Vec<Sample> = crate::data::prepare_all(&tr, &prep.template, &crop, &params.sampling, params.seed, &|| {})?;
+    let j = params.jitter_vox();
+    let train_centre = |_: usize| if j == 0 { CropCentre::Locator } else { CropCentre::Truth { margin: j, offset_vox: [0; 3] } };
+    let val_centre = |i: usize| {
+        if j == 0 {
+            return CropCentre::Locator;
+        }
+        let h = (j / 2) as i64;
+        let mut rng = rng_for(params.seed ^ 0x5641, 4_000_000 + i as u64);
+        CropCentre::Truth { margin: 0, offset_vox: [0; 3].map(|_: i64| rng.random_range(-h..=h)) }
+    };
+    let samples: Vec<Sample> =
+        crate::data::prepare_all(&tr, &prep.template, &crop, &params.sampling, params.seed, &train_centre, &|| {})?;
     let val_samples: Vec<Sample> =
-        crate::data::prepare_all(&va, &prep.template, &crop, &params.sampling, params.seed ^ 0x5641, &|| {})?;
+        crate::data::prepare_all(&va, &prep.template, &crop, &params.sampling, params.seed ^ 0x5641, &val_centre, &|| {})?;
     train_samples(&prep, &samples, &val_samples, prev, latest.as_deref(), (train_ids, val_ids), params, out, stop_after, on_event)
 }
 
@@ -275,6 +304,11 @@ pub fn train_samples(
             optim = optim
                 .from_bytes(Bytes::from_bytes_vec(bytes))
                 .map_err(|e| TrainError::Model(format!("{}: {e:?}", ob.display())))?;
+            let mut st = st;
+            if st.params.lr != params.lr {
+                st.lr_changes.push((st.next_step, params.lr));
+            }
+            st.params = params.clone();
             st
         }
         None => CheckpointState {
@@ -287,6 +321,7 @@ pub fn train_samples(
             best_cd_mm: None,
             elapsed_s: 0.0,
             param_ids: Vec::new(),
+            lr_changes: Vec::new(),
         },
     };
     write_json(&out.join("config.json"), &params.net)?;
@@ -307,10 +342,20 @@ pub fn train_samples(
         let t = Instant::now();
         let si = study_of_step(k, samples.len(), params.seed);
         let sample = &samples[si];
+        // Centre jitter: an n³ window of the sample's larger crop, from its own stream.
+        let (base_input, base_truth);
+        let (input0, truth0) = if sample.margin > 0 {
+            let mut wr = rng_for(params.seed, 3_000_000 + k as u64);
+            let start = [0; 3].map(|_: usize| wr.random_range(0..=2 * sample.margin));
+            (base_input, base_truth) = sample.window(n, start);
+            (&base_input, &base_truth)
+        } else {
+            (&sample.input, &sample.truth)
+        };
         let mut rng = rng_for(params.seed, 2_000_000 + k as u64);
         let (input, truth) = match augment::draw(n, &params.augment, &mut rng) {
-            Some(d) => (d.warp_image(&sample.input), sample.truth.iter().map(|p| d.warp_points(p, s)).collect()),
-            None => (sample.input.clone(), sample.truth.clone()),
+            Some(d) => (d.warp_image(input0), truth0.iter().map(|p| d.warp_points(p, s)).collect()),
+            None => (input0.clone(), truth0.clone()),
         };
         dev.seed(params.seed.wrapping_mul(0x9e37_79b9).wrapping_add(k as u64));
         let x = Tensor::<5>::from_data(TensorData::new(input, [1, 1, n, n, n]), &dev);

@@ -204,10 +204,12 @@ fn bundle() -> tavr_template::bundle::Bundle {
 }
 
 /// Synthetic samples: a smooth random image and the template's own surfaces shifted by a
-/// per-sample offset as truth (the test checks the loop, not what it learns).
-fn synthetic(prep: &Prepared, k: usize) -> Sample {
+/// per-sample offset as truth (the test checks the loop, not what it learns). A `margin` makes
+/// every step also draw a centre-jitter window.
+fn synthetic(prep: &Prepared, k: usize, margin: usize) -> Sample {
     let n = prep.n;
-    let input: Vec<f32> = (0..n * n * n).map(|i| (((i * (k + 3)) as f32) * 0.001).sin() * 0.5 + 0.5).collect();
+    let m = n + 2 * margin;
+    let input: Vec<f32> = (0..m * m * m).map(|i| (((i * (k + 3)) as f32) * 0.001).sin() * 0.5 + 0.5).collect();
     let shift = [0.8 * k as f64, -0.5, 0.3];
     let nodes: Vec<[f64; 3]> = prep.template.nodes.iter().map(|x| [0, 1, 2].map(|a| x[a] + shift[a])).collect();
     let truth = prep.surfaces.iter().zip(&prep.samples).map(|(t, s)| sample_points(&nodes, t, s)).collect();
@@ -217,6 +219,7 @@ fn synthetic(prep: &Prepared, k: usize) -> Sample {
         input,
         truth,
         truth_nodes: nodes,
+        margin,
     }
 }
 
@@ -228,8 +231,8 @@ fn killed_and_resumed_training_follows_the_uninterrupted_trajectory() {
     params.sampling.min_points = 50;
     let b = bundle();
     let prep = Prepared::new(&b, &params).expect("prepared");
-    let samples: Vec<Sample> = (0..2).map(|k| synthetic(&prep, k)).collect();
-    let val = vec![synthetic(&prep, 2)];
+    let samples: Vec<Sample> = (0..2).map(|k| synthetic(&prep, k, 2)).collect();
+    let val = vec![synthetic(&prep, 2, 0)];
     let ids = (vec!["s0".to_string(), "s1".to_string()], vec!["s2".to_string()]);
 
     let full_dir = tempfile::tempdir().expect("tmp");
