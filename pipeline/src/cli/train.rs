@@ -38,7 +38,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 1000)]
     pub steps: usize,
     /// Adam learning rate (1e-4 in the reference); may be changed on `--resume` (recorded in
-    /// train.json's `lr_changes`).
+    /// train.json's `changes`).
     #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
     /// Dropout3d rate (0.4 in the reference).
@@ -64,6 +64,10 @@ pub struct TrainArgs {
     /// Probability of the B-spline deformation augmentation per step (reference: 0.9).
     #[arg(long, default_value_t = 0.9)]
     pub augment_chance: f64,
+    /// Loss weights λ: ARAP on LV tets, ARAP on thin tets, ASqrt on thin tets (paper: 5,1,10;
+    /// the Chamfer term is in mm²). May be changed on `--resume` (a fine-tuning phase).
+    #[arg(long, value_delimiter = ',', default_values_t = [5.0, 1.0, 10.0])]
+    pub lambda: Vec<f64>,
     /// Continue the run in `--out` from its latest checkpoint.
     #[arg(long)]
     pub resume: bool,
@@ -75,6 +79,12 @@ pub struct TrainArgs {
 pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     if args.input_size != 64 && args.input_size != 128 {
         return Err(ExpectedError::Invalid(format!("--input-size must be 64 or 128, not {}", args.input_size)).into());
+    }
+    let [l0, l1, l2] = args.lambda[..] else {
+        return Err(ExpectedError::Invalid(format!("--lambda takes 3 comma-separated weights, not {:?}", args.lambda)).into());
+    };
+    if [l0, l1, l2].iter().any(|l| !(l.is_finite() && *l >= 0.0)) {
+        return Err(ExpectedError::Invalid(format!("--lambda weights must be finite and ≥ 0, not {:?}", args.lambda)).into());
     }
     let cohort = crate::cohort::load(&args.data, registry()).map_err(ExpectedError::Cohort)?;
     let mut studies = Vec::new();
@@ -102,6 +112,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         ..TrainParams::default()
     };
     params.augment.chance = args.augment_chance;
+    params.loss.lambda = [l0, l1, l2];
     params.net = tavr_infer::NetConfig { dropout: args.dropout, ..tavr_infer::NetConfig::heart(args.base_filters) };
     params.sampling.points_per_mm2 = args.points_per_mm2;
     params.sampling.max_points = args.max_points;
@@ -158,7 +169,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         "params": params,
         "crop": { "size": params.input_size, "spacing_mm": params.spacing_mm() },
         "steps_done": state.next_step,
-        "lr_changes": state.lr_changes,
+        "changes": state.changes,
         "train_studies": state.train_ids,
         "val_studies": state.val_ids,
         "best_val_cd_mm": state.best_cd_mm,

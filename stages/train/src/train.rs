@@ -127,9 +127,18 @@ pub struct CheckpointState {
     pub elapsed_s: f64,
     /// Parameter ids of the net in module order (the Adam state is keyed by them).
     pub param_ids: Vec<u64>,
-    /// Learning-rate changes made on resume, as (first step, lr); `params.lr` is the current one.
+    /// Changes of learning rate or loss weights made on resume (fine-tuning phases), in order;
+    /// `params` holds the current values.
     #[serde(default)]
-    pub lr_changes: Vec<(usize, f64)>,
+    pub changes: Vec<ParamChange>,
+}
+
+/// A change of the optimisation settings from `step` on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParamChange {
+    pub step: usize,
+    pub lr: f64,
+    pub loss: LossWeights,
 }
 
 /// Progress events for the CLI.
@@ -226,9 +235,10 @@ pub fn train(
         let text = std::fs::read_to_string(&p).map_err(io(&p))?;
         let st: CheckpointState =
             serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", p.display())))?;
-        // `steps` and `lr` may change between invocations (extend or end a run, lower the rate;
-        // a change is recorded in `lr_changes`); nothing else may.
-        if (TrainParams { steps: 0, lr: 0.0, ..st.params.clone() }) != (TrainParams { steps: 0, lr: 0.0, ..params.clone() }) {
+        // `steps`, `lr` and the loss weights may change between invocations (extend or end a
+        // run; a fine-tuning phase, recorded in `changes`); nothing else may.
+        let fixed = |p: &TrainParams| TrainParams { steps: 0, lr: 0.0, loss: LossWeights::default(), ..p.clone() };
+        if fixed(&st.params) != fixed(params) {
             return Err(TrainError::Model(format!(
                 "{}: the checkpoint was made with other settings; resume with the same ones or use a new --out",
                 p.display()
@@ -305,8 +315,8 @@ pub fn train_samples(
                 .from_bytes(Bytes::from_bytes_vec(bytes))
                 .map_err(|e| TrainError::Model(format!("{}: {e:?}", ob.display())))?;
             let mut st = st;
-            if st.params.lr != params.lr {
-                st.lr_changes.push((st.next_step, params.lr));
+            if st.params.lr != params.lr || st.params.loss != params.loss {
+                st.changes.push(ParamChange { step: st.next_step, lr: params.lr, loss: params.loss.clone() });
             }
             st.params = params.clone();
             st
@@ -321,7 +331,7 @@ pub fn train_samples(
             best_cd_mm: None,
             elapsed_s: 0.0,
             param_ids: Vec::new(),
-            lr_changes: Vec::new(),
+            changes: Vec::new(),
         },
     };
     write_json(&out.join("config.json"), &params.net)?;
