@@ -1,6 +1,8 @@
 //! Issue 8 benchmark: `ca_segment` + `ca_mesh` of typical phantoms (small CT, production
 //! template resolution, truth mesh as the predicted heart), printing seconds per study.
 //! `cargo bench -p tavr-calcify --bench ca_mesh` (target: ≤ 30 s per study on 2 cores).
+//! `TAVR_BENCH_QUICK=1` meshes one study instead of two. Lines starting `@row` are for
+//! `scripts/bench.sh` (TetGen's share is the `tetgen` step of `CaMeshSummary::timings`).
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -19,7 +21,8 @@ fn main() -> ExitCode {
     let worker = WorkerCommand::new(std::env::current_exe().expect("exe"), Vec::<String>::new());
     let mut worst = 0.0f64;
     // Seed 7: studies 7 (four nodules, the brightest blood pool) and 13 (six nodules).
-    for i in [7, 13] {
+    let studies: &[usize] = if std::env::var_os("TAVR_BENCH_QUICK").is_some() { &[7] } else { &[7, 13] };
+    for &i in studies {
         let s = generate_study(
             i,
             &PhantomParams {
@@ -47,12 +50,20 @@ fn main() -> ExitCode {
         .expect("mesh");
         let t_mesh = t1.elapsed().as_secs_f64();
         worst = worst.max(t_seg + t_mesh);
+        let tetgen = r.summary.timings.get("tetgen").copied().unwrap_or(f64::NAN);
         println!(
-            "{}: ca_segment {t_seg:.2} s, ca_mesh {t_mesh:.2} s ({} tets, {} threads)",
+            "{}: ca_segment {t_seg:.2} s, ca_mesh {t_mesh:.2} s of which TetGen {tetgen:.2} s ({} tets, {} threads)",
             s.id,
             r.summary.n_ca_tets,
             rayon::current_num_threads()
         );
+        println!(
+            "@row\tca_segment + ca_mesh, {} (fine template, {} Ca tets)\t{:.2} s\t\t\t≤ 30 s per study",
+            s.id,
+            r.summary.n_ca_tets,
+            t_seg + t_mesh
+        );
+        println!("@row\tTetGen (`{}`), {} in a worker process\t{tetgen:.2} s\t\t\t", r.summary.params.switches, s.id);
     }
     println!("slowest study: {worst:.2} s (target 30 s)");
     ExitCode::SUCCESS

@@ -74,7 +74,12 @@ fn main() -> ExitCode {
         s.n_elements,
         bytes as f64 / 1e6
     );
+    let ours_row = format!("{ours:.3} s ({:.1} MB)", bytes as f64 / 1e6);
+    let row = |theirs: &str, ratio: &str| {
+        println!("@row\tdeck stage, {} nodes (best of {runs})\t{ours_row}\t{theirs}\t{ratio}\t≥ 5× meshio", s.n_nodes);
+    };
     if !meshio {
+        row("skipped (--no-meshio)", "");
         return ExitCode::SUCCESS;
     }
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/meshio_write.py");
@@ -83,15 +88,19 @@ fn main() -> ExitCode {
     let theirs: f64 = match o {
         Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).trim().parse().expect("seconds"),
         Ok(o) => {
-            eprintln!("SKIP ratio: {py} {} failed: {}", script.display(), String::from_utf8_lossy(&o.stderr).trim());
+            let why = String::from_utf8_lossy(&o.stderr).trim().lines().last().unwrap_or("").to_string();
+            eprintln!("SKIP ratio: {py} {} failed: {why}", script.display());
+            row(&format!("skipped: {why}"), "");
             return ExitCode::SUCCESS;
         }
         Err(e) => {
             eprintln!("SKIP ratio: cannot run {py}: {e}");
+            row(&format!("skipped: {e}"), "");
             return ExitCode::SUCCESS;
         }
     };
     let ratio = theirs / ours;
+    row(&format!("{theirs:.3} s (meshio {})", meshio_version(&py)), &format!("{ratio:.1}× faster"));
     println!("meshio {} abaqus writer: best of {runs}: {theirs:.3} s; tavr-deck is {ratio:.1}x faster (target >= 5x)", meshio_version(&py));
     if ratio >= 5.0 { ExitCode::SUCCESS } else { ExitCode::FAILURE }
 }

@@ -10,7 +10,8 @@
 //! ```
 //! Reports per size: burn forward seconds (min / median), geometric head seconds, the same for
 //! PyTorch with `torch.set_num_threads(RAYON_NUM_THREADS)`, the ratio burn / torch, and the
-//! process's peak RSS (VmHWM) after each size (sizes run in increasing order).
+//! process's peak RSS (VmHWM) after each size (sizes run in increasing order). Lines starting
+//! `@row` are for `scripts/bench.sh`.
 
 use std::process::Command;
 use std::time::Instant;
@@ -76,6 +77,9 @@ fn main() {
             times[0],
             vm_hwm_mb()
         );
+        let ours = format!("{med:.3} s (peak RSS {:.0} MB)", vm_hwm_mb());
+        let mut torch_cell = String::from("skipped: no PyTorch importable");
+        let mut ratio_cell = String::new();
         if let Some(py) = &py {
             let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/torch_forward.py");
             let out = Command::new(py)
@@ -90,6 +94,8 @@ fn main() {
                     tt.sort_by(|a, b| a.total_cmp(b));
                     if let Some(&tmin) = tt.first() {
                         let tmed = tt[tt.len() / 2];
+                        torch_cell = format!("{tmed:.3} s (torch {})", v["torch"].as_str().unwrap_or("?"));
+                        ratio_cell = format!("{:.2}× torch time", med / tmed);
                         println!(
                             "  {n}³ torch {} CPU: min {tmin:.3} s, median {tmed:.3} s; head {:.3} s; peak RSS {:.0} MB; \
                              ratio burn/torch (median) {:.2}×",
@@ -106,5 +112,6 @@ fn main() {
         } else {
             println!("  (no PyTorch importable: ratio skipped)");
         }
+        println!("@row\theart net forward {n}³, base {base}, flex, {threads} threads (median of {reps})\t{ours}\t{torch_cell}\t{ratio_cell}\t");
     }
 }

@@ -3,9 +3,15 @@
 //! Run: `cargo bench -p tavr-volume --bench crop` (release profile; set RAYON_NUM_THREADS to
 //! vary threads). Prints the median of several runs per step and its ratio to a reference
 //! measured in the same run: one sequential pass summing the source voxels (memory bandwidth).
+//! When nibabel and scipy are importable (`TAVR_BENCH_PYTHON`, else `/var/tmp/venv/bin/python`,
+//! else `python3`), the same .nii.gz read and given-centre crop are timed with them
+//! (benches/nibabel_crop.py) and the ratios printed; otherwise a line says why they are skipped.
+//! `TAVR_BENCH_QUICK=1` takes fewer runs. Lines starting `@row` are for `scripts/bench.sh`.
 //! No timing is asserted anywhere.
 
 use std::hint::black_box;
+use std::path::Path;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use tavr_volume::{
@@ -30,7 +36,51 @@ fn time<T>(n: usize, mut f: impl FnMut() -> T) -> Duration {
     )
 }
 
+/// The first interpreter that imports nibabel and scipy.
+fn python() -> Result<String, String> {
+    let cands = match std::env::var("TAVR_BENCH_PYTHON") {
+        Ok(p) => vec![p],
+        Err(_) => vec!["/var/tmp/venv/bin/python".to_string(), "python3".to_string()],
+    };
+    let mut why = String::from("no python");
+    for p in cands {
+        match Command::new(&p).args(["-c", "import nibabel, scipy.ndimage"]).output() {
+            Ok(o) if o.status.success() => return Ok(p),
+            Ok(o) => {
+                let e = String::from_utf8_lossy(&o.stderr);
+                why = format!("{p}: {}", e.lines().last().unwrap_or("import failed"));
+            }
+            Err(e) => why = format!("{p}: {e}"),
+        }
+    }
+    Err(why)
+}
+
+/// nibabel read and scipy crop of `niigz` (best of `reps`), as (read s, crop s, versions).
+fn nibabel_crop(py: &str, niigz: &Path, centre: [f64; 3], reps: usize) -> Result<(f64, f64, String), String> {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/nibabel_crop.py");
+    let mut cmd = Command::new(py);
+    cmd.arg(script).arg(niigz);
+    for c in centre {
+        cmd.arg(c.to_string());
+    }
+    let o = cmd.args(["128", "1.25", &reps.to_string()]).output().map_err(|e| e.to_string())?;
+    if !o.status.success() {
+        return Err(String::from_utf8_lossy(&o.stderr).trim().to_string());
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&o.stdout).map_err(|e| format!("bad output: {e}"))?;
+    let f = |k: &str| v[k].as_f64().ok_or_else(|| format!("no {k} in output"));
+    Ok((
+        f("read_s")?,
+        f("crop_s")?,
+        format!("nibabel {} + scipy {}", v["nibabel"].as_str().unwrap_or("?"), v["scipy"].as_str().unwrap_or("?")),
+    ))
+}
+
 fn main() {
+    let quick = std::env::var_os("TAVR_BENCH_QUICK").is_some();
+    let reps = |n: usize| if quick { n.min(2) } else { n };
     let dims = [512usize, 512, 300];
     let aff = Affine::scale_translate([-0.4, -0.4, 0.6], [102.0, 102.0, -90.0]);
     // Body ellipse of soft tissue, a contrast-filled "heart" ball, and ±16 HU of
@@ -64,16 +114,16 @@ fn main() {
     let threads = rayon::current_num_threads();
     println!("volume 512×512×300 int16 (as f32 HU), LPS 0.4×0.4×0.6 mm; rayon threads: {threads}");
 
-    let reference = time(7, || vol.data.iter().map(|&v| f64::from(v)).sum::<f64>());
+    let reference = time(reps(7), || vol.data.iter().map(|&v| f64::from(v)).sum::<f64>());
     let given = CropParams {
         centre: Some([10.0, -5.0, 5.0]),
         ..CropParams::default()
     };
-    let t_crop = time(7, || crop(&vol, &given).expect("crop"));
-    let t_auto = time(5, || {
+    let t_crop = time(reps(7), || crop(&vol, &given).expect("crop"));
+    let t_auto = time(reps(5), || {
         auto_centre(&vol, &AutoCentreParams::default()).expect("auto")
     });
-    let t_crop_auto = time(5, || crop(&vol, &CropParams::default()).expect("crop"));
+    let t_crop_auto = time(reps(5), || crop(&vol, &CropParams::default()).expect("crop"));
 
     let dir = tempfile::tempdir().expect("tempdir");
     let nii = dir.path().join("ct.nii");
@@ -84,10 +134,10 @@ fn main() {
     let t_write_gz = time(1, || {
         write_nifti_i16(&niigz, dims, &raw, &aff).expect("write")
     });
-    let t_read = time(3, || {
+    let t_read = time(reps(3), || {
         read_volume(&nii, &ReadOptions::default()).expect("read")
     });
-    let t_read_gz = time(3, || {
+    let t_read_gz = time(reps(3), || {
         read_volume(&niigz, &ReadOptions::default()).expect("read")
     });
     let digest = ReadOptions {
@@ -97,7 +147,7 @@ fn main() {
     let gz_mb = std::fs::metadata(&niigz)
         .map(|m| m.len() as f64 / 1e6)
         .unwrap_or(0.0);
-    let t_read_gz_digest = time(3, || read_volume(&niigz, &digest).expect("read"));
+    let t_read_gz_digest = time(reps(3), || read_volume(&niigz, &digest).expect("read"));
 
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
     let row = |name: &str, d: Duration| {
@@ -120,4 +170,20 @@ fn main() {
     row("read_volume .nii", t_read);
     row(&format!("read_volume .nii.gz ({gz_mb:.0} MB)"), t_read_gz);
     row("read_volume .nii.gz + BLAKE3/SHA-256", t_read_gz_digest);
+    println!("@row\tcrop 512²×300 → 128³ (given centre)\t{:.1} ms\t\t\t", ms(t_crop));
+    println!("@row\tcrop 512²×300 → 128³ (automatic centre)\t{:.1} ms\t\t\t", ms(t_crop_auto));
+    println!("@row\tread .nii.gz 512²×300 int16 ({gz_mb:.0} MB)\t{:.1} ms\t\t\t", ms(t_read_gz));
+
+    match python().and_then(|py| nibabel_crop(&py, &niigz, [10.0, -5.0, 5.0], reps(3))) {
+        Ok((read_s, crop_s, versions)) => {
+            let (r_read, r_crop) = (read_s / t_read_gz.as_secs_f64(), crop_s / t_crop.as_secs_f64());
+            println!("{versions}: read .nii.gz {:.1} ms ({r_read:.1}× ours), crop {:.1} ms ({r_crop:.1}× ours)", read_s * 1e3, crop_s * 1e3);
+            println!("@row\tread .nii.gz vs nibabel get_fdata\t{:.1} ms\t{:.1} ms ({versions})\t{r_read:.1}× faster\t", ms(t_read_gz), read_s * 1e3);
+            println!("@row\tcrop vs scipy map_coordinates (order 1)\t{:.1} ms\t{:.1} ms ({versions})\t{r_crop:.1}× faster\t", ms(t_crop), crop_s * 1e3);
+        }
+        Err(why) => {
+            println!("nibabel/scipy comparison skipped: {why}");
+            println!("@row\tcrop / read vs nibabel+scipy\tskipped\t{why}\t\t");
+        }
+    }
 }
