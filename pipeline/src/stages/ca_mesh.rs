@@ -18,7 +18,11 @@ impl Stage for CaMesh {
 
     fn run(ctx: &JobContext<'_, Self::Params>, out_dir: &Path) -> Result<(), StageError> {
         let heart = ctx.upstream("heart")?.join(tavr_infer::HEART_VTU);
-        let worker = tavr_tetgen_sys::WorkerCommand::current_exe_subcommand("tetgen-worker").map_err(StageError::external)?;
+        // TetGen's scratch inside the job's temp output dir: a killed run's leftovers are swept
+        // with it (store::clean_tmp), never left in $TMPDIR.
+        let worker = tavr_tetgen_sys::WorkerCommand::current_exe_subcommand("tetgen-worker")
+            .map_err(StageError::external)?
+            .scratch_in(out_dir);
         tavr_calcify::ca_mesh_stage(&ctx.study.id, &heart, ctx.upstream("ca_segment")?, ctx.params, &worker, out_dir)
             .map_err(StageError::numerical)?;
         Ok(())

@@ -158,6 +158,17 @@ impl Store {
                 dirs.extend(rd.flatten().map(|e| e.path()));
             }
         }
+        // A run killed while writing `runs/<id>/plan.json` or `summary.json` (or a submission's
+        // `runs/<id>/slurm/` files) leaves its temp file there (found by scripts/soak.sh).
+        // Real directories only: `runs/latest` is a link to one of them.
+        if let Ok(rd) = std::fs::read_dir(self.runs_dir()) {
+            for e in rd.flatten() {
+                if e.file_type().is_ok_and(|t| t.is_dir()) {
+                    dirs.push(e.path().join("slurm"));
+                    dirs.push(e.path());
+                }
+            }
+        }
         for dir in dirs {
             let Ok(rd) = std::fs::read_dir(&dir) else { continue };
             for e in rd.flatten() {
@@ -402,6 +413,16 @@ mod tests {
         std::fs::write(dir.path().join("state/s1/a.json"), b"{}").expect("write");
         assert_eq!(store.clean_tmp().expect("clean"), 1);
         assert!(dir.path().join("state/s1/a.json").exists());
+        // Also inside a run's record dir (a run killed while writing plan.json / summary.json),
+        // through neither `runs/latest` twice nor a miss. See: scripts/soak.sh (issue 12).
+        let run = dir.path().join("runs/20261213T120000Z-1");
+        std::fs::create_dir_all(run.join("slurm")).expect("mkdir");
+        std::fs::write(run.join(".tmp-plan.json.1.0"), b"{").expect("write");
+        std::fs::write(run.join("slurm/.tmp-cpu.sbatch.1.1"), b"#").expect("write");
+        std::fs::write(run.join("events.jsonl"), b"").expect("write");
+        std::os::unix::fs::symlink("20261213T120000Z-1", dir.path().join("runs/latest")).expect("link");
+        assert_eq!(store.clean_tmp().expect("clean"), 2);
+        assert!(run.join("events.jsonl").exists() && !run.join(".tmp-plan.json.1.0").exists());
     }
 
     #[test]

@@ -5,8 +5,13 @@
 //!
 //! The worker finds its files through environment variables, so it needs no argument parsing:
 //! `TAVR_TETGEN_REQUEST`, `TAVR_TETGEN_RESPONSE`, and optionally `TAVR_TETGEN_MAX_MEMORY`
-//! (bytes, `RLIMIT_AS`) and `TAVR_TETGEN_CPU_SECONDS` (`RLIMIT_CPU`, a backstop for an orphaned
-//! worker whose parent died).
+//! (bytes, `RLIMIT_AS`) and `TAVR_TETGEN_CPU_SECONDS` (`RLIMIT_CPU`, a backstop).
+//!
+//! A worker must not outlive its caller: `kill -9` of `pipeline run` during `ca_mesh` used to
+//! leave the worker running to its end and its request/response directory in `$TMPDIR` for
+//! ever (found by scripts/soak.sh). The worker now asks for SIGKILL when its parent dies
+//! (`PR_SET_PDEATHSIG`, checked against `TAVR_TETGEN_PARENT`), and a caller can put the scratch
+//! directory where its own crash cleanup finds it ([`WorkerCommand::scratch_in`]).
 
 use std::ffi::OsString;
 use std::io::Read;
@@ -25,6 +30,9 @@ pub const ENV_REQUEST: &str = "TAVR_TETGEN_REQUEST";
 pub const ENV_RESPONSE: &str = "TAVR_TETGEN_RESPONSE";
 pub const ENV_MAX_MEMORY: &str = "TAVR_TETGEN_MAX_MEMORY";
 pub const ENV_CPU_SECONDS: &str = "TAVR_TETGEN_CPU_SECONDS";
+pub const ENV_PARENT: &str = "TAVR_TETGEN_PARENT";
+/// Name prefix of the per-call scratch directory (request and response files).
+pub const SCRATCH_PREFIX: &str = ".tavr-tetgen-";
 
 /// Bytes of worker stdout/stderr kept for error messages.
 const TAIL_BYTES: usize = 4096;
@@ -38,6 +46,8 @@ pub struct WorkerCommand {
     pub env: Vec<(OsString, OsString)>,
     /// Address-space limit of the worker (`RLIMIT_AS`), if any.
     pub max_memory_bytes: Option<u64>,
+    /// Where the per-call scratch directory goes (default: `std::env::temp_dir()`).
+    pub scratch_dir: Option<PathBuf>,
 }
 
 impl WorkerCommand {
@@ -51,7 +61,16 @@ impl WorkerCommand {
             args: args.into_iter().map(Into::into).collect(),
             env: Vec::new(),
             max_memory_bytes: None,
+            scratch_dir: None,
         }
+    }
+
+    /// Puts each call's scratch directory (`.tavr-tetgen-*`, removed when the call returns)
+    /// inside `dir`, e.g. a job's output directory, whose crash cleanup then also covers it.
+    #[must_use]
+    pub fn scratch_in(mut self, dir: impl Into<PathBuf>) -> Self {
+        self.scratch_dir = Some(dir.into());
+        self
     }
 
     /// The running executable re-executed as `<exe> tetgen-worker` (the pipeline binary).
@@ -98,12 +117,13 @@ pub fn tetrahedralize_unchecked(
         switches: ctx().1,
         err,
     })?;
+    let scratch = worker.scratch_dir.clone().unwrap_or_else(std::env::temp_dir);
     let dir = tempfile::Builder::new()
-        .prefix("tavr-tetgen-")
-        .tempdir()
+        .prefix(SCRATCH_PREFIX)
+        .tempdir_in(&scratch)
         .map_err(|source| TetgenError::Io {
             study: ctx().0,
-            path: std::env::temp_dir(),
+            path: scratch.clone(),
             source,
         })?;
     let req = dir.path().join("request.bin");
@@ -122,6 +142,7 @@ pub fn tetrahedralize_unchecked(
         .env(ENV_REQUEST, &req)
         .env(ENV_RESPONSE, &res)
         .env(ENV_CPU_SECONDS, (timeout.as_secs() + 5).to_string())
+        .env(ENV_PARENT, std::process::id().to_string())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
@@ -251,6 +272,8 @@ pub mod exit {
     pub const USAGE: u8 = 2;
     /// The request could not be read or the response not written.
     pub const IO: u8 = 3;
+    /// The parent named in `TAVR_TETGEN_PARENT` was already gone: nothing done.
+    pub const ORPHANED: u8 = 4;
 }
 
 /// Entry point of the worker process: call it from the binary's hidden `tetgen-worker`
@@ -266,6 +289,7 @@ pub fn worker_main() -> ExitCode {
         );
         return ExitCode::from(exit::USAGE);
     };
+    die_with_parent();
     apply_limits();
     match worker_run(Path::new(&req), Path::new(&res)) {
         Ok(()) => ExitCode::from(exit::OK),
@@ -300,6 +324,26 @@ pub fn worker_run(request: &Path, response: &Path) -> std::io::Result<()> {
 }
 
 /// No core dumps from expected crashes; optional memory and CPU limits from the environment.
+/// Asks the kernel for SIGKILL when the parent dies, and exits if that already happened
+/// (the parent's pid is in `TAVR_TETGEN_PARENT`). Linux only; elsewhere the CPU limit is the
+/// backstop.
+fn die_with_parent() {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: prctl(PR_SET_PDEATHSIG) takes a signal number and has no memory effects.
+        unsafe {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0);
+        }
+        if let Some(parent) = std::env::var(ENV_PARENT).ok().and_then(|p| p.parse::<u32>().ok()) {
+            // SAFETY: getppid has no preconditions.
+            let ppid = unsafe { libc::getppid() };
+            if u32::try_from(ppid).ok() != Some(parent) {
+                std::process::exit(i32::from(exit::ORPHANED));
+            }
+        }
+    }
+}
+
 fn apply_limits() {
     let set = |res, v: u64| {
         let lim = libc::rlimit {

@@ -213,3 +213,40 @@ fn detect_pass_on_a_clean_surface_finds_nothing() {
         Err(e) => panic!("{e:?}"),
     }
 }
+
+/// The per-call scratch directory goes where the caller says and is gone after the call.
+/// `pipeline run` puts it in the job's temp output dir, so a `kill -9` mid-TetGen leaves
+/// nothing in `$TMPDIR` (scripts/soak.sh found such leftovers).
+#[test]
+fn scratch_goes_into_the_given_dir_and_is_removed() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let w = worker().scratch_in(dir.path());
+    let m = tetrahedralize("s", &cube([0.0; 3], [2.0; 3]), "pQ", &w, T).expect("mesh");
+    assert!(!m.tets.is_empty());
+    assert_eq!(std::fs::read_dir(dir.path()).expect("ls").count(), 0, "scratch left behind");
+    // A scratch dir that cannot exist is an error naming it (so it really is used).
+    let gone = dir.path().join("missing");
+    let err = tetrahedralize("s", &cube([0.0; 3], [2.0; 3]), "pQ", &worker().scratch_in(&gone), T)
+        .expect_err("no scratch dir");
+    assert!(err.to_string().contains("missing"), "{err}");
+}
+
+/// A worker whose parent is already gone does nothing (it also gets SIGKILL when the parent
+/// dies later, PR_SET_PDEATHSIG): a killed `pipeline run` leaves no TetGen running.
+#[test]
+fn worker_of_a_dead_parent_exits_at_once() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let run = |parent: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_tavr-tetgen-worker"))
+            .env(tavr_tetgen_sys::ENV_REQUEST, dir.path().join("no-request.bin"))
+            .env(tavr_tetgen_sys::ENV_RESPONSE, dir.path().join("response.bin"))
+            .env(tavr_tetgen_sys::ENV_PARENT, parent)
+            .status()
+            .expect("spawn")
+            .code()
+    };
+    assert_eq!(run("4294967295"), Some(i32::from(tavr_tetgen_sys::exit::ORPHANED)));
+    // With the right parent it gets as far as reading the (missing) request.
+    assert_eq!(run(&std::process::id().to_string()), Some(i32::from(tavr_tetgen_sys::exit::IO)));
+    assert!(!dir.path().join("response.bin").exists());
+}
