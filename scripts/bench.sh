@@ -8,6 +8,8 @@
 #               study, 100 studies for the planner (a few minutes instead of ~15)
 #   --out FILE  where the markdown goes (default: bench-results.md in the repo root)
 #   --keep DIR  work in DIR and keep it (default: a temp dir, removed at the end)
+#   --no-stage-benches  leave out the four cargo benches (crop, forward, ca_mesh, deck):
+#               only the rows measured through the pipeline binary
 #
 # Environment: CARGO_TARGET_DIR (default <repo>/target); TAVR_BENCH_PYTHON (an interpreter
 # with torch / nibabel+scipy / meshio; default /var/tmp/venv/bin/python, then python3 — each
@@ -19,6 +21,7 @@ set -euo pipefail
 
 root="$(cd "$(dirname "$0")/.." && pwd)"
 quick=0
+stage_benches=1
 out="$root/bench-results.md"
 keep=""
 while [ $# -gt 0 ]; do
@@ -26,7 +29,8 @@ while [ $# -gt 0 ]; do
     --quick) quick=1 ;;
     --out) out="$2"; shift ;;
     --keep) keep="$2"; shift ;;
-    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
+    --no-stage-benches) stage_benches=0 ;;
+    -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
     *) echo "bench.sh: unknown argument $1" >&2; exit 2 ;;
   esac
   shift
@@ -69,16 +73,18 @@ bench() {
 
 say "building (release)"
 cargo build -q --release -p pipeline
-cargo bench -q --no-run -p tavr-volume --bench crop -p tavr-infer --bench forward \
-  -p tavr-calcify --bench ca_mesh -p tavr-deck --bench write_speed 2>&1 | tail -3 >&2
 [ "$quick" = 1 ] && export TAVR_BENCH_QUICK=1
 
 # 1. Stage benches (each prints its own reference and ratio).
-bench tavr-volume crop
-if [ "$quick" = 1 ]; then sizes=64; reps=1; else sizes=64,128; reps=3; fi
-TAVR_BENCH_SIZES=$sizes TAVR_BENCH_REPS=$reps bench tavr-infer forward
-bench tavr-calcify ca_mesh
-if [ "$quick" = 1 ]; then bench tavr-deck write_speed --runs 1; else bench tavr-deck write_speed --runs 3; fi
+if [ "$stage_benches" = 1 ]; then
+  cargo bench -q --no-run -p tavr-volume --bench crop -p tavr-infer --bench forward \
+    -p tavr-calcify --bench ca_mesh -p tavr-deck --bench write_speed 2>&1 | tail -3 >&2
+  bench tavr-volume crop
+  if [ "$quick" = 1 ]; then sizes=64; reps=1; else sizes=64,128; reps=3; fi
+  TAVR_BENCH_SIZES=$sizes TAVR_BENCH_REPS=$reps bench tavr-infer forward
+  bench tavr-calcify ca_mesh
+  if [ "$quick" = 1 ]; then bench tavr-deck write_speed --runs 1; else bench tavr-deck write_speed --runs 3; fi
+fi
 
 # 2. A whole study, load → deck (fea_check left out), and each stage's wall time and peak RSS.
 if [ -f "$coarse/model/weights.bpk" ]; then

@@ -77,7 +77,7 @@ elif [ "$kind" = phantom ]; then
   fi
   "$bin" phantom --out "$w/ph" --count "$studies" --seed "$seed" --template "$coarse" --model "$model" >> "$log" 2>&1
   entries="$(sed -n '/^studies:/,$p' "$w/ph/cohort.yaml" | tail -n +2)"$'\n'
-  header="$(sed -n '/^studies:/q;/^work_dir:/d;/^cohort:/d;/^resources:/,/^[a-z]/{/^resources:/d;/^  /d};p' "$w/ph/cohort.yaml")"
+  header="$(sed -n '/^studies:/q;/^#/d;/^cohort:/d;/^work_dir:/d;p' "$w/ph/cohort.yaml")"
   # Relative paths in the phantom cohort resolve against its directory: keep the files there.
   only=(--only deck,ca_mesh,export)
 else
