@@ -109,6 +109,12 @@ fn main() -> ExitCode {
         if let Some(v) = std::env::var("CA_HM").ok().and_then(|v| v.parse().ok()) {
             mp.heart_margin_mm = v;
         }
+        if let Some(v) = std::env::var("CA_SLIVER").ok().and_then(|v| v.parse().ok()) {
+            mp.sliver_sj_min = v;
+        }
+        if let Some(v) = std::env::var("CA_OPT").ok().and_then(|v| v.parse().ok()) {
+            mp.optimise_sj = v;
+        }
         if let Ok(sw) = std::env::var("CA_SWITCHES") {
             mp.switches = sw;
         }
@@ -153,7 +159,7 @@ fn main() -> ExitCode {
                     .map(|(k, v)| format!("{k}={v:.2}"))
                     .collect();
                 println!(
-                    "{head} | tets {} DSC truth {:.3} truth-heart {:.3} seg-heart {:.3} collisions {} minAngle {:.1} minSJ {:.3} nonpos {} shared {:?} dropped {dropped} seg {t_seg:.2}s mesh {t_mesh:.2}s [{}] {}",
+                    "{head} | tets {} DSC truth {:.3} truth-heart {:.3} seg-heart {:.3} collisions {} minAngle {:.1} minSJ {:.3} nonpos {} slivers -{}/-{} moves {} left {:?} shared {:?} dropped {dropped} seg {t_seg:.2}s mesh {t_mesh:.2}s [{}] {}",
                     sm.n_ca_tets,
                     metrics::dice(&vox, &truth),
                     metrics::dice(&vox, &truth_out),
@@ -169,6 +175,10 @@ fn main() -> ExitCode {
                     sm.surface_min_angle_deg,
                     sm.min_scaled_jacobian,
                     sm.n_nonpositive_jacobian,
+                    sm.slivers.flipped,
+                    sm.slivers.capped,
+                    sm.slivers.node_moves,
+                    sm.slivers.remaining_by_boundary_faces,
                     kept,
                     timings.join(" "),
                     sm.note.as_deref().unwrap_or(""),

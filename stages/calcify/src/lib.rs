@@ -18,6 +18,7 @@ pub mod meshing;
 pub mod metrics;
 pub mod remesh;
 pub mod segment;
+pub mod sliver;
 
 pub use error::CalcifyError;
 pub use meshing::{

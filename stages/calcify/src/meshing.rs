@@ -25,6 +25,11 @@
 //! 8. Components with fewer than `min_shared_nodes` stitched nodes are dropped (reported).
 //! 9. TetGen (`switches`, default `pq1.4YQ`: `Y` keeps the surface, so stitched nodes stay
 //!    heart nodes) in a crash-isolated worker.
+//! 10. Slivers ([`crate::sliver`]): nodes of tets below `optimise_sj` move to raise their
+//!     star's smallest scaled Jacobian (Steiner nodes freely, free surface nodes sliding on the
+//!     TetGen input surface, stitched nodes never); tets still below `sliver_sj_min` with two
+//!     or three boundary faces are deleted (a surface edge flip or a valence-3 cap) while the
+//!     boundary stays a closed 2-manifold; then the nodes are optimised again.
 //!
 //! # Shared nodes
 //! The merged mesh (`heart_ca.vtu`) is the heart mesh, unchanged (same nodes, elements, ids),
@@ -53,7 +58,7 @@ use crate::march::march;
 use crate::remesh::{Surface, insert_targets, pieces, remesh, taubin};
 use crate::segment::index_box;
 
-pub const CA_MESH_VERSION: u32 = 2;
+pub const CA_MESH_VERSION: u32 = 3;
 
 /// Parameters of `ca_mesh` (serialised into the cache key).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -96,6 +101,13 @@ pub struct CaMeshParams {
     pub switches: String,
     /// TetGen worker timeout (s).
     pub timeout_s: f64,
+    /// Calcium tets below this scaled Jacobian with two or three boundary faces are deleted
+    /// after TetGen (surface edge flips / valence-3 caps, [`crate::sliver`]); 0 turns it off.
+    pub sliver_sj_min: f64,
+    /// Nodes of calcium tets below this scaled Jacobian are moved to raise their star's
+    /// minimum (interior nodes freely, free surface nodes on the surface, stitched nodes
+    /// never; [`crate::sliver::optimise_nodes`]); 0 turns it off.
+    pub optimise_sj: f64,
 }
 
 impl Default for CaMeshParams {
@@ -118,6 +130,8 @@ impl Default for CaMeshParams {
             min_shared_nodes: 3,
             switches: "pq1.4YQ".into(),
             timeout_s: 60.0,
+            sliver_sj_min: 0.15,
+            optimise_sj: 0.3,
         }
     }
 }
@@ -167,6 +181,8 @@ pub struct CaMeshSummary {
     pub surface_min_angle_deg: f64,
     /// Surfaces tried for TetGen and the `d`-pass verdict of each.
     pub surface_attempts: Vec<String>,
+    /// Boundary slivers deleted after TetGen, and what is left below the threshold.
+    pub slivers: crate::sliver::SliverReport,
     /// Seconds per step.
     pub timings: BTreeMap<String, f64>,
 }
@@ -637,7 +653,7 @@ pub fn ca_mesh(
         triangles: tris,
         ..Default::default()
     };
-    let tet = tavr_tetgen_sys::tetrahedralize(
+    let mut tet = tavr_tetgen_sys::tetrahedralize(
         study,
         &input,
         &params.switches,
@@ -645,6 +661,64 @@ pub fn ca_mesh(
         Duration::from_secs_f64(params.timeout_s.max(0.1)),
     )?;
     tm.lap("tetgen");
+    let protected: Vec<bool> = (0..tet.points.len())
+        .map(|i| sh.get(i).is_some_and(|s| s.is_some()))
+        .collect();
+    if params.optimise_sj > 0.0 {
+        use crate::sliver::NodeFreedom;
+        let freedom: Vec<NodeFreedom> = (0..tet.points.len())
+            .map(|i| {
+                if protected[i] {
+                    NodeFreedom::Fixed
+                } else if i < tet.n_input_points {
+                    NodeFreedom::Surface
+                } else {
+                    NodeFreedom::Interior
+                }
+            })
+            .collect();
+        let reference = Bvh::new(pts.clone(), input.triangles.clone());
+        s.slivers.node_moves = crate::sliver::optimise_nodes(
+            &mut tet.points,
+            &tet.tets,
+            &freedom,
+            &reference,
+            params.optimise_sj,
+            8,
+        );
+        if params.sliver_sj_min > 0.0 {
+            let moves = s.slivers.node_moves;
+            s.slivers = crate::sliver::remove_boundary_slivers(
+                &tet.points,
+                &mut tet.tets,
+                &protected,
+                params.sliver_sj_min,
+            );
+            s.slivers.node_moves = moves
+                + crate::sliver::optimise_nodes(
+                    &mut tet.points,
+                    &tet.tets,
+                    &freedom,
+                    &reference,
+                    params.optimise_sj,
+                    4,
+                );
+        }
+    } else if params.sliver_sj_min > 0.0 {
+        s.slivers = crate::sliver::remove_boundary_slivers(
+            &tet.points,
+            &mut tet.tets,
+            &protected,
+            params.sliver_sj_min,
+        );
+    }
+    let mut used = vec![false; tet.points.len()];
+    for t in &tet.tets {
+        for &v in t {
+            used[v as usize] = true;
+        }
+    }
+    tm.lap("slivers");
 
     // Outputs.
     let mut merged = heart.clone();
@@ -652,7 +726,9 @@ pub fn ca_mesh(
     let max_id = heart.node_ids.iter().copied().max().unwrap_or(0);
     let mut node_of: Vec<u32> = Vec::with_capacity(tet.points.len());
     for (i, p) in tet.points.iter().enumerate() {
-        if let Some(Some(h)) = sh.get(i) {
+        if !used[i] {
+            node_of.push(u32::MAX); // dropped with a sliver cap
+        } else if let Some(Some(h)) = sh.get(i) {
             node_of.push(*h);
         } else {
             let id = max_id + 1 + (merged.nodes.len() - heart.nodes.len()) as u64;

@@ -49,7 +49,9 @@ fn calcified_study_is_meshed_and_stitched() {
     assert!(sum.n_ca_tets > 0);
     assert_eq!(sum.n_nonpositive_jacobian, 0);
     assert_eq!(sum.n_collisions, 0);
-    assert!(sum.min_scaled_jacobian > 0.0, "{sum:?}");
+    // Slivers (four surface nodes, which TetGen cannot split with `Y`) are optimised or
+    // deleted: the minimum is well above the qc fail gate 0.05.
+    assert!(sum.min_scaled_jacobian >= 0.1, "{:?}", sum.slivers);
     // The seed threshold adapted to the measured blood pool.
     let blood = seg.blood.as_ref().expect("blood measured");
     assert!(
