@@ -159,7 +159,7 @@ fn main() -> ExitCode {
                     .map(|(k, v)| format!("{k}={v:.2}"))
                     .collect();
                 println!(
-                    "{head} | tets {} DSC truth {:.3} truth-heart {:.3} seg-heart {:.3} collisions {} minAngle {:.1} minSJ {:.3} nonpos {} slivers -{}/-{} moves {} left {:?} shared {:?} dropped {dropped} seg {t_seg:.2}s mesh {t_mesh:.2}s [{}] {}",
+                    "{head} | tets {} DSC truth {:.3} truth-heart {:.3} seg-heart {:.3} collisions {} minAngle {:.1} minSJ {:.3} nonpos {} slivers -{}/-{} moves {} pushed {} left {:?} shared {:?} dropped {dropped} seg {t_seg:.2}s mesh {t_mesh:.2}s [{}] {}",
                     sm.n_ca_tets,
                     metrics::dice(&vox, &truth),
                     metrics::dice(&vox, &truth_out),
@@ -178,6 +178,7 @@ fn main() -> ExitCode {
                     sm.slivers.flipped,
                     sm.slivers.capped,
                     sm.slivers.node_moves,
+                    sm.slivers.push_out_moves,
                     sm.slivers.remaining_by_boundary_faces,
                     kept,
                     timings.join(" "),

@@ -108,6 +108,9 @@ pub struct CaMeshParams {
     /// minimum (interior nodes freely, free surface nodes on the surface, stitched nodes
     /// never; [`crate::sliver::optimise_nodes`]); 0 turns it off.
     pub optimise_sj: f64,
+    /// Calcium nodes of tets whose centroid lies in a heart element are pushed out along the
+    /// heart normal by at most this much (mm) after TetGen.
+    pub push_out_mm: f64,
 }
 
 impl Default for CaMeshParams {
@@ -132,6 +135,7 @@ impl Default for CaMeshParams {
             timeout_s: 60.0,
             sliver_sj_min: 0.15,
             optimise_sj: 0.3,
+            push_out_mm: 0.4,
         }
     }
 }
@@ -712,6 +716,26 @@ pub fn ca_mesh(
             params.sliver_sj_min,
         );
     }
+    // Collisions: free calcium nodes of tets whose centroid is inside a heart element move
+    // out along the heart normal (stitched nodes stay; stars stay above the sliver bound).
+    {
+        let fixed: Vec<bool> = (0..tet.points.len()).map(|i| protected[i]).collect();
+        let (moves, _) = crate::sliver::push_out_of(
+            &mut tet.points,
+            &tet.tets,
+            &fixed,
+            |p| locator.locate(p, true).is_some(),
+            |p| {
+                let (t, q, _) = hs.bvh.closest(p, params.max_snap_mm + 1.0)?;
+                let tr = hs.bvh.tris[t as usize].map(|v| heart.nodes[v as usize]);
+                Some((q, normalize(tri_normal(tr[0], tr[1], tr[2]))))
+            },
+            params.push_out_mm,
+            params.sliver_sj_min.max(0.1),
+        );
+        s.slivers.push_out_moves = moves;
+    }
+    tm.lap("collisions");
     let mut used = vec![false; tet.points.len()];
     for t in &tet.tets {
         for &v in t {

@@ -31,6 +31,8 @@ pub struct SliverReport {
     pub max_surface_shift_mm: f64,
     /// Node moves of [`optimise_nodes`] (set by the caller).
     pub node_moves: usize,
+    /// Node moves out of the heart after TetGen (set by the caller, [`push_out_of`]).
+    pub push_out_moves: usize,
     /// Tets still below the threshold afterwards, by their number of boundary faces (0–4).
     pub remaining_by_boundary_faces: [usize; 5],
 }
@@ -364,6 +366,100 @@ pub fn optimise_nodes(
     moves
 }
 
+/// Pushes free nodes of tets whose centroid lies inside another body (`inside`) out of it:
+/// a node inside moves to the nearest outside point (`outward(x)` → surface point and outward
+/// unit normal) plus a small gap, a node outside moves further along the normal, in steps up to
+/// `max_push` mm; a move is kept when it frees that tet's centroid, inverts nothing and keeps
+/// every tet of the node's star at scaled Jacobian ≥ `sj_floor`. Returns (moves, tets still
+/// colliding).
+pub fn push_out_of(
+    points: &mut [P],
+    tets: &[[u32; 4]],
+    fixed: &[bool],
+    inside: impl Fn(P) -> bool,
+    outward: impl Fn(P) -> Option<(P, P)>,
+    max_push: f64,
+    sj_floor: f64,
+) -> (usize, usize) {
+    use crate::geom::{add, scale};
+    let mut star: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
+    for (i, t) in tets.iter().enumerate() {
+        for &v in t {
+            star[v as usize].push(i as u32);
+        }
+    }
+    let orient: Vec<f64> = tets
+        .iter()
+        .map(|t| {
+            let x = t.map(|v| points[v as usize]);
+            tet_volume(x[0], x[1], x[2], x[3]).signum()
+        })
+        .collect();
+    let centroid = |pts: &[P], t: &[u32; 4]| -> P {
+        let mut c = [0.0; 3];
+        for &v in t {
+            c = add(c, pts[v as usize]);
+        }
+        scale(c, 0.25)
+    };
+    let star_ok = |pts: &[P], v: usize| -> bool {
+        star[v].iter().all(|&ti| {
+            let t = tets[ti as usize];
+            let mut y = t.map(|u| pts[u as usize]);
+            if orient[ti as usize] < 0.0 {
+                y.swap(0, 1);
+            }
+            let sj = tavr_mesh::quality::tet_scaled_jacobian(&y);
+            sj > sj_floor && sj < 1e29
+        })
+    };
+    let mut moves = 0;
+    for _ in 0..6 {
+        let hits: Vec<usize> = (0..tets.len())
+            .filter(|&i| inside(centroid(points, &tets[i])))
+            .collect();
+        if hits.is_empty() {
+            return (moves, 0);
+        }
+        let mut progress = false;
+        for &i in &hits {
+            let t = tets[i];
+            if !inside(centroid(points, &t)) {
+                continue; // freed by an earlier move
+            }
+            'node: for &v in &t {
+                let v = v as usize;
+                if fixed.get(v).copied().unwrap_or(true) {
+                    continue;
+                }
+                let x0 = points[v];
+                let Some((q, n)) = outward(x0) else {
+                    continue;
+                };
+                let base = if inside(x0) { q } else { x0 };
+                let mut d = 0.05;
+                while d <= max_push + 1e-9 {
+                    points[v] = add(base, scale(n, d));
+                    if !inside(points[v]) && !inside(centroid(points, &t)) && star_ok(points, v) {
+                        moves += 1;
+                        progress = true;
+                        break 'node;
+                    }
+                    d *= 2.0;
+                }
+                points[v] = x0;
+            }
+        }
+        if !progress {
+            break;
+        }
+    }
+    let left = (0..tets.len())
+        .filter(|&i| inside(centroid(points, &tets[i])))
+        .count();
+    (moves, left)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -534,5 +630,36 @@ mod tests {
         optimise_nodes(&mut pts, &tets, &freedom, &top, 0.5, 10);
         assert!((pts[4][2] - 1.0).abs() < 1e-12, "{:?}", pts[4]);
         assert!(q(&pts) > before + 0.05, "{before} -> {}", q(&pts));
+    }
+
+    #[test]
+    fn tet_poking_into_a_half_space_is_pushed_out() {
+        // The "other body" is z < 0. A tet with a fixed base at z = 0.05 and a free apex at
+        // z = -0.6 has its centroid inside; the apex is pushed to z > 0 and nothing inverts.
+        let mut pts = vec![
+            [0.0, 0.0, 0.05],
+            [1.0, 0.0, 0.05],
+            [0.5, 0.9, 0.05],
+            [0.5, 0.3, -0.6],
+            [0.5, 0.3, 0.9], // a second tet on top shares the base
+        ];
+        let tets = vec![[0, 1, 2, 3], [0, 2, 1, 4]];
+        let fixed = [true, true, true, false, false];
+        let inside = |p: P| p[2] < 0.0;
+        let outward = |p: P| Some(([p[0], p[1], 0.0], [0.0, 0.0, 1.0]));
+        // The apex cannot cross the base plane without inverting its tet: nothing moves.
+        let (m, left) = push_out_of(&mut pts, &tets, &fixed, inside, outward, 0.4, 0.0);
+        assert_eq!((m, left), (0, 1));
+        // With a base below the apex's exit point it works.
+        for p in &mut pts[..3] {
+            p[2] = 0.6;
+        }
+        pts[4][2] = 1.5;
+        pts[3][2] = -2.5; // centroid z = (3 * 0.6 - 2.5) / 4 < 0
+        let tets = vec![[0, 2, 1, 3], [0, 1, 2, 4]];
+        let (m, left) = push_out_of(&mut pts, &tets, &fixed, inside, outward, 0.4, 0.0);
+        assert!(m >= 1 && left == 0, "{m} {left} {:?}", pts[3]);
+        assert!(pts[3][2] > 0.0 && pts[3][2] < 0.6);
+        assert!(min_sj(&pts, &tets) > 0.0);
     }
 }
