@@ -195,6 +195,25 @@ pub fn remove_boundary_slivers(
     }
 }
 
+/// Tets around each node, and each tet's orientation sign (so a move that inverts a tet shows
+/// as a sign change).
+fn stars_and_orientation(points: &[P], tets: &[[u32; 4]]) -> (Vec<Vec<u32>>, Vec<f64>) {
+    let mut star: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
+    for (i, t) in tets.iter().enumerate() {
+        for &v in t {
+            star[v as usize].push(i as u32);
+        }
+    }
+    let orient = tets
+        .iter()
+        .map(|t| {
+            let x = t.map(|v| points[v as usize]);
+            tet_volume(x[0], x[1], x[2], x[3]).signum()
+        })
+        .collect();
+    (star, orient)
+}
+
 /// How a node may move in [`optimise_nodes`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeFreedom {
@@ -220,20 +239,7 @@ pub fn optimise_nodes(
     sweeps: usize,
 ) -> usize {
     use crate::geom::{add, cross, dist, normalize, scale};
-    let mut star: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
-    for (i, t) in tets.iter().enumerate() {
-        for &v in t {
-            star[v as usize].push(i as u32);
-        }
-    }
-    // Signed: each tet keeps its TetGen orientation, so an inversion shows as a sign change.
-    let orient: Vec<f64> = tets
-        .iter()
-        .map(|t| {
-            let x = t.map(|v| points[v as usize]);
-            tet_volume(x[0], x[1], x[2], x[3]).signum()
-        })
-        .collect();
+    let (star, orient) = stars_and_orientation(points, tets);
     let quality = |pts: &[P], v: usize, x: P| -> f64 {
         let mut q = f64::INFINITY;
         for &ti in &star[v] {
@@ -382,19 +388,7 @@ pub fn push_out_of(
     sj_floor: f64,
 ) -> (usize, usize) {
     use crate::geom::{add, scale};
-    let mut star: Vec<Vec<u32>> = vec![Vec::new(); points.len()];
-    for (i, t) in tets.iter().enumerate() {
-        for &v in t {
-            star[v as usize].push(i as u32);
-        }
-    }
-    let orient: Vec<f64> = tets
-        .iter()
-        .map(|t| {
-            let x = t.map(|v| points[v as usize]);
-            tet_volume(x[0], x[1], x[2], x[3]).signum()
-        })
-        .collect();
+    let (star, orient) = stars_and_orientation(points, tets);
     let centroid = |pts: &[P], t: &[u32; 4]| -> P {
         let mut c = [0.0; 3];
         for &v in t {
