@@ -129,7 +129,9 @@ fn calcified_study_is_meshed_and_stitched() {
     );
     assert!(metrics::dice(&segb, &truth) >= 0.85);
     assert!(dsc >= 0.7, "DSC {dsc}");
-    assert!(secs < 30.0);
+    // No time limit here: speed is a benchmark's job (`cargo bench -p tavr-calcify --bench
+    // ca_mesh`), and a wall-clock assert fails on a loaded 2-core machine (70 s seen beside
+    // other tests, 7 s alone). The time is printed above.
 }
 
 /// A bright blood pool (542 HU, noise σ 39 HU) no longer floods the band: the seed bound rose
