@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs the main job end to end on the shipped defaults: generates a 3-study synthetic cohort and
-# runs `pipeline run` on it. Output: demo/work/studies/<id>/<stage>/ and demo/work/runs/latest/
+# runs `pipeline run` on it (every stage, with the model shipped in the bundle's model/). Output: demo/work/studies/<id>/<stage>/ and demo/work/runs/latest/
 # (report.html: the QC report).
 set -euo pipefail
 cd "$(dirname "$0")/.."
