@@ -88,7 +88,7 @@ fi
 
 # 2. A whole study, load → deck (fea_check left out), and each stage's wall time and peak RSS.
 if [ -f "$coarse/model/weights.bpk" ]; then
-  model="$coarse/model"; model_note="shipped model ($(cd "$coarse/model" && jq -r '"base \(.base_filters // "?")"' config.json 2>/dev/null || echo '?'))"
+  model="$coarse/model"; model_note="shipped model ($(cd "$coarse/model" && jq -r '"base \(.base // "?")"' config.json 2>/dev/null || echo '?'))"
 else
   say "no shipped model: training a one-step model (64³, base 16) on 2 phantoms"
   "$bin" phantom --out "$w/train" --count 2 --seed 11 --template "$coarse" >> "$log" 2>&1

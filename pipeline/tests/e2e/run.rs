@@ -39,12 +39,11 @@ fn three_studies_resume_and_rerun_only_what_changed() {
     assert_eq!(summary["exit_code"], 0);
     assert_eq!(summary["jobs"]["ran"], 6);
 
-    // Second run: nothing to do, fast.
+    // Second run: nothing to do (its speed is a benchmark's: scripts/bench.sh, cached re-run).
     let t0 = Instant::now();
     let (code, out, err) = run(&["run", cohort, "--json"]);
     let secs = t0.elapsed().as_secs_f64();
     assert_eq!(code, 0, "{err}");
-    assert!(secs < 2.0, "second run took {secs:.3} s");
     eprintln!("second (no-op) run: {secs:.3} s");
     let last: serde_json::Value = serde_json::from_str(out.lines().last().expect("summary line")).expect("json");
     assert_eq!(last["jobs"]["ran"], 0);
