@@ -341,7 +341,7 @@ pub fn heart_stage(
             bbox_max: bmax,
             centre,
             shift_mm: shift,
-            shift_norm_mm: (shift[0] * shift[0] + shift[1] * shift[1] + shift[2] * shift[2]).sqrt(),
+            shift_norm_mm: norm(&shift),
         },
         timings: Timings {
             read_s,
