@@ -80,6 +80,19 @@ pub struct DeckSummary {
 /// time of each phase to stderr (split, rewrite, rule check + strict read-back + digest, which
 /// run in parallel, comparison).
 pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckParams) -> Result<(String, DeckSummary), DeckError> {
+    build_deck_with(mesh, bundle, tpl, p, |_| ()).map(|(text, summary, ())| (text, summary))
+}
+
+/// [`build_deck`], running `side` on the finished text in its own thread while the text is
+/// checked (the deck stage writes and fsyncs its temporary file there); `side`'s result is
+/// returned when they pass (and dropped, with the text, when they fail).
+fn build_deck_with<R: Send>(
+    mesh: &Mesh,
+    bundle: &Bundle,
+    tpl: &TemplateDeck,
+    p: &DeckParams,
+    side: impl FnOnce(&str) -> R + Send,
+) -> Result<(String, DeckSummary, R), DeckError> {
     if !(p.depth_below_annulus_mm.is_finite() && p.depth_below_annulus_mm.abs() < 100.0) {
         return Err(DeckError::Param { field: "depth_below_annulus_mm", reason: format!("{} is not a depth in mm", p.depth_below_annulus_mm) });
     }
@@ -101,19 +114,21 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
         return Err(DeckError::Template { path: tpl.path.clone(), reason: "device node counts differ from the manifest".into() });
     }
 
-    // New coordinates by id.
+    // New coordinates in the template deck's node order (heart in template order, stent,
+    // sheath: template_deck.rs), looked up by position; an id out of that order falls back to a
+    // map built on first use.
     let n_coord = t.nodes.len() + dev.stent.part.nodes.len() + dev.sheath.nodes.len();
-    let mut coord: FxHashMap<u64, V3> = FxHashMap::with_capacity_and_hasher(n_coord, Default::default());
-    for (id, x) in t.node_ids.iter().zip(&split.heart_nodes) {
-        coord.insert(*id, *x);
-    }
+    let mut ids: Vec<u64> = Vec::with_capacity(n_coord);
+    let mut xs: Vec<V3> = Vec::with_capacity(n_coord);
+    ids.extend_from_slice(&t.node_ids);
+    xs.extend_from_slice(&split.heart_nodes);
     let stent_x = td::place(&frame, &dev.stent.part, p.depth_below_annulus_mm);
-    for (k, x) in stent_x.iter().enumerate() {
-        coord.insert(td::STENT_ID0 + 1 + k as u64, *x);
-    }
-    for (k, x) in td::place(&frame, &dev.sheath, p.depth_below_annulus_mm).iter().enumerate() {
-        coord.insert(td::SHEATH_ID0 + 1 + k as u64, *x);
-    }
+    ids.extend((0..stent_x.len() as u64).map(|k| td::STENT_ID0 + 1 + k));
+    xs.extend_from_slice(&stent_x);
+    let sheath_x = td::place(&frame, &dev.sheath, p.depth_below_annulus_mm);
+    ids.extend((0..sheath_x.len() as u64).map(|k| td::SHEATH_ID0 + 1 + k));
+    xs.extend_from_slice(&sheath_x);
+    let coord = Coords { ids: &ids, xs: &xs, by_id: std::sync::OnceLock::new() };
     let axes: HashMap<String, (V3, V3)> = td::transform_axes(&split, bundle, &frame)?.into_iter().collect();
 
     let ca = &split.ca;
@@ -125,20 +140,35 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
     let mut inserted_keywords = 0usize;
     let mut markers = 0usize;
     let tl = |line: usize, reason: String| DeckError::TemplateLine { path: tpl.path.clone(), line, reason };
-    for (i, line) in tpl.text.lines().enumerate() {
-        if is_keyword_line(line) {
-            kw = keyword_of(line);
-            nset = line.split(',').skip(1).find_map(|p| {
+    let text = tpl.text.as_str();
+    let lines = line_starts(text);
+    let line = |k: usize| {
+        let l = &text[lines[k]..lines[k + 1] - 1];
+        l.strip_suffix('\r').unwrap_or(l)
+    };
+    // Unchanged lines are copied as runs of text (`copied_to` = end of the last changed line).
+    let mut copied_to = 0usize;
+    let mut i = 0usize;
+    while i + 1 < lines.len() {
+        let l = line(i);
+        if is_keyword_line(l) {
+            kw = keyword_of(l);
+            nset = l.split(',').skip(1).find_map(|p| {
                 let (k, v) = p.split_once('=')?;
                 k.trim().eq_ignore_ascii_case("NSET").then(|| v.trim().to_ascii_uppercase())
             });
-            w.out.push_str(line);
-            w.out.push('\n');
+            i += 1;
             continue;
         }
-        if line.starts_with("** @TAVR-DECK") {
+        let changed = l.starts_with("** @TAVR-DECK") || (!l.starts_with("**") && matches!(kw.as_str(), "HEADING" | "NODE" | "TRANSFORM"));
+        if !changed {
+            i += 1;
+            continue;
+        }
+        w.out.push_str(&text[copied_to..lines[i]]);
+        if l.starts_with("** @TAVR-DECK") {
             markers += 1;
-            match line {
+            match l {
                 // Continues the one *NODE block (meshio reads only one): data lines, no keyword.
                 td::MARK_CA_NODES if !ca.nodes.is_empty() => {
                     if kw != "NODE" {
@@ -167,53 +197,58 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
                 td::MARK_CA_NODES | td::MARK_CA_ELEMENTS | td::MARK_CA_SURFACE | td::MARK_CA_SECTION => {}
                 other => return Err(tl(i + 1, format!("unknown marker `{other}`"))),
             }
-            continue;
-        }
-        if line.starts_with("**") {
-            w.out.push_str(line);
-            w.out.push('\n');
-            continue;
-        }
-        match kw.as_str() {
-            "HEADING" => w.data(td::HEADING_STUDY),
-            "NODE" => {
-                let (id, _) = line.split_once(',').ok_or_else(|| tl(i + 1, "node line without a comma".into()))?;
-                let id: u64 = id.trim().parse().map_err(|_| tl(i + 1, format!("bad node id `{id}`")))?;
-                let x = coord.get(&id).ok_or_else(|| tl(i + 1, format!("no coordinates for node {id}")))?;
-                node_line(&mut w.out, "node", id, x)?;
-                swapped += 1;
-            }
-            "TRANSFORM" => {
-                let set = nset.as_deref().unwrap_or("");
-                let (a, b) = axes.get(set).ok_or_else(|| tl(i + 1, format!("no axis for *TRANSFORM of `{set}`")))?;
-                w.data(&crate::ccx::axis_line(*a, *b)?);
-            }
-            _ => {
-                w.out.push_str(line);
-                w.out.push('\n');
+            i += 1;
+        } else {
+            match kw.as_str() {
+                "HEADING" => {
+                    w.data(td::HEADING_STUDY);
+                    i += 1;
+                }
+                "NODE" => {
+                    // The whole run of node lines up to the next `*` line at once, in parallel.
+                    let end = (i..lines.len() - 1).find(|&k| is_keyword_line(line(k)) || line(k).starts_with("**")).unwrap_or(lines.len() - 1);
+                    swapped += node_run(&mut w.out, &coord, i, end, &line, &tl)?;
+                    i = end;
+                }
+                _ => {
+                    let set = nset.as_deref().unwrap_or("");
+                    let (a, b) = axes.get(set).ok_or_else(|| tl(i + 1, format!("no axis for *TRANSFORM of `{set}`")))?;
+                    w.data(&crate::ccx::axis_line(*a, *b)?);
+                    i += 1;
+                }
             }
         }
+        copied_to = lines[i];
+    }
+    w.out.push_str(&text[copied_to.min(text.len())..]);
+    if !w.out.ends_with('\n') {
+        w.out.push('\n');
     }
     if markers != 4 {
         return Err(DeckError::Template { path: tpl.path.clone(), reason: format!("{markers} @TAVR-DECK markers (expected 4)") });
     }
-    if swapped != coord.len() {
+    if swapped != n_coord {
         return Err(DeckError::Template {
             path: tpl.path.clone(),
-            reason: format!("{swapped} node lines for {} nodes (template and bundle disagree)", coord.len()),
+            reason: format!("{swapped} node lines for {n_coord} nodes (template and bundle disagree)"),
         });
     }
     lap("rewrite");
     // The rule check, the strict read-back (rule 7) and the digest read the finished text
     // independently: run them side by side.
     let text = w.out.as_str();
-    let (rules, (parsed, digest)) = rayon::join(
-        || check_deck(text, tpl.manifest.n_keyword_lines + inserted_keywords),
-        || rayon::join(|| tavr_mesh::inp::parse_inp(text), || blake3::hash(text.as_bytes())),
-    );
+    let (rules, (parsed, digest), side) = std::thread::scope(|scope| {
+        let side = scope.spawn(|| side(text));
+        let (rules, parsed) = rayon::join(
+            || check_deck(text, tpl.manifest.n_keyword_lines + inserted_keywords),
+            || rayon::join(|| tavr_mesh::inp::parse_inp(text), || blake3::hash(text.as_bytes())),
+        );
+        (rules, parsed, side.join())
+    });
+    let side = side.unwrap_or_else(|panic| std::panic::resume_unwind(panic));
     rules?;
     let parsed = parsed?.mesh;
-    let n_nodes = coord.len() + ca.nodes.len();
+    let n_nodes = n_coord + ca.nodes.len();
     let n_elements = t.elements.len() + tpl.manifest.n_stent_elements + tpl.manifest.n_sheath_elements + ca.tets.len();
     if parsed.nodes.len() != n_nodes || parsed.elements.len() != n_elements {
         return Err(DeckError::SelfCheck {
@@ -223,8 +258,8 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
     lap("rules, read back and digest");
     let mut lowest = f64::INFINITY;
     let ca_x: FxHashMap<u64, V3> = ca.nodes.iter().copied().collect();
-    for (id, x) in parsed.node_ids.iter().zip(&parsed.nodes) {
-        let want = coord.get(id).or_else(|| ca_x.get(id)).ok_or_else(|| DeckError::SelfCheck { reason: format!("unexpected node {id}") })?;
+    for (k, (id, x)) in parsed.node_ids.iter().zip(&parsed.nodes).enumerate() {
+        let want = if k < n_coord { coord.get(k, *id) } else { None }.or_else(|| ca_x.get(id)).or_else(|| coord.get(k, *id)).ok_or_else(|| DeckError::SelfCheck { reason: format!("unexpected node {id}") })?;
         for a in 0..3 {
             if (x[a] - want[a]).abs() > tavr_mesh::inp_text::MAX_REL_ERROR * want[a].abs() {
                 return Err(DeckError::SelfCheck { reason: format!("node {id} reads back as {x:?}, not {want:?}") });
@@ -257,7 +292,81 @@ pub fn build_deck(mesh: &Mesh, bundle: &Bundle, tpl: &TemplateDeck, p: &DeckPara
         deck_digest: digest.to_hex().to_string(),
         params: p.clone(),
     };
-    Ok((w.out, summary))
+    Ok((w.out, summary, side))
+}
+
+/// Node coordinates of a study deck in template-deck order, with an id map built on first use
+/// for ids out of that order (none in a deck written by `template_deck`).
+struct Coords<'a> {
+    ids: &'a [u64],
+    xs: &'a [V3],
+    by_id: std::sync::OnceLock<FxHashMap<u64, usize>>,
+}
+
+impl Coords<'_> {
+    /// Coordinates of node `id`, expected at position `k`.
+    #[inline]
+    fn get(&self, k: usize, id: u64) -> Option<&V3> {
+        if self.ids.get(k) == Some(&id) {
+            return Some(&self.xs[k]);
+        }
+        let map = self.by_id.get_or_init(|| self.ids.iter().enumerate().map(|(k, &id)| (id, k)).collect());
+        map.get(&id).map(|&k| &self.xs[k])
+    }
+}
+
+/// Byte offsets of the line starts of `text`, plus one past the end of the last line (as if it
+/// ended with a newline): line `k` is `text[s[k]..s[k + 1] - 1]`. memchr's iterator over the
+/// whole text is about twice as fast as `str::lines` here.
+fn line_starts(text: &str) -> Vec<usize> {
+    let mut s = Vec::with_capacity(text.len() / 48 + 2);
+    s.push(0);
+    s.extend(memchr::memchr_iter(b'\n', text.as_bytes()).map(|k| k + 1));
+    if !text.ends_with('\n') {
+        s.push(text.len() + 1);
+    }
+    s
+}
+
+/// Node lines per parallel task of [`node_run`].
+const NODE_CHUNK: usize = 8192;
+
+/// Rewrites the template node lines `from..to` (line indices, no `*` line among them) with the
+/// study coordinates, formatted in parallel chunks; returns their number. Line `from + j` is
+/// expected to hold the node `j` places after the run's first node in deck order.
+fn node_run<'t>(
+    out: &mut String,
+    coord: &Coords,
+    from: usize,
+    to: usize,
+    line: &(impl Fn(usize) -> &'t str + Sync),
+    tl: &(impl Fn(usize, String) -> DeckError + Sync),
+) -> Result<usize, DeckError> {
+    use rayon::prelude::*;
+    let node_id = |k: usize| -> Result<u64, DeckError> {
+        let (id, _) = line(k).split_once(',').ok_or_else(|| tl(k + 1, "node line without a comma".into()))?;
+        id.trim().parse().map_err(|_| tl(k + 1, format!("bad node id `{id}`")))
+    };
+    // Deck position of the run's first node (0 for the template's single run).
+    let first = node_id(from)?;
+    let base = coord.ids.iter().position(|&x| x == first).unwrap_or(0);
+    let chunks: Vec<(usize, usize)> = (from..to).step_by(NODE_CHUNK).map(|a| (a, (a + NODE_CHUNK).min(to))).collect();
+    let parts: Vec<String> = chunks
+        .par_iter()
+        .map(|&(a, b)| {
+            let mut s = String::with_capacity((b - a) * 64);
+            for k in a..b {
+                let id = node_id(k)?;
+                let x = coord.get(base + (k - from), id).ok_or_else(|| tl(k + 1, format!("no coordinates for node {id}")))?;
+                node_line(&mut s, "node", id, x)?;
+            }
+            Ok(s)
+        })
+        .collect::<Result<_, DeckError>>()?;
+    for p in &parts {
+        out.push_str(p);
+    }
+    Ok(to - from)
 }
 
 /// The deck stage: writes `tavr.inp` and then `deck.json` into `out_dir`, each atomically.
@@ -267,11 +376,14 @@ pub fn deck_stage(mesh: &Mesh, bundle: &Bundle, p: &DeckParams, out_dir: &Path) 
     if std::env::var_os("TAVR_DECK_PROFILE").is_some() {
         eprintln!("deck profile: template load {:.3} s", t0.elapsed().as_secs_f64());
     }
-    let (text, summary) = build_deck(mesh, bundle, &tpl, p)?;
+    // `tavr.inp` is written and fsynced while it is checked, and published only if the checks
+    // pass (an uncommitted temporary file is removed when dropped).
+    let deck = out_dir.join("tavr.inp");
+    let (_, summary, pending) = build_deck_with(mesh, bundle, &tpl, p, |text| tavr_mesh::fsutil::write_pending(&deck, text.as_bytes()))?;
     let wr = |path: std::path::PathBuf, bytes: &[u8]| {
         tavr_mesh::fsutil::atomic_write(&path, bytes).map_err(|source| DeckError::Write { path, source })
     };
-    wr(out_dir.join("tavr.inp"), text.as_bytes())?;
+    pending.and_then(|w| w.commit()).map_err(|source| DeckError::Write { path: deck.clone(), source })?;
     let path = out_dir.join("deck.json");
     let json = serde_json::to_vec_pretty(&summary).map_err(|source| DeckError::Json { path: path.clone(), source })?;
     wr(path, &json)?;

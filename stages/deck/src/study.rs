@@ -38,6 +38,9 @@ pub struct Split {
 /// tet of a non-template component (calcification).
 pub fn split(mesh: &Mesh, bundle: &Bundle) -> Result<Split, DeckError> {
     mesh.check().map_err(|reason| DeckError::MeshMismatch { reason })?;
+    if let Some(s) = split_in_template_order(mesh, bundle) {
+        return s;
+    }
     let t = &bundle.mesh;
     let mm = |reason: String| DeckError::MeshMismatch { reason };
     let index: HashMap<u64, u32> = mesh.node_ids.iter().enumerate().map(|(i, &id)| (id, i as u32)).collect();
@@ -114,6 +117,104 @@ pub fn split(mesh: &Mesh, bundle: &Bundle) -> Result<Split, DeckError> {
         return Err(mm(format!("{} nodes are neither template nor calcification nodes", mesh.nodes.len() - used)));
     }
     Ok(Split { heart_nodes, ca })
+}
+
+/// Whether `id` is in `ids`, which is sorted ascending when `sorted` (binary search), else
+/// searched linearly; called only for the few nodes and elements a study adds.
+fn contains_id(ids: &[u64], sorted: bool, id: u64) -> bool {
+    if sorted { ids.binary_search(&id).is_ok() } else { ids.contains(&id) }
+}
+
+/// [`split`] for the usual study mesh, which starts with the template's nodes and elements in
+/// the template's order (the heart stage moves the template's nodes and appends
+/// calcification): the same checks as the general path, with index comparisons instead of
+/// id maps (the general path's hash maps were a tenth of the deck stage's time on a 160k-node
+/// deck, issue 9). `None` when the mesh is not in that order.
+fn split_in_template_order(mesh: &Mesh, bundle: &Bundle) -> Option<Result<Split, DeckError>> {
+    let t = &bundle.mesh;
+    let (n, m) = (t.nodes.len(), t.elements.len());
+    if mesh.nodes.len() < n || mesh.elements.len() < m || mesh.node_ids[..n] != t.node_ids[..] || mesh.element_ids[..m] != t.element_ids[..] {
+        return None;
+    }
+    Some((|| {
+        let mm = |reason: String| DeckError::MeshMismatch { reason };
+        let mut heart_nodes = Vec::with_capacity(n);
+        for (&id, &x) in t.node_ids.iter().zip(&mesh.nodes[..n]) {
+            if let Some(&value) = x.iter().find(|v| !v.is_finite()) {
+                return Err(DeckError::NonFinite { field: "node", id, value });
+            }
+            heart_nodes.push(x);
+        }
+        // Added nodes and elements must not reuse a template id (the template's are unique).
+        let nodes_sorted = t.node_ids.is_sorted();
+        let extra_ids = &mesh.node_ids[n..];
+        let mut seen: HashSet<u64> = HashSet::default();
+        for &id in extra_ids {
+            if !seen.insert(id) || contains_id(&t.node_ids, nodes_sorted, id) {
+                return Err(mm("duplicate node ids".into()));
+            }
+        }
+        // Component of study component `c` equals that of template component `k`.
+        let same_comp: Vec<Vec<bool>> = mesh
+            .components
+            .iter()
+            .map(|c| t.components.iter().map(|tc| c.name.eq_ignore_ascii_case(&tc.name)).collect())
+            .collect();
+        // Both meshes index the template nodes identically, so equal ids are equal indices.
+        for (k, (e, s)) in t.elements.iter().zip(&mesh.elements[..m]).enumerate() {
+            if s.kind != e.kind || s.nodes() != e.nodes() {
+                return Err(mm(format!("element {} differs from the template (kind or nodes)", t.element_ids[k])));
+            }
+            let c = mesh.element_component[k] as usize;
+            if !same_comp[c][t.element_component[k] as usize] {
+                let comp = &mesh.components[c].name;
+                return Err(mm(format!("element {} is in component `{comp}`, not the template's", t.element_ids[k])));
+            }
+        }
+        let elems_sorted = t.element_ids.is_sorted();
+        let template_comp = |c: usize| same_comp[c].iter().any(|&b| b);
+        let mut ca = CaPart::default();
+        let mut ca_nodes: Vec<u32> = Vec::new();
+        let mut shared: HashSet<u32> = HashSet::default();
+        let mut seen_elems: HashSet<u64> = HashSet::default();
+        for (i, e) in mesh.elements.iter().enumerate().skip(m) {
+            let id = mesh.element_ids[i];
+            if !seen_elems.insert(id) || contains_id(&t.element_ids, elems_sorted, id) {
+                return Err(mm(format!("element id {id} is used twice")));
+            }
+            let c = mesh.element_component[i] as usize;
+            if template_comp(c) {
+                return Err(mm(format!("element {id} of template component `{}` is not in the template", mesh.components[c].name)));
+            }
+            if e.kind != ElementKind::Tet4 {
+                return Err(mm(format!("calcification element {id} is a {:?}; only tets (C3D4) are supported", e.kind)));
+            }
+            let nodes = e.nodes();
+            for &ni in nodes {
+                if (ni as usize) < n {
+                    shared.insert(ni);
+                } else {
+                    ca_nodes.push(ni);
+                }
+            }
+            ca.tets.push((id, [0, 1, 2, 3].map(|k| mesh.node_ids[nodes[k] as usize])));
+        }
+        ca_nodes.sort_unstable();
+        ca_nodes.dedup();
+        for ni in ca_nodes {
+            let (id, x) = (mesh.node_ids[ni as usize], mesh.nodes[ni as usize]);
+            if let Some(&value) = x.iter().find(|v| !v.is_finite()) {
+                return Err(DeckError::NonFinite { field: "node", id, value });
+            }
+            ca.nodes.push((id, x));
+        }
+        ca.shared_nodes = shared.len();
+        let used = n + ca.nodes.len();
+        if used != mesh.nodes.len() {
+            return Err(mm(format!("{} nodes are neither template nor calcification nodes", mesh.nodes.len() - used)));
+        }
+        Ok(Split { heart_nodes, ca })
+    })())
 }
 
 /// Aortic-root frame of the study from the template's landmark nodes.

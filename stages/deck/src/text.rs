@@ -161,7 +161,15 @@ pub fn check_deck(text: &str, expected_keywords: usize) -> Result<(), DeckError>
         return Err(DeckError::DeckRule { line: text.lines().count(), rule: "trailing newline", text: String::new() });
     }
     let mut keywords = 0;
-    for (i, line) in text.split_terminator('\n').enumerate() {
+    // Lines as `split_terminator('\n')` gives them (a `\r` stays and is refused below), found
+    // with memchr's vectorised iterator over the whole text (about twice as fast).
+    let mut start = 0;
+    let lines = memchr::memchr_iter(b'\n', text.as_bytes()).map(|k| {
+        let l = &text[start..k];
+        start = k + 1;
+        l
+    });
+    for (i, line) in lines.enumerate() {
         let bad = |rule: &'static str| DeckError::DeckRule { line: i + 1, rule, text: line.chars().take(120).collect() };
         if line.len() > MAX_LINE {
             return Err(bad("at most 256 characters per line"));

@@ -117,3 +117,64 @@ fn template_mesh_gives_the_template_deck_back() {
     };
     assert_eq!(keep(&text), keep(&tpl.text));
 }
+
+/// The study mesh with its nodes in reverse order (same ids, coordinates and elements), which
+/// takes `study::split` off its template-order fast path.
+fn reversed_nodes(m: &tavr_mesh::Mesh) -> tavr_mesh::Mesh {
+    let mut r = m.clone();
+    let n = m.nodes.len();
+    r.nodes.reverse();
+    r.node_ids.reverse();
+    for e in &mut r.elements {
+        let nodes: Vec<u32> = e.nodes().iter().map(|&i| (n - 1) as u32 - i).collect();
+        *e = tavr_mesh::Element::new(e.kind, &nodes);
+    }
+    for s in r.node_sets.values_mut() {
+        for i in s.iter_mut() {
+            *i = (n - 1) as u32 - *i;
+        }
+    }
+    r
+}
+
+#[test]
+fn split_fast_path_agrees_with_the_general_path() {
+    use tavr_deck::study::split;
+    let b = util::coarse();
+    let (mut m, _) = util::patient(1);
+    util::add_ca(&mut m, 6, true, "Calc_patch");
+    util::add_ca(&mut m, 3, false, "Calc_float");
+    let fast = split(&m, &b).expect("fast path");
+    let general = split(&reversed_nodes(&m), &b).expect("general path");
+    assert_eq!(fast.heart_nodes, general.heart_nodes);
+    assert_eq!(fast.ca.tets, general.ca.tets);
+    assert_eq!(fast.ca.shared_nodes, general.ca.shared_nodes);
+    assert!(fast.ca.shared_nodes > 0);
+    // Calcification nodes in study order: reversed in the reversed mesh.
+    let mut g = general.ca.nodes.clone();
+    g.reverse();
+    assert_eq!(fast.ca.nodes, g);
+
+    // Both paths refuse the same broken meshes.
+    let broken: Vec<(&str, Box<dyn Fn(&mut tavr_mesh::Mesh)>)> = vec![
+        ("added node reuses a template id", Box::new(|m| *m.node_ids.last_mut().unwrap() = b.mesh.node_ids[3])),
+        ("unused added node", Box::new(|m| {
+            m.nodes.push([0.0; 3]);
+            m.node_ids.push(99_999_999);
+        })),
+        ("template element moved to a node", Box::new(|m| {
+            let e = &m.elements[7];
+            let mut nodes = e.nodes().to_vec();
+            nodes[0] = nodes[1];
+            m.elements[7] = tavr_mesh::Element::new(e.kind, &nodes);
+        })),
+        ("non-finite node", Box::new(|m| m.nodes[5][1] = f64::NAN)),
+        ("calcification tet in a template component", Box::new(|m| *m.element_component.last_mut().unwrap() = 0)),
+    ];
+    for (what, f) in broken {
+        let mut x = m.clone();
+        f(&mut x);
+        assert!(split(&x, &b).is_err(), "fast path accepted: {what}");
+        assert!(split(&reversed_nodes(&x), &b).is_err(), "general path accepted: {what}");
+    }
+}

@@ -686,12 +686,75 @@ fn element_data(
     Ok((id, conn))
 }
 
+/// Element connectivity from its ids (`id, n1, …`), as [`element_data`] checks it.
+fn element_conn(ids: &[u64], kind: ElementKind, type_name: &str, node_index: &FxHashMap<u64, (u32, usize)>) -> Result<(u64, [u32; 8]), ParseProblem> {
+    let id = ids[0];
+    if ids.len() != 1 + kind.n_nodes() {
+        return Err(ParseProblem::NodeCount { element: id, element_type: type_name.to_string(), expected: kind.n_nodes(), found: ids.len() - 1 });
+    }
+    let mut conn = [0u32; 8];
+    for (c, &nid) in conn.iter_mut().zip(&ids[1..]) {
+        let &(idx, _) = node_index.get(&nid).ok_or(ParseProblem::UnknownNode { element: id, node: nid })?;
+        *c = idx;
+    }
+    Ok((id, conn))
+}
+
+/// The ids of a data line made only of 1–9-digit positive integers separated by commas, with
+/// blanks around them (the element lines every writer emits), in one pass over its bytes; at
+/// most 9 of them (the linear solids). `None` for anything else, which then goes through the
+/// general tokeniser and [`id_token`] (signs, leading zeros in long ids, comments, empty
+/// fields, non-ASCII, errors): the result is the same as theirs for every line this accepts.
+/// Tokenising first and then parsing each token was two thirds of reading an element line.
+#[inline]
+fn plain_ids(raw: &str) -> Option<([u64; 9], usize)> {
+    let mut ids = [0u64; 9];
+    let mut n = 0;
+    let b = raw.as_bytes();
+    let mut i = 0;
+    loop {
+        while i < b.len() && BLANK[b[i] as usize] {
+            i += 1;
+        }
+        let start = i;
+        let mut v = 0u64;
+        while i < b.len() && b[i].is_ascii_digit() {
+            v = v * 10 + u64::from(b[i] - b'0');
+            i += 1;
+        }
+        if i == start || i - start > 9 || v == 0 || n == ids.len() {
+            return None;
+        }
+        ids[n] = v;
+        n += 1;
+        while i < b.len() && BLANK[b[i] as usize] {
+            i += 1;
+        }
+        if i == b.len() {
+            return Some((ids, n));
+        }
+        if b[i] != b',' {
+            return None;
+        }
+        i += 1;
+    }
+}
+
 /// Lines per parallel task of a data block (below this, one thread parses the block).
 const PAR_LINES: usize = 4096;
 
 /// Parses the data lines `lines[from..]` of a block up to the next keyword line in parallel
 /// and returns them with the index of that keyword line.
 fn par_data_lines<T: Send>(lines: &[&str], from: usize, parse: impl Fn(&[&str]) -> Result<T, ParseProblem> + Sync) -> (Vec<DataLine<T>>, usize) {
+    par_lines(lines, from, |raw, toks| data_line(raw, toks, &parse))
+}
+
+/// [`par_data_lines`] with a classifier of whole raw lines.
+fn par_lines<'a, T: Send>(
+    lines: &[&'a str],
+    from: usize,
+    classify: impl Fn(&'a str, &mut Vec<&'a str>) -> DataLine<T> + Sync,
+) -> (Vec<DataLine<T>>, usize) {
     use rayon::prelude::*;
     let end = lines[from..]
         .iter()
@@ -703,7 +766,7 @@ fn par_data_lines<T: Send>(lines: &[&str], from: usize, parse: impl Fn(&[&str]) 
     let out = lines[from..end]
         .par_iter()
         .with_min_len(PAR_LINES)
-        .map_init(|| Vec::with_capacity(16), |toks, raw| data_line(raw, toks, &parse))
+        .map_init(|| Vec::with_capacity(16), |toks, raw| classify(raw, toks))
         .collect();
     (out, end)
 }
@@ -860,7 +923,13 @@ fn element_block(p: &mut Parser, lines: &[&str], from: usize, kind: ElementKind,
         return Ok(None);
     }
     let index = &p.node_index;
-    let (items, end) = par_data_lines(lines, from, |toks| element_data(toks, kind, type_name, index));
+    let (items, end) = par_lines(lines, from, |raw, toks| match plain_ids(raw) {
+        Some((ids, n)) => match element_conn(&ids[..n], kind, type_name, index) {
+            Ok(v) => DataLine::Data(v),
+            Err(e) => DataLine::Bad(e),
+        },
+        None => data_line(raw, toks, |toks| element_data(toks, kind, type_name, index)),
+    });
     p.mesh.elements.reserve(items.len());
     apply_data_lines(p, lines, from, items, |p, (id, conn)| push_element(p, id, kind, &conn, comp))?;
     Ok(Some(end))
@@ -868,7 +937,7 @@ fn element_block(p: &mut Parser, lines: &[&str], from: usize, kind: ElementKind,
 
 /// Parses a flat deck (see the module docs for what is accepted and refused).
 pub fn parse_inp(text: &str) -> Result<InpDeck, InpError> {
-    let lines: Vec<&str> = text.lines().collect();
+    let lines: Vec<&str> = crate::inp_text::lines(text);
     let mut p = Parser {
         mesh: Mesh::new(),
         heading: Vec::new(),
@@ -1279,6 +1348,30 @@ E1, Tets,
             // The message carries the line and keyword.
             let msg = InpError::Parse { line: l, keyword: k, problem: p }.to_string();
             assert!(msg.starts_with(&format!("line {line} (")), "{msg}");
+        }
+    }
+
+    #[test]
+    fn plain_id_lines_read_as_the_tokeniser_reads_them() {
+        let general = |raw: &str| -> Option<Vec<u64>> {
+            let mut toks = Vec::new();
+            fill_tokens(raw.trim(), &mut toks);
+            trim_trailing_empty(&mut toks);
+            toks.iter().map(|t| id_token(t).ok()).collect()
+        };
+        for raw in [
+            "1, 2, 3, 4", "  7,8,9  ", "\t12 ,\t13", "999999999, 1", "5", "1, 2, 3, 4, 5, 6, 7, 8, 9",
+            "1000000000, 2", "0, 1", "01, 2", "+1, 2", "1, , 2", "1, 2,", ",1", "1 2, 3", "1, 2, 3, 4, 5, 6, 7, 8, 9, 10",
+            "** 1, 2", "", "   ", "1, 2x", "1, é",
+        ] {
+            match plain_ids(raw) {
+                Some((ids, n)) => assert_eq!(Some(ids[..n].to_vec()), general(raw), "{raw:?}"),
+                // Refused lines go to the general path; only these plain forms must be taken.
+                None => assert!(
+                    !(raw.contains(',') && raw.split(',').all(|t| { let t = t.trim(); !t.is_empty() && t.len() <= 9 && t.bytes().all(|b| b.is_ascii_digit()) && t.parse::<u64>().is_ok_and(|v| v > 0) }) && raw.split(',').count() <= 9),
+                    "{raw:?} should take the fast path"
+                ),
+            }
         }
     }
 
