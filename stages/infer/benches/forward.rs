@@ -5,6 +5,8 @@
 //!   TAVR_BENCH_SIZES=64,128   grid sizes (default 64,128)
 //!   TAVR_BENCH_BASE=16        base width (default 16, the reference)
 //!   TAVR_BENCH_REPS=3         timed passes after one warm-up (default 3)
+//!   TAVR_BENCH_MALLOC=glibc   glibc's default allocator policy instead of `pipeline`'s
+//!                             (tavr_infer::malloc)
 //!   TAVR_BENCH_PYTHON=python  interpreter with torch (default: /var/tmp/venv/bin/python, then
 //!                             python3); skipped when torch is not importable
 //! ```
@@ -46,6 +48,10 @@ fn python() -> Option<String> {
 }
 
 fn main() {
+    // The allocator policy of the `pipeline` binary (tavr_infer::malloc), unless
+    // TAVR_BENCH_MALLOC=glibc asks for glibc's defaults.
+    let retained = std::env::var("TAVR_BENCH_MALLOC").as_deref() != Ok("glibc") && tavr_infer::malloc::retain_freed_memory();
+    eprintln!("allocator: {}", if retained { "freed memory retained (as in `pipeline`)" } else { "glibc defaults" });
     let sizes: Vec<usize> =
         env_or("TAVR_BENCH_SIZES", "64,128").split(',').filter_map(|s| s.trim().parse().ok()).collect();
     let base: usize = env_or("TAVR_BENCH_BASE", "16").parse().unwrap_or(16);

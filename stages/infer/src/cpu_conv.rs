@@ -47,37 +47,62 @@ pub(crate) fn conv3x3(
     }
     let offsets = tap_offsets(hp, wp, cin);
 
-    // Channels-last output rows, one rayon task per (z, y) output row.
-    let mut out_cl = vec![0f32; od * oh * ow * cout];
-    let kernel = select_kernel(cb);
-    out_cl.par_chunks_mut(ow * cout).enumerate().for_each(|(row, dst)| {
-        let (z, y) = (row / oh, row % oh);
-        let row_base = ((stride * z) * hp + stride * y) * wp * cin;
-        let args = RowArgs {
-            xp: &xp,
-            wb: &wb,
-            offsets: &offsets,
-            cin,
-            cout,
-            cb,
-            nblk,
-            row_base,
-            step: stride * cin,
-            ow,
-        };
-        kernel(&args, dst);
-    });
-    drop(xp);
-
-    // Back to channels-first.
+    // One rayon task per (z, y) output row: the kernel fills a channels-last row buffer (in
+    // cache), which is then written channels-first into `out`. (A whole channels-last output
+    // transposed afterwards cost a fifth of the 128³ forward: each channel's pass read the
+    // whole buffer with a stride of `cout` floats.)
     let n_out = od * oh * ow;
     let mut out = vec![0f32; cout * n_out];
-    out.par_chunks_mut(n_out).enumerate().for_each(|(co, dst)| {
-        for (p, v) in dst.iter_mut().enumerate() {
-            *v = out_cl[p * cout + co];
-        }
-    });
+    let out_ptr = SharedOut(out.as_mut_ptr());
+    let kernel = select_kernel(cb);
+    (0..od * oh).into_par_iter().for_each_init(
+        || vec![0f32; ow * cout],
+        |rowbuf, row| {
+            let (z, y) = (row / oh, row % oh);
+            let row_base = ((stride * z) * hp + stride * y) * wp * cin;
+            let args = RowArgs {
+                xp: &xp,
+                wb: &wb,
+                offsets: &offsets,
+                cin,
+                cout,
+                cb,
+                nblk,
+                row_base,
+                step: stride * cin,
+                ow,
+            };
+            kernel(&args, rowbuf);
+            for co in 0..cout {
+                // SAFETY: row `row` of channel `co` is `out[co·n_out + row·ow ..][..ow]`, inside
+                // `out` and written by this task only (tasks are distinct rows); `out` outlives
+                // the parallel loop and is not otherwise accessed during it.
+                let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.at(co * n_out + row * ow), ow) };
+                for (x, v) in dst.iter_mut().enumerate() {
+                    *v = rowbuf[x * cout + co];
+                }
+            }
+        },
+    );
+    drop(xp);
     (out, [od, oh, ow])
+}
+
+/// The output buffer shared by the row tasks of [`conv3x3`], which write disjoint rows.
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
+
+// SAFETY: only used for disjoint writes from rayon tasks while the buffer is alive (conv3x3).
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+
+impl SharedOut {
+    /// Pointer `k` floats into the buffer (the method keeps closures capturing the whole
+    /// `Sync` wrapper rather than its raw-pointer field).
+    fn at(self, k: usize) -> *mut f32 {
+        // SAFETY: callers pass offsets inside the buffer.
+        unsafe { self.0.add(k) }
+    }
 }
 
 /// Zero-padded (1 voxel each side) channels-last copy `[D+2][H+2][W+2][C]` of a channels-first
@@ -92,13 +117,14 @@ pub(crate) fn pad_channels_last(input: &[f32], c: usize, dims: [usize; 3]) -> Ve
             return;
         }
         let z = zp - 1;
-        for ch in 0..c {
-            let src = &input[(ch * d + z) * h * w..(ch * d + z + 1) * h * w];
-            for y in 0..h {
-                let row = &src[y * w..(y + 1) * w];
-                let base = ((y + 1) * wp + 1) * c + ch;
-                for (x, &v) in row.iter().enumerate() {
-                    dst[base + x * c] = v;
+        // Contiguous writes, `c` sequential read streams (one per channel).
+        for y in 0..h {
+            let base = ((y + 1) * wp + 1) * c;
+            let out = &mut dst[base..base + w * c];
+            for ch in 0..c {
+                let src = &input[((ch * d + z) * h + y) * w..][..w];
+                for (o, &v) in out[ch..].iter_mut().step_by(c).zip(src) {
+                    *o = v;
                 }
             }
         }
@@ -262,11 +288,13 @@ macro_rules! kernels {
                 let avx2 = std::arch::is_x86_feature_detected!("avx2")
                     && std::arch::is_x86_feature_detected!("fma");
                 if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: AVX-512F was detected just above.
+                    // SAFETY: AVX-512F was detected just above. Voxels per block: 14 / 10 / 6
+                    // (14–24 accumulators of the 32 zmm registers) ran the 128³ forward ~5 %
+                    // faster than 8 / 6 / 4 (interleaved runs on the 2-core machine, 2026-12-13).
                     match cb {
-                        16 => return |a, d| unsafe { row_avx512_blocked::<1, 8>(a, d) },
-                        32 => return |a, d| unsafe { row_avx512_blocked::<2, 6>(a, d) },
-                        64 => return |a, d| unsafe { row_avx512_blocked::<4, 4>(a, d) },
+                        16 => return |a, d| unsafe { row_avx512_blocked::<1, 14>(a, d) },
+                        32 => return |a, d| unsafe { row_avx512_blocked::<2, 10>(a, d) },
+                        64 => return |a, d| unsafe { row_avx512_blocked::<4, 6>(a, d) },
                         _ => {}
                     }
                 }

@@ -39,6 +39,7 @@
 mod backend;
 mod cpu_conv;
 mod host_norm;
+pub mod malloc;
 pub mod field;
 pub mod field_tensor;
 pub mod model;
