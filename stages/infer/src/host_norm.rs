@@ -9,9 +9,24 @@ use rayon::prelude::*;
 
 use crate::net::{IN_EPS, LRELU_SLOPE};
 
-/// f64 sum over a channel in chunks (keeps the adds vectorisable per chunk).
-fn sum64(v: impl Iterator<Item = f64>) -> f64 {
-    v.sum()
+/// `(Σx, Σx²)` in f64 over eight independent lanes (a single running sum is one dependent
+/// add per value, latency-bound; eight lanes vectorise and pipeline).
+fn moments(v: &[f32]) -> (f64, f64) {
+    let (mut a, mut b) = ([0f64; 8], [0f64; 8]);
+    let mut it = v.chunks_exact(8);
+    for c in &mut it {
+        for k in 0..8 {
+            let x = c[k] as f64;
+            a[k] += x;
+            b[k] += x * x;
+        }
+    }
+    let (mut s1, mut s2) = (a.iter().sum::<f64>(), b.iter().sum::<f64>());
+    for &x in it.remainder() {
+        s1 += x as f64;
+        s2 += x as f64 * x as f64;
+    }
+    (s1, s2)
 }
 
 /// In place `v ← LReLU((v − μ)/√(σ² + ε))` per channel of `spatial` values (biased
@@ -21,12 +36,12 @@ pub(crate) fn norm_lrelu(v: &mut [f32], spatial: usize) -> Vec<f32> {
     v.par_chunks_mut(spatial)
         .map(|ch| {
             let n = spatial as f64;
-            let mean = ch.chunks(4096).map(|c| sum64(c.iter().map(|&a| a as f64))).sum::<f64>() / n;
-            let var = ch
-                .chunks(4096)
-                .map(|c| sum64(c.iter().map(|&a| (a as f64 - mean) * (a as f64 - mean))))
-                .sum::<f64>()
-                / n;
+            // One pass for Σx and Σx² (f64): var = Σx²/n − μ². In f64 the cancellation costs
+            // ~1e-16·(μ²/σ²) relative, far below f32 rounding for activations (|μ|/σ ≲ 1e3);
+            // the second pass of the two-pass form was ~3 % of a 128³ forward.
+            let (s1, s2) = moments(ch);
+            let mean = s1 / n;
+            let var = (s2 / n - mean * mean).max(0.0);
             let inv = 1.0 / (var + IN_EPS).sqrt();
             let (m, s) = (mean as f32, inv as f32);
             for a in ch.iter_mut() {
