@@ -1,5 +1,11 @@
 //! `export`: pictures of the predicted mesh over the CT (PNG views through the valve with
-//! per-component contours) and a viewer `.vtu` with component ids and quality per cell.
+//! per-component contours, calcification included, and a 3D snapshot) and a viewer `.vtu` with
+//! component ids and quality per cell.
+//!
+//! It reads `ca_mesh`'s `heart_ca.vtu`: the heart mesh unchanged (same node indices, so the
+//! bundle's landmark indices still apply) plus a `CA` component, empty when no calcium was
+//! found. So export runs after `ca_mesh`, and a study whose `ca_mesh` failed has no pictures
+//! (the report shows that failure instead).
 
 use std::path::Path;
 
@@ -11,8 +17,9 @@ pub struct Export;
 impl Stage for Export {
     type Params = tavr_export::ExportParams;
     const ID: &'static str = "export";
-    const VERSION: u32 = 1;
-    const UPSTREAM: &'static [&'static str] = &["heart"];
+    // 2: Ca contours, 0.1 mm pixels, thick contours, legend and scale bar, `snapshot3d.png`.
+    const VERSION: u32 = 2;
+    const UPSTREAM: &'static [&'static str] = &["ca_mesh"];
     // The CT for the pictures; the bundle for the landmark node ids.
     const READS: Reads = Reads { ct: true, bundle: true, ..Reads::NONE };
 
@@ -21,8 +28,9 @@ impl Stage for Export {
         let vol = tavr_volume::read_volume(ct, &tavr_volume::ReadOptions::frame(ctx.study.frame))
             .map_err(|e| super::volume_error(e.into(), "read", ct))?;
         let bundle = tavr_template::bundle::Bundle::load(ctx.require_bundle()?).map_err(StageError::invalid_input)?;
-        let heart = ctx.upstream("heart")?.join(tavr_infer::HEART_VTU);
-        let mesh = tavr_mesh::vtu::read_vtu(&heart).map_err(StageError::invalid_input)?;
+        // `tavr_calcify::ca_mesh_stage`'s merged mesh.
+        let merged = ctx.upstream("ca_mesh")?.join("heart_ca.vtu");
+        let mesh = tavr_mesh::vtu::read_vtu(&merged).map_err(StageError::invalid_input)?;
         tavr_export::export_stage(&vol, &mesh, &bundle.landmark_indices, ctx.params, out_dir)
             .map_err(StageError::external)?;
         Ok(())

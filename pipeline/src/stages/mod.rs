@@ -54,9 +54,9 @@ fn product_registry() -> Registry {
         erase::<load::Load>(),
         erase::<crop::Crop>(),
         erase::<heart::Heart>(),
-        erase::<export::Export>(),
         erase::<ca_segment::CaSegment>(),
         erase::<ca_mesh::CaMesh>(),
+        erase::<export::Export>(),
         erase::<qc::Qc>(),
         erase::<deck::Deck>(),
         erase::<fea_check::FeaCheck>(),
@@ -540,7 +540,7 @@ mod tests {
     fn product_registry_is_valid() {
         let ids = Registry::new(vec![erase::<load::Load>(), erase::<crop::Crop>()]).map(|r| r.ids());
         assert_eq!(ids, Ok(vec!["load", "crop"]));
-        assert_eq!(registry().ids(), vec!["load", "crop", "heart", "export", "ca_segment", "ca_mesh", "qc", "deck", "fea_check"]);
+        assert_eq!(registry().ids(), vec!["load", "crop", "heart", "ca_segment", "ca_mesh", "export", "qc", "deck", "fea_check"]);
     }
 
     #[test]

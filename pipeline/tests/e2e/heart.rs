@@ -32,9 +32,12 @@ fn heart_and_export_run_on_a_phantom_with_a_test_model() {
     let fea: serde_json::Value =
         serde_json::from_slice(&std::fs::read(study.join("fea_check/summary.json")).expect("summary.json")).expect("json");
     assert_eq!(fea["converged"], true, "{fea}");
-    for view in ["annulus", "commissural", "axial", "coronal", "sagittal"] {
+    for view in ["annulus", "commissural", "axial", "coronal", "sagittal", "snapshot3d"] {
         assert!(study.join(format!("export/{view}.png")).is_file(), "{view}.png");
     }
+    // Export draws the calcification: its viewer mesh is ca_mesh's merged mesh.
+    let viewer = tavr_mesh::vtu::read_vtu(&study.join("export/mesh.vtu")).expect("mesh.vtu");
+    assert!(viewer.component_index("CA").is_some(), "no CA component in export/mesh.vtu");
     // The generator alone gives the same deck as the stage.
     let alone = dir.path().join("alone.inp");
     let heart_vtu = study.join("heart/heart.vtu");

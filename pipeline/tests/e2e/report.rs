@@ -5,7 +5,7 @@
 //! Chromium is the Debian package (`scripts/setup.sh` installs it). Without it the browser
 //! check is skipped with a message, except under `CI=true`, where it is required.
 //! `PIPELINE_REPORT_SCREENSHOT=<dir>` also writes `report-screenshot.png` and a study's slice
-//! picture there (how `docs/` was made).
+//! picture and 3D snapshot there.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -69,14 +69,14 @@ fn report_flags_failed_studies_and_renders_in_chromium() {
     let page = out.join("work/runs/latest/report.html");
     let html = std::fs::read_to_string(&page).expect("report.html");
 
-    // The good study: done, no red flag, five pictures beside the page, a Chamfer distance.
+    // The good study: done, no red flag, six pictures beside the page, a Chamfer distance.
     let good = section(&html, "phantom-000");
     assert!(good.contains("class=\"study done\""), "{good}");
     assert!(!good.contains("class=\"error\""), "{good}");
-    assert_eq!(good.matches("<img").count(), 5, "{good}");
+    assert_eq!(good.matches("<img").count(), 6, "{good}");
     assert!(good.contains("Chamfer distance to truth: <b>"), "{good}");
     let files = out.join("work/runs/latest/report_files");
-    for view in ["annulus", "commissural", "axial", "coronal", "sagittal"] {
+    for view in ["annulus", "commissural", "axial", "coronal", "sagittal", "snapshot3d"] {
         assert!(files.join(format!("phantom-000/{view}.png")).is_file(), "{view}.png");
     }
     // Every cohort figure of the good row is filled in (a renamed JSON field shows as "—").
@@ -106,7 +106,7 @@ fn report_flags_failed_studies_and_renders_in_chromium() {
     // A tall window keeps every image in the viewport.
     let dom = headless(&browser, &profile, &page, &["--window-size=1400,20000", "--dump-dom"]);
     let images = attr(&dom, "data-images").unwrap_or_else(|| panic!("the page script did not run:\n{}", &dom[..dom.len().min(2000)]));
-    assert!(images >= 5 + 5, "{images} images (5 plots + 5 pictures at least)");
+    assert!(images >= 5 + 6, "{images} images (5 plots + 6 pictures at least)");
     assert_eq!(attr(&dom, "data-broken-images"), Some(0), "broken images in the page");
     assert_eq!(attr(&dom, "data-pending-images"), Some(0), "images still loading");
 
@@ -116,6 +116,8 @@ fn report_flags_failed_studies_and_renders_in_chromium() {
         let shot = docs.join("report-screenshot.png");
         headless(&browser, &profile, &page, &["--window-size=1400,1800", &format!("--screenshot={}", shot.display())]);
         assert!(shot.is_file());
-        std::fs::copy(files.join("phantom-000/commissural.png"), docs.join("report-commissural.png")).expect("copy");
+        for view in ["commissural", "snapshot3d"] {
+            std::fs::copy(files.join(format!("phantom-000/{view}.png")), docs.join(format!("report-{view}.png"))).expect("copy");
+        }
     }
 }

@@ -1,19 +1,28 @@
 //! Pictures a reviewer opens first: CT slices through the aortic root with each mesh component's
-//! cross-section drawn as a coloured contour, and the `.vtu` files for ParaView / 3D Slicer.
+//! cross-section drawn as a coloured contour, a shaded 3D snapshot of the mesh, and the `.vtu`
+//! files for ParaView / 3D Slicer.
 //!
 //! Views (all through the valve centre = centroid of the three hinges):
 //! - `annulus`: the plane of the three hinges (normal = root axis);
 //! - `commissural`: the plane spanned by the root axis and the first commissure;
-//! - `axial`, `coronal`, `sagittal`: the RAS planes.
+//! - `axial`, `coronal`, `sagittal`: the RAS planes;
+//! - `snapshot3d`: the mesh's outer surfaces seen face-on to the commissural plane, the half in
+//!   front of that plane cut away so the leaflets and calcification inside the root show
+//!   ([`snapshot`]).
 //!
 //! # Frames
 //! Everything is in world RAS mm; pixels are sampled from the CT by trilinear interpolation of
 //! its voxel→RAS affine, so files in any orientation give the same picture.
 //!
 //! Contours are the intersections of each component's outer surface triangles with the plane,
-//! drawn with anti-aliased line segments (imageproc).
+//! drawn with anti-aliased line segments (imageproc), `line_px` wide; the calcification (`CA`)
+//! is drawn last, with a dark outline so it reads over the bright calcium it surrounds. Every
+//! picture has a legend (one colour swatch per non-empty component, in mesh order, top left;
+//! no text, so no font: the names are in `export.json` and the report) and a 10 mm scale bar
+//! (bottom left).
 
 pub mod qc;
+pub mod snapshot;
 
 use std::path::{Path, PathBuf};
 
@@ -49,15 +58,28 @@ pub struct ExportParams {
     pub window: [f64; 2],
     /// Field of view of each picture (mm, square).
     pub fov_mm: f64,
-    /// Pixel size (mm); 0.2 mm over 80 mm gives 400 px, fit for a figure.
+    /// Pixel size (mm); 0.1 mm over 80 mm gives 800 px, fit for a paper figure (about 7 cm
+    /// wide at 300 dpi). The 3D snapshot has as many pixels, fitted to the mesh.
     pub pixel_mm: f64,
+    /// Contour width in pixels.
+    pub line_px: u32,
 }
 
 impl Default for ExportParams {
     fn default() -> ExportParams {
-        ExportParams { window: [-200.0, 800.0], fov_mm: 80.0, pixel_mm: 0.2 }
+        ExportParams { window: [-200.0, 800.0], fov_mm: 80.0, pixel_mm: 0.1, line_px: 2 }
     }
 }
+
+impl ExportParams {
+    /// Pixels per side of every picture.
+    pub fn size_px(&self) -> u32 {
+        (self.fov_mm / self.pixel_mm).round().clamp(16.0, 8192.0) as u32
+    }
+}
+
+/// Length of the scale bar drawn on every picture (mm).
+pub const SCALE_BAR_MM: f64 = 10.0;
 
 /// A plane: origin and two orthonormal in-plane directions (image right, image up).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -73,7 +95,9 @@ impl Plane {
     }
 }
 
-/// Contour colours by component name (RGB); Ca in white-yellow so it reads over bright contrast.
+/// Contour colours by component name (RGB). Ca is saturated yellow: apart from the bone-window
+/// gray (its blue channel is 0) and, with the dark outline the slices give it, from the white
+/// calcium it surrounds.
 pub fn component_colour(name: &str) -> Rgb<u8> {
     match name.to_ascii_uppercase().as_str() {
         "LV" => Rgb([230, 60, 60]),
@@ -81,7 +105,7 @@ pub fn component_colour(name: &str) -> Rgb<u8> {
         "LEAFLET1" => Rgb([60, 140, 255]),
         "LEAFLET2" => Rgb([255, 160, 30]),
         "LEAFLET3" => Rgb([220, 80, 230]),
-        "CA" => Rgb([255, 255, 120]),
+        "CA" => Rgb([255, 225, 0]),
         _ => Rgb([0, 230, 230]),
     }
 }
@@ -128,12 +152,24 @@ impl ValveFrame {
         Ok(ValveFrame { centre, axis, commissure: c[0] })
     }
 
+    /// The in-plane direction towards the first commissure (orthogonal to the axis).
+    fn commissural_direction(&self) -> [f64; 3] {
+        let n = self.axis;
+        let u = sub(self.commissure, self.centre);
+        let k = dot(u, n);
+        normalize(sub(u, [n[0] * k, n[1] * k, n[2] * k]))
+    }
+
+    /// The 3D snapshot's camera: face-on to the commissural plane, oriented as the commissural
+    /// slice (commissure right, root axis up), the near half cut away at that plane.
+    pub fn snapshot_view(&self) -> snapshot::View {
+        snapshot::View { centre: self.centre, right: self.commissural_direction(), up: self.axis, cut: true }
+    }
+
     /// The five standard views, by name.
     pub fn views(&self) -> Vec<(&'static str, Plane)> {
         let n = self.axis;
-        let mut u = sub(self.commissure, self.centre);
-        let k = dot(u, n);
-        u = normalize(sub(u, [n[0] * k, n[1] * k, n[2] * k]));
+        let u = self.commissural_direction();
         let v = cross(n, u);
         let o = self.centre;
         // Annulus view slightly above the hinges shows the leaflets' bellies.
@@ -175,10 +211,42 @@ fn sample(vol: &Volume, inv: &tavr_volume::Affine, x: [f64; 3]) -> Option<f64> {
     Some(v)
 }
 
-/// Renders one plane: the CT in the HU window with every component's contour.
-pub fn render_plane(vol: &Volume, mesh: &Mesh, plane: &Plane, p: &ExportParams) -> RgbImage {
+/// One non-empty component's outer surface, computed once for every picture.
+#[derive(Debug, Clone)]
+pub struct Part {
+    /// Component name.
+    pub name: String,
+    /// [`component_colour`] of the name.
+    pub colour: Rgb<u8>,
+    /// Outward triangles (node indices of the mesh).
+    pub tris: Vec<[u32; 3]>,
+}
+
+/// Whether a component is the calcification.
+fn is_ca(name: &str) -> bool {
+    name.eq_ignore_ascii_case("CA")
+}
+
+/// The outer surface of every component that has elements, in mesh order with the
+/// calcification last (drawn over the heart; also the legend's order). An empty `CA` component
+/// (no calcium found) is left out.
+pub fn parts(mesh: &Mesh) -> Vec<Part> {
+    let mut v: Vec<Part> = (0..mesh.components.len())
+        .map(|ci| {
+            let name = mesh.components[ci].name.clone();
+            Part { colour: component_colour(&name), tris: mesh.outer_surface(Some(ci as u16)), name }
+        })
+        .filter(|p| !p.tris.is_empty())
+        .collect();
+    v.sort_by_key(|p| is_ca(&p.name)); // stable
+    v
+}
+
+/// Renders one plane: the CT in the HU window with every part's contour, the legend and the
+/// scale bar.
+pub fn render_plane(vol: &Volume, mesh: &Mesh, parts: &[Part], plane: &Plane, p: &ExportParams) -> RgbImage {
     use rayon::prelude::*;
-    let n = (p.fov_mm / p.pixel_mm).round().max(16.0) as u32;
+    let n = p.size_px();
     let inv = vol.affine.inverse().unwrap_or(tavr_volume::Affine::IDENTITY);
     let half = n as f64 / 2.0;
     let to_world = |x: f64, y: f64| -> [f64; 3] {
@@ -208,29 +276,96 @@ pub fn render_plane(vol: &Volume, mesh: &Mesh, plane: &Plane, p: &ExportParams) 
         let (u, v) = (dot(r, plane.right), dot(r, plane.up));
         ((u / p.pixel_mm + half - 0.5) as f32, (half - v / p.pixel_mm - 0.5) as f32)
     };
-    for (ci, comp) in mesh.components.iter().enumerate() {
-        let colour = component_colour(&comp.name);
-        for seg in plane_contour(mesh, Some(ci as u16), plane.origin, normal) {
-            let (a, b) = (to_pixel(seg[0]), to_pixel(seg[1]));
-            imageproc::drawing::draw_antialiased_line_segment_mut(
-                &mut img,
-                (a.0.round() as i32, a.1.round() as i32),
-                (b.0.round() as i32, b.1.round() as i32),
-                colour,
-                imageproc::pixelops::interpolate,
-            );
+    for part in parts {
+        let segs = tri_contour(&mesh.nodes, &part.tris, plane.origin, normal);
+        if is_ca(&part.name) {
+            for seg in &segs {
+                draw_thick_segment(&mut img, to_pixel(seg[0]), to_pixel(seg[1]), p.line_px + 2, OUTLINE);
+            }
+        }
+        for seg in &segs {
+            draw_thick_segment(&mut img, to_pixel(seg[0]), to_pixel(seg[1]), p.line_px, part.colour);
         }
     }
+    let colours: Vec<Rgb<u8>> = parts.iter().map(|p| p.colour).collect();
+    draw_legend_and_scale(&mut img, &colours, p.pixel_mm);
     img
+}
+
+/// Outline of the calcification contour and backing of the legend and scale bar.
+const OUTLINE: Rgb<u8> = Rgb([0, 0, 0]);
+
+/// A segment `width` pixels wide: `width` one-pixel lines side by side, offset across the
+/// segment's major axis, drawn solid over anti-aliased ones at the two outer offsets (so the core
+/// is the exact colour and the edges are smooth).
+fn draw_thick_segment(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), width: u32, colour: Rgb<u8>) {
+    let far = 4.0 * (img.width() + img.height()) as f32;
+    if ![a.0, a.1, b.0, b.1].iter().all(|c| c.is_finite() && c.abs() < far) {
+        return;
+    }
+    let (a, b) = ((a.0.round() as i32, a.1.round() as i32), (b.0.round() as i32, b.1.round() as i32));
+    let horizontal = (b.0 - a.0).abs() >= (b.1 - a.1).abs();
+    let w = width.max(1) as i32;
+    let first = -(w - 1) / 2;
+    let shift = |o: i32| if horizontal { (0, o) } else { (o, 0) };
+    for o in [first, first + w - 1] {
+        let (dx, dy) = shift(o);
+        imageproc::drawing::draw_antialiased_line_segment_mut(
+            img,
+            (a.0 + dx, a.1 + dy),
+            (b.0 + dx, b.1 + dy),
+            colour,
+            imageproc::pixelops::interpolate,
+        );
+    }
+    for o in first..first + w {
+        let (dx, dy) = shift(o);
+        imageproc::drawing::draw_line_segment_mut(
+            img,
+            ((a.0 + dx) as f32, (a.1 + dy) as f32),
+            ((b.0 + dx) as f32, (b.1 + dy) as f32),
+            colour,
+        );
+    }
+}
+
+/// The legend (one swatch per colour, left to right, on a dark strip, top left) and a
+/// [`SCALE_BAR_MM`] bar (white on dark, bottom left) for pictures of `pixel_mm` pixels.
+pub fn draw_legend_and_scale(img: &mut RgbImage, colours: &[Rgb<u8>], pixel_mm: f64) {
+    use imageproc::drawing::draw_filled_rect_mut;
+    use imageproc::rect::Rect;
+    let (w, h) = img.dimensions();
+    let n = w.min(h);
+    let s = (n / 50).max(6);
+    let gap = (s / 3).max(2);
+    let k = colours.len() as u32;
+    if k > 0 && 3 * gap + k * (s + gap) < w {
+        draw_filled_rect_mut(img, Rect::at(gap as i32, gap as i32).of_size(gap + k * (s + gap), s + 2 * gap), OUTLINE);
+        for (i, c) in colours.iter().enumerate() {
+            let x = 2 * gap + i as u32 * (s + gap);
+            draw_filled_rect_mut(img, Rect::at(x as i32, 2 * gap as i32).of_size(s, s), *c);
+        }
+    }
+    let len = (SCALE_BAR_MM / pixel_mm).round();
+    let t = (n / 200).max(2);
+    if len >= 4.0 && len < f64::from(w.saturating_sub(4 * gap)) && h > 4 * gap + t {
+        let len = len as u32;
+        draw_filled_rect_mut(img, Rect::at(gap as i32, (h - 3 * gap - t) as i32).of_size(len + 2 * gap, t + 2 * gap), OUTLINE);
+        draw_filled_rect_mut(img, Rect::at(2 * gap as i32, (h - 2 * gap - t) as i32).of_size(len, t), Rgb([255, 255, 255]));
+    }
 }
 
 /// Segments where the outer surface of component `comp` (or the whole mesh) crosses the plane
 /// through `origin` with normal `normal` (world mm).
 pub fn plane_contour(mesh: &Mesh, comp: Option<u16>, origin: [f64; 3], normal: [f64; 3]) -> Vec<[[f64; 3]; 2]> {
-    let tris = mesh.outer_surface(comp);
+    tri_contour(&mesh.nodes, &mesh.outer_surface(comp), origin, normal)
+}
+
+/// Segments where triangles `tris` over `nodes` cross a plane.
+fn tri_contour(nodes: &[[f64; 3]], tris: &[[u32; 3]], origin: [f64; 3], normal: [f64; 3]) -> Vec<[[f64; 3]; 2]> {
     let mut out = Vec::new();
     for t in tris {
-        let x = t.map(|i| mesh.nodes[i as usize]);
+        let x = t.map(|i| nodes[i as usize]);
         let d = x.map(|p| dot(sub(p, origin), normal));
         let mut pts = Vec::with_capacity(2);
         for k in 0..3 {
@@ -251,15 +386,35 @@ pub fn plane_contour(mesh: &Mesh, comp: Option<u16>, origin: [f64; 3], normal: [
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ExportSummary {
     pub record_format: u32,
-    /// PNG file names, by view.
+    /// PNG file names, by view (the five slices, then `snapshot3d`).
     pub pictures: Vec<(String, String)>,
+    /// The legend's swatches, left to right: component name and RGB colour.
+    pub legend: Vec<(String, [u8; 3])>,
+    /// Length of the scale bar on every picture (mm).
+    pub scale_bar_mm: f64,
+    /// Pixel size of `snapshot3d.png` (mm; the slices use `params.pixel_mm`).
+    pub snapshot_pixel_mm: f64,
+    /// Calcification elements drawn (0: no calcium, or none found).
+    pub ca_elements: usize,
     /// Viewer mesh file.
     pub mesh: String,
     pub params: ExportParams,
 }
 
-/// The export stage: `out_dir/{annulus,commissural,axial,coronal,sagittal}.png`, `mesh.vtu` (component ids and
-/// quality per cell) and `export.json`.
+/// PNG bytes of a picture. `image`'s default is its fast level, which leaves CT noise at about
+/// twice the size; the default zlib level halves the files for a few tens of ms each.
+fn encode_png(img: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let mut buf = Vec::new();
+    let enc = PngEncoder::new_with_quality(&mut buf, CompressionType::Default, FilterType::Adaptive);
+    img.write_with_encoder(enc)?;
+    Ok(buf)
+}
+
+/// The export stage: `out_dir/{annulus,commissural,axial,coronal,sagittal,snapshot3d}.png`,
+/// `mesh.vtu` (component ids and quality per cell) and `export.json`. `mesh` has the template's
+/// node indices for `landmarks` (the heart mesh, or `ca_mesh`'s merged mesh with a `CA`
+/// component, which may be empty).
 pub fn export_stage(
     ct: &Volume,
     mesh: &Mesh,
@@ -273,19 +428,44 @@ pub fn export_stage(
     };
     std::fs::create_dir_all(out_dir).map_err(|e| werr(out_dir)(Box::new(e)))?;
     let frame = ValveFrame::from_landmarks(mesh, landmarks)?;
+    let parts = parts(mesh);
+    // The slices' rows are parallel already; the snapshot and the PNG encoding are serial each,
+    // so the pictures go in parallel too.
+    use rayon::prelude::*;
+    let (mut images, shot) = rayon::join(
+        || {
+            frame
+                .views()
+                .into_par_iter()
+                .map(|(name, plane)| (name, render_plane(ct, mesh, &parts, &plane, params)))
+                .collect::<Vec<(&str, RgbImage)>>()
+        },
+        || snapshot::render(mesh, &parts, &frame.snapshot_view(), params.size_px()),
+    );
+    images.push(("snapshot3d", shot.image));
+    let encoded: Vec<(&str, Result<Vec<u8>, image::ImageError>)> =
+        images.par_iter().map(|(name, img)| (*name, encode_png(img))).collect();
     let mut pictures = Vec::new();
-    for (name, plane) in frame.views() {
-        let img = render_plane(ct, mesh, &plane, params);
+    for (name, buf) in encoded {
         let file = format!("{name}.png");
         let path = out_dir.join(&file);
-        let mut buf = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png).map_err(|e| werr(&path)(Box::new(e)))?;
+        let buf = buf.map_err(|e| werr(&path)(Box::new(e)))?;
         tavr_mesh::fsutil::atomic_write(&path, &buf).map_err(|e| werr(&path)(Box::new(e)))?;
         pictures.push((name.to_string(), file));
     }
     let vtu = out_dir.join("mesh.vtu");
     tavr_mesh::vtu::write_vtu(mesh, &vtu, &[]).map_err(|e| werr(&vtu)(Box::new(e)))?;
-    let summary = ExportSummary { record_format: 1, pictures, mesh: "mesh.vtu".into(), params: params.clone() };
+    let ca_elements = mesh.component_index("CA").map_or(0, |c| mesh.component_elements(c).count());
+    let summary = ExportSummary {
+        record_format: 2,
+        pictures,
+        legend: parts.iter().map(|p| (p.name.clone(), p.colour.0)).collect(),
+        scale_bar_mm: SCALE_BAR_MM,
+        snapshot_pixel_mm: shot.pixel_mm,
+        ca_elements,
+        mesh: "mesh.vtu".into(),
+        params: params.clone(),
+    };
     let json = out_dir.join("export.json");
     let text = serde_json::to_vec_pretty(&summary).map_err(|e| werr(&json)(Box::new(e)))?;
     tavr_mesh::fsutil::atomic_write(&json, &text).map_err(|e| werr(&json)(Box::new(e)))?;
@@ -293,8 +473,102 @@ pub fn export_stage(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+    use tavr_mesh::{ComponentKind, Element};
+
+    /// An axis-aligned cube `[lo, lo + side]³` as one hex (`tets: false`) or six tets.
+    pub(crate) fn add_cube(m: &mut Mesh, name: &str, lo: [f64; 3], side: f64, tets: bool) {
+        let base = m.nodes.len() as u32;
+        for z in 0..2 {
+            for (x, y) in [(0., 0.), (1., 0.), (1., 1.), (0., 1.)] {
+                m.add_node([lo[0] + x * side, lo[1] + y * side, lo[2] + z as f64 * side]);
+            }
+        }
+        let kind = if tets { ComponentKind::Bulk } else { ComponentKind::Thin };
+        let c = m.component_index(name).unwrap_or_else(|| m.add_component(name, kind));
+        if !tets {
+            m.add_element(c, Element::hex([0, 1, 2, 3, 4, 5, 6, 7].map(|i| base + i)));
+            return;
+        }
+        // Six tets around the diagonal 0–6, each positively oriented.
+        for path in [[1, 2], [2, 3], [3, 7], [7, 4], [4, 5], [5, 1]] {
+            let mut t = [0, path[0], path[1], 6].map(|i| base + i);
+            let p = t.map(|i| m.nodes[i as usize]);
+            if dot(cross(sub(p[1], p[0]), sub(p[2], p[0])), sub(p[3], p[0])) < 0.0 {
+                t.swap(1, 2);
+            }
+            m.add_element(c, Element::tet(t));
+        }
+    }
+
+    /// A uniform 100 HU volume of 1 mm voxels around the origin.
+    fn flat_ct() -> Volume {
+        let n = 40;
+        let aff = tavr_volume::Affine::scale_translate([1.0; 3], [-20.0; 3]);
+        Volume::new([n; 3], vec![100.0; n * n * n], aff).expect("volume")
+    }
+
+    fn count(img: &RgbImage, c: Rgb<u8>, below_y: u32) -> usize {
+        img.enumerate_pixels().filter(|(_, y, p)| *y >= below_y && **p == c).count()
+    }
+
+    #[test]
+    fn a_ca_cube_crossing_the_plane_is_drawn_in_the_ca_colour_with_an_outline() {
+        let mut m = Mesh::new();
+        add_cube(&mut m, "AORTA", [-8.0, -8.0, -8.0], 4.0, false);
+        add_cube(&mut m, "CA", [-3.0, -3.0, -3.0], 6.0, true);
+        let ps = parts(&m);
+        let plane = Plane { origin: [0.0; 3], right: [1.0, 0.0, 0.0], up: [0.0, 1.0, 0.0] };
+        let p = ExportParams { fov_mm: 20.0, ..ExportParams::default() };
+        let img = render_plane(&flat_ct(), &m, &ps, &plane, &p);
+        assert_eq!(img.dimensions(), (200, 200));
+        let ca = component_colour("CA");
+        // A 6 mm square at 0.1 mm: 4 × 60 px, two pixels wide (anti-aliased corners aside).
+        let n = count(&img, ca, 30);
+        assert!((400..=520).contains(&n), "{n} Ca contour pixels");
+        // All of them inside the square's band, and the dark outline next to them.
+        for (x, y, px) in img.enumerate_pixels() {
+            if y >= 30 && *px == ca {
+                let (u, v) = ((x as f64 + 0.5 - 100.0) * 0.1, (100.0 - y as f64 - 0.5) * 0.1);
+                assert!(((u.abs().max(v.abs())) - 3.0).abs() < 0.35, "Ca pixel at {x},{y}");
+            }
+        }
+        assert!(count(&img, OUTLINE, 30) > 300);
+        // The aorta cube at z ∈ [−8, −4] does not cross z = 0; it sits on z = −6.
+        assert_eq!(count(&img, component_colour("AORTA"), 30), 0);
+        let low = Plane { origin: [0.0, 0.0, -6.0], ..plane };
+        let img = render_plane(&flat_ct(), &m, &ps, &low, &p);
+        assert!(count(&img, component_colour("AORTA"), 30) > 200);
+        assert_eq!(count(&img, ca, 30), 0);
+    }
+
+    #[test]
+    fn an_empty_ca_component_draws_no_ca_and_has_no_ca_swatch() {
+        let mut m = Mesh::new();
+        add_cube(&mut m, "AORTA", [-3.0, -3.0, -3.0], 6.0, false);
+        m.add_component("CA", ComponentKind::Bulk);
+        let ps = parts(&m);
+        assert_eq!(ps.len(), 1);
+        let plane = Plane { origin: [0.0; 3], right: [1.0, 0.0, 0.0], up: [0.0, 1.0, 0.0] };
+        let p = ExportParams { fov_mm: 20.0, ..ExportParams::default() };
+        let img = render_plane(&flat_ct(), &m, &ps, &plane, &p);
+        assert_eq!(count(&img, component_colour("CA"), 0), 0);
+        assert!(count(&img, component_colour("AORTA"), 30) > 400);
+        // The one swatch, top left; the 10 mm scale bar (100 px) white, bottom left.
+        assert_eq!(*img.get_pixel(8, 8), component_colour("AORTA"));
+        let white = img.enumerate_pixels().filter(|(_, y, q)| *y > 180 && **q == Rgb([255, 255, 255])).count();
+        assert_eq!(white, 100 * 2);
+    }
+
+    #[test]
+    fn calcification_is_drawn_last() {
+        let mut m = Mesh::new();
+        add_cube(&mut m, "CA", [0.0; 3], 1.0, true);
+        add_cube(&mut m, "LV", [2.0; 3], 1.0, false);
+        let names: Vec<String> = parts(&m).into_iter().map(|p| p.name).collect();
+        assert_eq!(names, ["LV", "CA"]);
+    }
 
     #[test]
     fn contour_of_a_cube_is_a_square() {

@@ -92,11 +92,13 @@ fn legend() -> Markup {
     let names = ["LV", "AORTA", "LEAFLET1", "LEAFLET2", "LEAFLET3", "CA"];
     html! {
         p.legend {
-            "Contours: "
+            "Contours, and the swatches at each picture's top left (left to right, components present): "
             @for n in names {
                 @let c = tavr_export::component_colour(n).0;
                 span { i style=(format!("background: rgb({},{},{})", c[0], c[1], c[2])) {} (n) }
             }
+            (format!("Scale bar (bottom left): {} mm. ", tavr_export::SCALE_BAR_MM))
+            "snapshot3d: the mesh seen face-on to the commissural plane, the half in front of it cut away."
         }
     }
 }
