@@ -69,13 +69,15 @@ fn report_flags_failed_studies_and_renders_in_chromium() {
     let page = out.join("work/runs/latest/report.html");
     let html = std::fs::read_to_string(&page).expect("report.html");
 
-    // The good study: done, no red flag, six pictures beside the page, a Chamfer distance.
+    // The good study: done, no red flag, six pictures beside the page (seven when calcium was
+    // meshed: the calcium view), a Chamfer distance.
     let good = section(&html, "phantom-000");
     assert!(good.contains("class=\"study done\""), "{good}");
     assert!(!good.contains("class=\"error\""), "{good}");
-    assert_eq!(good.matches("<img").count(), 6, "{good}");
-    assert!(good.contains("Chamfer distance to truth: <b>"), "{good}");
     let files = out.join("work/runs/latest/report_files");
+    let ca_view = files.join("phantom-000/calcium.png").is_file();
+    assert_eq!(good.matches("<img").count(), 6 + usize::from(ca_view), "{good}");
+    assert!(good.contains("Chamfer distance to truth: <b>"), "{good}");
     for view in ["annulus", "commissural", "axial", "coronal", "sagittal", "snapshot3d"] {
         assert!(files.join(format!("phantom-000/{view}.png")).is_file(), "{view}.png");
     }

@@ -6,6 +6,8 @@
 //! - `annulus`: the plane of the three hinges (normal = root axis);
 //! - `commissural`: the plane spanned by the root axis and the first commissure;
 //! - `axial`, `coronal`, `sagittal`: the RAS planes;
+//! - `calcium` (only with calcification): parallel to `annulus`, at the height of the largest
+//!   calcium piece;
 //! - `snapshot3d`: the mesh's outer surfaces seen face-on to the commissural plane, the half in
 //!   front of that plane cut away so the leaflets and calcification inside the root show
 //!   ([`snapshot`]).
@@ -164,6 +166,59 @@ impl ValveFrame {
     /// slice (commissure right, root axis up), the near half cut away at that plane.
     pub fn snapshot_view(&self) -> snapshot::View {
         snapshot::View { centre: self.centre, right: self.commissural_direction(), up: self.axis, cut: true }
+    }
+
+    /// A short-axis plane at the height of the largest calcification piece (most elements;
+    /// pieces are Ca elements joined through shared nodes; height of the mean of its nodes), centred on the root axis and
+    /// oriented as the annulus view, so one slice surely cuts calcium; `None` without any.
+    /// (The five standard views go through the valve centre and often miss every nodule.)
+    pub fn calcium_view(&self, mesh: &Mesh) -> Option<Plane> {
+        let ca = mesh.component_index("CA")?;
+        let elems: Vec<u32> = mesh.component_elements(ca).collect();
+        // Union-find over the Ca elements through their nodes.
+        let mut parent: Vec<usize> = (0..elems.len()).collect();
+        fn find(p: &mut [usize], mut i: usize) -> usize {
+            while p[i] != i {
+                p[i] = p[p[i]];
+                i = p[i];
+            }
+            i
+        }
+        let mut owner: std::collections::HashMap<u32, usize> = std::collections::HashMap::new();
+        for (k, &e) in elems.iter().enumerate() {
+            for &v in mesh.elements[e as usize].nodes() {
+                if let Some(&o) = owner.get(&v) {
+                    let (a, b) = (find(&mut parent, o), find(&mut parent, k));
+                    parent[a] = b;
+                } else {
+                    owner.insert(v, k);
+                }
+            }
+        }
+        let mut size = vec![0usize; elems.len()];
+        for k in 0..elems.len() {
+            let r = find(&mut parent, k);
+            size[r] += 1;
+        }
+        let root = (0..elems.len()).max_by_key(|&k| (size[k], std::cmp::Reverse(k)))?;
+        // Mean of the piece's nodes.
+        let mut nodes: Vec<u32> = Vec::new();
+        for (k, &e) in elems.iter().enumerate() {
+            if find(&mut parent, k) == root {
+                nodes.extend_from_slice(mesh.elements[e as usize].nodes());
+            }
+        }
+        nodes.sort_unstable();
+        nodes.dedup();
+        let n = nodes.len() as f64;
+        let c = [0, 1, 2].map(|a| nodes.iter().map(|&v| mesh.nodes[v as usize][a]).sum::<f64>() / n);
+        let h = dot(sub(c, self.centre), self.axis);
+        let u = self.commissural_direction();
+        Some(Plane {
+            origin: [0, 1, 2].map(|a| self.centre[a] + h * self.axis[a]),
+            right: u,
+            up: cross(self.axis, u),
+        })
     }
 
     /// The five standard views, by name.
@@ -386,7 +441,8 @@ fn tri_contour(nodes: &[[f64; 3]], tris: &[[u32; 3]], origin: [f64; 3], normal: 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ExportSummary {
     pub record_format: u32,
-    /// PNG file names, by view (the five slices, then `snapshot3d`).
+    /// PNG file names, by view (the five slices, `calcium` when there is calcification, then
+    /// `snapshot3d`).
     pub pictures: Vec<(String, String)>,
     /// The legend's swatches, left to right: component name and RGB colour.
     pub legend: Vec<(String, [u8; 3])>,
@@ -411,7 +467,8 @@ fn encode_png(img: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
     Ok(buf)
 }
 
-/// The export stage: `out_dir/{annulus,commissural,axial,coronal,sagittal,snapshot3d}.png`,
+/// The export stage: `out_dir/{annulus,commissural,axial,coronal,sagittal,snapshot3d}.png`
+/// (and `calcium.png`, [`ValveFrame::calcium_view`], when there is calcification),
 /// `mesh.vtu` (component ids and quality per cell) and `export.json`. `mesh` has the template's
 /// node indices for `landmarks` (the heart mesh, or `ca_mesh`'s merged mesh with a `CA`
 /// component, which may be empty).
@@ -436,6 +493,9 @@ pub fn export_stage(
         || {
             frame
                 .views()
+                .into_iter()
+                .chain(frame.calcium_view(mesh).map(|p| ("calcium", p)))
+                .collect::<Vec<_>>()
                 .into_par_iter()
                 .map(|(name, plane)| (name, render_plane(ct, mesh, &parts, &plane, params)))
                 .collect::<Vec<(&str, RgbImage)>>()
@@ -559,6 +619,37 @@ pub(crate) mod tests {
         assert_eq!(*img.get_pixel(8, 8), component_colour("AORTA"));
         let white = img.enumerate_pixels().filter(|(_, y, q)| *y > 180 && **q == Rgb([255, 255, 255])).count();
         assert_eq!(white, 100 * 2);
+    }
+
+    #[test]
+    fn the_calcium_view_cuts_the_largest_piece_at_its_height() {
+        let mut m = Mesh::new();
+        // Valve frame: centre at the origin, axis +z, commissure along +x.
+        for x in [[10.0, 0.0, 0.0], [-5.0, 8.66, 0.0], [-5.0, -8.66, 0.0], [10.0, 0.0, 15.0]] {
+            m.add_node(x);
+        }
+        let lm = tavr_template::Landmarks { hinges: [0, 1, 2], commissures: [3, 3, 3], tips: [0, 0, 0] };
+        let frame = ValveFrame::from_landmarks(&m, &lm).expect("frame");
+        assert!(frame.calcium_view(&m).is_none(), "no CA component");
+        m.add_component("CA", ComponentKind::Bulk);
+        assert!(frame.calcium_view(&m).is_none(), "empty CA component");
+        // A small piece at z ≈ 1, a large one (two cubes sharing a face) centred at z = 6.
+        add_cube(&mut m, "CA", [4.0, 4.0, 0.5], 1.0, true);
+        add_cube(&mut m, "CA", [-8.0, 0.0, 4.0], 2.0, true);
+        let n = m.nodes.len() as u32;
+        // The second cube of the large piece reuses the top face of the first.
+        let top = [n - 4, n - 3, n - 2, n - 1];
+        for (x, y) in [(0., 0.), (1., 0.), (1., 1.), (0., 1.)] {
+            m.add_node([-8.0 + 2.0 * x, 2.0 * y, 8.0]);
+        }
+        let ca = m.component_index("CA").expect("ca");
+        m.add_element(ca, Element::hex([top[0], top[1], top[2], top[3], n, n + 1, n + 2, n + 3]));
+        let plane = frame.calcium_view(&m).expect("a calcium view");
+        assert!(plane.origin.iter().zip([0.0, 0.0, 6.0]).all(|(a, b)| (a - b).abs() < 0.3), "{:?}", plane.origin);
+        assert!((plane.normal()[2].abs() - 1.0).abs() < 1e-9);
+        let ps = parts(&m);
+        let img = render_plane(&flat_ct(), &m, &ps, &plane, &ExportParams { fov_mm: 30.0, ..ExportParams::default() });
+        assert!(count(&img, component_colour("CA"), 40) > 100);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! `snapshot3d.png`: the outer surface of every component, in its contour colour, shaded, seen
 //! along a fixed direction in an orthographic view, optionally cut open at a plane through the
-//! valve centre (everything in front of it removed) so the leaflets and calcification inside
-//! the root show.
+//! valve centre (the heart in front of it removed) so the leaflets inside the root show. The
+//! calcification is never cut: nodules on the removed half stay where they are.
 //!
 //! No crate in the workspace's dependency tree rasterises shaded 3D triangles with a depth
 //! buffer (imageproc fills 2-D polygons without depth; plotters' 3-D charts sort whole
@@ -27,7 +27,8 @@ pub struct View {
     pub right: [f64; 3],
     /// Image up (made orthogonal to `right`).
     pub up: [f64; 3],
-    /// Remove everything on the viewer's side of the plane through `centre` facing the viewer.
+    /// Remove everything but the calcification on the viewer's side of the plane through
+    /// `centre` facing the viewer.
     pub cut: bool,
 }
 
@@ -76,11 +77,12 @@ pub fn render(mesh: &Mesh, parts: &[Part], view: &View, size: u32) -> Snapshot {
     let mut depth = vec![f64::NEG_INFINITY; len];
     let mut buf = RgbImage::from_pixel(n, n, BACKGROUND);
     for part in parts {
+        let cut = view.cut && !crate::is_ca(&part.name);
         let c = part.colour.0.map(f64::from);
         for t in &part.tris {
             let x = t.map(|i| mesh.nodes[i as usize]);
             let q = x.map(project);
-            if view.cut && q.iter().all(|p| p[2] > 0.0) {
+            if cut && q.iter().all(|p| p[2] > 0.0) {
                 continue;
             }
             let nrm = normalize(cross(sub(x[1], x[0]), sub(x[2], x[0])));
@@ -108,7 +110,7 @@ pub fn render(mesh: &Mesh, parts: &[Part], view: &View, size: u32) -> Snapshot {
                         continue;
                     }
                     let w = l0 * s[0][2] + l1 * s[1][2] + l2 * s[2][2];
-                    if view.cut && w > 0.0 {
+                    if cut && w > 0.0 {
                         continue;
                     }
                     let at = (yy * n + xx) as usize;
@@ -181,16 +183,21 @@ mod tests {
     }
 
     #[test]
-    fn nearer_faces_hide_farther_ones_and_the_cut_opens_parts() {
+    fn nearer_faces_hide_farther_ones_and_the_cut_opens_the_heart_only() {
         let mut m = Mesh::new();
         // A far aorta cube (y in [4, 8]) behind a near Ca cube (y in [-6, -2]); the viewer is at −y.
         add_cube(&mut m, "AORTA", [-2.0, 4.0, -2.0], 4.0, false);
         add_cube(&mut m, "CA", [-2.0, -6.0, -2.0], 4.0, true);
-        let ps = parts(&m);
-        let centre = |cut| *render(&m, &ps, &looking_down_y(cut), 100).image.get_pixel(50, 50);
-        assert!(shaded(centre(false), component_colour("CA")), "{:?}", centre(false));
-        // Cut at y = 0: the Ca cube is in front of the plane and goes; the aorta stays.
-        assert!(shaded(centre(true), component_colour("AORTA")), "{:?}", centre(true));
+        let centre = |m: &Mesh, cut| *render(m, &parts(m), &looking_down_y(cut), 100).image.get_pixel(50, 50);
+        assert!(shaded(centre(&m, false), component_colour("CA")), "{:?}", centre(&m, false));
+        // Cut at y = 0: the Ca cube in front of the plane stays (calcification is never cut).
+        assert!(shaded(centre(&m, true), component_colour("CA")), "{:?}", centre(&m, true));
+        // The same near cube as heart: it goes, and the far one shows.
+        let mut m = Mesh::new();
+        add_cube(&mut m, "AORTA", [-2.0, 4.0, -2.0], 4.0, false);
+        add_cube(&mut m, "LV", [-2.0, -6.0, -2.0], 4.0, false);
+        assert!(shaded(centre(&m, false), component_colour("LV")), "{:?}", centre(&m, false));
+        assert!(shaded(centre(&m, true), component_colour("AORTA")), "{:?}", centre(&m, true));
         // A cube straddling the plane is cut open: its inside (back faces) shows, darker.
         let mut m = Mesh::new();
         add_cube(&mut m, "AORTA", [-2.0, -2.0, -2.0], 4.0, false);

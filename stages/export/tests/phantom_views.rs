@@ -37,7 +37,7 @@ fn phantom_views_show_every_component() {
     let out = dir.path().join("ca");
     let summary = export_stage(&vol, &mesh, lm, &ExportParams::default(), &out).expect("export");
     let names: Vec<&str> = summary.pictures.iter().map(|(n, _)| n.as_str()).collect();
-    assert_eq!(names, ["annulus", "commissural", "axial", "coronal", "sagittal", "snapshot3d"]);
+    assert_eq!(names, ["annulus", "commissural", "axial", "coronal", "sagittal", "calcium", "snapshot3d"]);
     assert_eq!(summary.ca_elements, 6);
     assert_eq!(summary.legend.last().map(|l| l.0.as_str()), Some("CA"));
     if let Ok(keep) = std::env::var("TAVR_EXPORT_KEEP") {
@@ -59,6 +59,8 @@ fn phantom_views_show_every_component() {
         let n = count(&img, names);
         assert!(n > 40, "{names:?}: {n} contour pixels in the commissural view");
     }
+    let n = count(&png(&out, "calcium.png"), &["CA"]);
+    assert!(n > 40, "{n} Ca contour pixels in the calcium view");
     let shot = png(&out, "snapshot3d.png");
     assert_eq!(shot.dimensions(), (800, 800));
     let lit = shot.pixels().filter(|p| **p != snapshot::BACKGROUND).count();
@@ -71,6 +73,7 @@ fn phantom_views_show_every_component() {
     let summary = export_stage(&vol, &mesh, lm, &ExportParams::default(), &out).expect("export without calcium");
     assert_eq!(summary.ca_elements, 0);
     assert!(summary.legend.iter().all(|l| l.0 != "CA"));
+    assert_eq!(summary.pictures.len(), 6, "no calcium view without calcium");
     let img = png(&out, "commissural.png");
     assert_eq!(count(&img, &["CA"]), 0);
     assert!(count(&img, &["AORTA"]) > 40);

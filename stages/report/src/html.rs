@@ -98,7 +98,8 @@ fn legend() -> Markup {
                 span { i style=(format!("background: rgb({},{},{})", c[0], c[1], c[2])) {} (n) }
             }
             (format!("Scale bar (bottom left): {} mm. ", tavr_export::SCALE_BAR_MM))
-            "snapshot3d: the mesh seen face-on to the commissural plane, the half in front of it cut away."
+            "calcium: a short-axis slice at the height of the largest calcium piece. "
+            "snapshot3d: the mesh seen face-on to the commissural plane, the heart in front of it cut away."
         }
     }
 }
