@@ -8,7 +8,8 @@
 //! polygons, which fails for parts that pass through each other and for a cut-away), so this is
 //! a short z-buffer rasteriser of its own: orthographic projection, a depth test per sample,
 //! flat Lambert shading (faces seen from behind, i.e. the inside of a cut part, darker), 2×2
-//! supersampling averaged down with `image`'s resize.
+//! supersampling averaged down with `image`'s `thumbnail` (area average; its Triangle resize
+//! took 0.3 s).
 
 use image::{Rgb, RgbImage};
 
@@ -122,7 +123,7 @@ pub fn render(mesh: &Mesh, parts: &[Part], view: &View, size: u32) -> Snapshot {
             }
         }
     }
-    let mut image = image::imageops::resize(&buf, size, size, image::imageops::FilterType::Triangle);
+    let mut image = image::imageops::thumbnail(&buf, size, size);
     let colours: Vec<Rgb<u8>> = parts.iter().map(|p| p.colour).collect();
     draw_legend_and_scale(&mut image, &colours, pixel_mm);
     Snapshot { image, pixel_mm }
