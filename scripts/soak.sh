@@ -18,8 +18,14 @@
 # kill the cohort is resumed to completion and checked:
 #   corrupt artifacts   store files (job records and outputs) whose SHA-256 differs from the
 #                       clean run's, or that are missing, or extra; job records whose listed
-#                       output sizes do not match; studies/ links and state/ records that differ
-#   lost studies        studies not `done` in the resumed run's summary.json
+#                       output sizes do not match; studies/ links and state/ records that differ.
+#                       JSON outputs are compared without their top-level `timings` and
+#                       `seconds` (wall-clock figures, different in any two runs), and job
+#                       records without the digest and size of their JSON outputs (the size
+#                       check still covers those)
+#   lost studies        studies whose status, stage statuses or keys in the resumed run's
+#                       summary.json differ from the clean run's (phantom: both `incomplete`,
+#                       fea_check not selected)
 #   half-published      store entries without a parseable job.json, `*.replaced` asides
 #   leftover temp files store/.tmp entries, `.tmp-*` files, a stale lock, and files left in
 #                       the private TMPDIR the killed runs used (TetGen's scratch)
@@ -41,7 +47,7 @@ while [ $# -gt 0 ]; do
     --cohort) kind="$2"; shift ;;
     --seed) seed="$2"; shift ;;
     --keep) keep="$2"; shift ;;
-    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,34p' "$0"; exit 0 ;;
     *) echo "soak.sh: unknown argument $1" >&2; exit 2 ;;
   esac
   shift
@@ -152,8 +158,44 @@ second_started=$(grep -c '"job_started"' "$w/second.jsonl" || true)
 
 # Checks.
 digests() { # digests DIR: "<sha256>  <relative path>" of every file (symlinks as their targets)
-  (cd "$1" && find store state -type f ! -path 'store/.tmp/*' -print0 2>/dev/null | sort -z | xargs -0r sha256sum
-   find studies -type l -printf '%p -> %l\n' 2>/dev/null | sort)
+  python3 - "$1" <<'PY'
+import hashlib, json, os, stat, sys
+root = sys.argv[1]
+def normal(rel, data):
+    # Wall-clock fields of stage summaries (heart.json, ca_segment.json, ca_mesh.json) differ
+    # between any two runs; so do the digests and sizes of those files in their job records.
+    if not rel.startswith("store/") or not rel.endswith(".json"):
+        return data
+    try:
+        v = json.loads(data)
+    except ValueError:
+        return data
+    if not isinstance(v, dict):
+        return data
+    if rel.endswith("/job.json") and rel.count("/") == 3:
+        for o in v.get("outputs") if isinstance(v.get("outputs"), list) else []:
+            if isinstance(o, dict) and str(o.get("path", "")).endswith(".json"):
+                o.pop("blake3", None)
+                o.pop("size", None)
+    elif "/out/" in rel:
+        v.pop("timings", None)
+        v.pop("seconds", None)
+    else:
+        return data
+    return json.dumps(v, sort_keys=True).encode()
+files = []
+for top in ("store", "state"):
+    for d, subdirs, names in os.walk(os.path.join(root, top)):
+        subdirs[:] = [s for s in subdirs if os.path.relpath(os.path.join(d, s), root) != "store/.tmp"]
+        for n in names:
+            p = os.path.join(d, n)
+            if stat.S_ISREG(os.lstat(p).st_mode):
+                files.append(os.path.relpath(p, root))
+for rel in sorted(files):
+    with open(os.path.join(root, rel), "rb") as f:
+        print(f"{hashlib.sha256(normal(rel, f.read())).hexdigest()}  {rel}")
+PY
+  (cd "$1" && find studies -type l -printf '%p -> %l\n' 2>/dev/null | sort)
 }
 digests "$w/clean" > "$w/clean.digests"
 digests "$w/victim" > "$w/victim.digests"
@@ -175,7 +217,9 @@ half=$(( half + $(find "$w/victim/store" -name '*.replaced' | wc -l) ))
 tmp_left=$(( $(find "$w/victim/store/.tmp" -mindepth 1 -maxdepth 1 2>/dev/null | wc -l)
   + $(find "$w/victim" -name '.tmp-*' | wc -l) + $(find "$w/tmp" -mindepth 1 -maxdepth 1 | wc -l) ))
 [ -e "$w/victim/lock" ] && tmp_left=$(( tmp_left + 1 ))
-lost=$(jq '[.studies[] | select(.status != "done")] | length' "$w/victim/runs/latest/summary.json" 2>/dev/null || echo "$studies")
+outcomes() { jq -c '[.studies[] | {id, status, stages: [.stages[] | {stage, status, key}]}]' "$1/runs/latest/summary.json"; }
+lost=$(jq -n --argjson c "$(outcomes "$w/clean")" --argjson v "$(outcomes "$w/victim" 2>/dev/null || echo '[]')" \
+  '[$c[] | select(. as $s | any($v[]; . == $s) | not)] | length' 2>/dev/null || echo "$studies")
 
 echo
 echo "| soak ($kind cohort, $studies studies, seed $seed) | count |"
@@ -185,7 +229,7 @@ echo "| runs that finished before their kill (store then damaged) | $finished |"
 echo "| of those, runs that exited non-zero | $failed_runs |"
 echo "| resume exit code / jobs started by the run after it | $resume_rc / $second_started |"
 echo "| corrupt, missing or extra artifacts vs the clean run | $corrupt |"
-echo "| lost studies (not done after resume) | $lost |"
+echo "| lost studies (outcome differs from the clean run after resume) | $lost |"
 echo "| half-published store entries | $half |"
 echo "| leftover temp files (store/.tmp, .tmp-*, TMPDIR, lock) | $tmp_left |"
 echo "| orphan worker processes after kills | $orphans |"
