@@ -2,9 +2,11 @@
 # Reliability soak: SIGKILL `pipeline run` at random moments, resume after each kill, then check
 # the resumed work dir against a clean run of the same cohort. Not part of scripts/test.sh.
 #
-#   bash scripts/soak.sh [--kills N] [--studies N] [--cohort tiny|phantom] [--seed S] [--keep DIR]
+#   bash scripts/soak.sh [--kills N] [--minutes M] [--studies N] [--cohort tiny|phantom] [--seed S] [--keep DIR]
 #
 #   --kills N     SIGKILLs that must land while the run is working (default 200)
+#   --minutes M   stop killing after M minutes even if fewer kills landed (the table says how
+#                 many did); then resume and check as usual (default: no limit)
 #   --studies N   studies in the cohort (default 4)
 #   --cohort      tiny: generated 48³ CTs, load + crop (about 1 s a run);
 #                 phantom: small phantoms with a model (shipped one, else a one-step model
@@ -36,6 +38,7 @@ set -euo pipefail
 
 root="$(cd "$(dirname "$0")/.." && pwd)"
 kills_wanted=200
+minutes=0
 studies=4
 kind=tiny
 seed=$(( (RANDOM << 15) ^ RANDOM ))
@@ -43,11 +46,12 @@ keep=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --kills) kills_wanted="$2"; shift ;;
+    --minutes) minutes="$2"; shift ;;
     --studies) studies="$2"; shift ;;
     --cohort) kind="$2"; shift ;;
     --seed) seed="$2"; shift ;;
     --keep) keep="$2"; shift ;;
-    -h|--help) sed -n '2,34p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,36p' "$0"; exit 0 ;;
     *) echo "soak.sh: unknown argument $1" >&2; exit 2 ;;
   esac
   shift
@@ -59,7 +63,8 @@ RANDOM=$seed
 coarse="$root/fea_templates/default-coarse"
 mkdir -p "$w/tmp"
 log="$w/soak.log"
-echo "soak: $kills_wanted kills, $studies studies, cohort $kind, seed $seed, work $w" | tee "$log"
+limit=""; [ "$minutes" -gt 0 ] && limit=" (or $minutes min)"
+echo "soak: $kills_wanted kills$limit, $studies studies, cohort $kind, seed $seed, work $w" | tee "$log"
 
 # The cohort, written twice (thread / process isolation) per work dir.
 header=""
@@ -117,7 +122,9 @@ damage() {
 
 kills=0; finished=0; failed_runs=0; orphans=0; iter=0
 max_iter=$(( kills_wanted * 4 + 20 ))
-while [ "$kills" -lt "$kills_wanted" ] && [ "$iter" -lt "$max_iter" ]; do
+stop_at=0; [ "$minutes" -gt 0 ] && stop_at=$(( $(date +%s) + minutes * 60 ))
+while [ "$kills" -lt "$kills_wanted" ] && [ "$iter" -lt "$max_iter" ] \
+      && { [ "$stop_at" = 0 ] || [ "$(date +%s)" -lt "$stop_at" ]; }; do
   iter=$(( iter + 1 ))
   c=$thr_c; [ $(( iter % 2 )) = 0 ] && c=$proc_c
   delay_ms=$(( (RANDOM * 32768 + RANDOM) % (clean_ms * 5 / 4 + 5) ))
