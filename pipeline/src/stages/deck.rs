@@ -9,7 +9,7 @@ use super::{JobContext, Reads, Stage, StageError, StageErrorKind};
 /// The `deck` stage.
 pub struct Deck;
 
-/// The mesh the FE stages use, after its QC gates passed.
+/// The mesh the FE stages use (heart + calcification), after the heart's QC gates passed.
 pub(super) fn checked_mesh<P>(ctx: &JobContext<'_, P>) -> Result<tavr_mesh::Mesh, StageError> {
     let qc_path = ctx.upstream("qc")?.join("qc.json");
     let text = std::fs::read(&qc_path).map_err(|e| StageError::external(e).context(format!("failed to read `{}`", qc_path.display())))?;
@@ -24,15 +24,17 @@ pub(super) fn checked_mesh<P>(ctx: &JobContext<'_, P>) -> Result<tavr_mesh::Mesh
             format!("mesh failed its QC gates: {} (see qc/qc.json)", failures.join("; ")),
         ));
     }
-    let heart = ctx.upstream("heart")?.join(tavr_infer::HEART_VTU);
-    tavr_mesh::vtu::read_vtu(&heart).map_err(StageError::invalid_input)
+    // `ca_mesh`'s merged mesh: the heart unchanged (template node and element ids) plus the
+    // calcification tets sharing its contact nodes, empty without calcium.
+    let merged = ctx.upstream("ca_mesh")?.join("heart_ca.vtu");
+    tavr_mesh::vtu::read_vtu(&merged).map_err(StageError::invalid_input)
 }
 
 impl Stage for Deck {
     type Params = tavr_deck::DeckParams;
     const ID: &'static str = "deck";
-    const VERSION: u32 = 1;
-    const UPSTREAM: &'static [&'static str] = &["heart", "qc"];
+    const VERSION: u32 = 2;
+    const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc"];
     const READS: Reads = Reads { bundle: true, ..Reads::NONE };
 
     fn run(ctx: &JobContext<'_, Self::Params>, out_dir: &Path) -> Result<(), StageError> {

@@ -11,8 +11,8 @@ pub struct FeaCheck;
 impl Stage for FeaCheck {
     type Params = tavr_deck::FeaCheckParams;
     const ID: &'static str = "fea_check";
-    const VERSION: u32 = 1;
-    const UPSTREAM: &'static [&'static str] = &["heart", "qc"];
+    const VERSION: u32 = 2;
+    const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc"];
     const READS: Reads = Reads { bundle: true, ..Reads::NONE };
 
     fn run(ctx: &JobContext<'_, Self::Params>, out_dir: &Path) -> Result<(), StageError> {

@@ -38,9 +38,12 @@ fn heart_and_export_run_on_a_phantom_with_a_test_model() {
     // Export draws the calcification: its viewer mesh is ca_mesh's merged mesh.
     let viewer = tavr_mesh::vtu::read_vtu(&study.join("export/mesh.vtu")).expect("mesh.vtu");
     assert!(viewer.component_index("CA").is_some(), "no CA component in export/mesh.vtu");
-    // The generator alone gives the same deck as the stage.
+    // The deck holds the calcification ca_mesh made (stitched tets, shared node ids).
+    let json = |p: &str| -> serde_json::Value { serde_json::from_slice(&std::fs::read(study.join(p)).expect(p)).expect("json") };
+    assert_eq!(json("deck/deck.json")["n_ca_elements"], json("ca_mesh/ca_mesh.json")["n_ca_tets"]);
+    // The generator alone gives the same deck as the stage, from ca_mesh's merged mesh.
     let alone = dir.path().join("alone.inp");
-    let heart_vtu = study.join("heart/heart.vtu");
+    let heart_vtu = study.join("ca_mesh/heart_ca.vtu");
     let (code, _, err) = run(&[
         "deck",
         "--mesh",
