@@ -110,7 +110,7 @@ row "peak RSS of that run (orchestrator + in-thread stages + TetGen worker)" "$s
 # each process's peak RSS is that stage's (plus the orchestrator's few MB).
 sed "s#^work_dir:.*#work_dir: $w/study/work-stages#" "$cohort" > "$w/study/stages.yaml"
 worst_rss=0
-for st in load crop heart export ca_segment ca_mesh qc deck; do
+for st in load crop heart ca_segment ca_mesh export qc deck; do   # pipeline order (export reads ca_mesh)
   timed "stage $st" "$bin" run "$w/study/stages.yaml" --only "$st" -q
   dur=$(jq -r --arg s "$st" '[.studies[0].stages[] | select(.stage == $s) | .duration_s] | first // empty' "$w/study/work-stages/runs/latest/summary.json")
   row "stage \`$st\`: time in stage (process wall), peak RSS" "${dur:+$(printf '%.2f' "$dur") s }($wall s), $rss MB" "" "" "RSS ≤ 2048 MB: $(verdict "$rss" 2048)"
