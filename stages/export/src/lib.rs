@@ -384,6 +384,12 @@ fn draw_thick_segment(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), width: u
     }
 }
 
+/// Side of a legend swatch and the gap around it (pixels) on a picture `n` pixels across.
+pub(crate) fn swatch_size(n: u32) -> (u32, u32) {
+    let s = (n / 50).max(6);
+    (s, (s / 3).max(2))
+}
+
 /// The legend (one swatch per colour, left to right, on a dark strip, top left) and a
 /// [`SCALE_BAR_MM`] bar (white on dark, bottom left) for pictures of `pixel_mm` pixels.
 pub fn draw_legend_and_scale(img: &mut RgbImage, colours: &[Rgb<u8>], pixel_mm: f64) {
@@ -391,8 +397,7 @@ pub fn draw_legend_and_scale(img: &mut RgbImage, colours: &[Rgb<u8>], pixel_mm: 
     use imageproc::rect::Rect;
     let (w, h) = img.dimensions();
     let n = w.min(h);
-    let s = (n / 50).max(6);
-    let gap = (s / 3).max(2);
+    let (s, gap) = swatch_size(n);
     let k = colours.len() as u32;
     if k > 0 && 3 * gap + k * (s + gap) < w {
         draw_filled_rect_mut(img, Rect::at(gap as i32, gap as i32).of_size(gap + k * (s + gap), s + 2 * gap), OUTLINE);

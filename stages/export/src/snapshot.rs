@@ -177,8 +177,7 @@ mod tests {
         assert!(aorta > 1000 && ca > 1000, "aorta {aorta}, ca {ca}");
         assert!(other < (aorta + ca) / 5, "{other} pixels of neither colour");
         // The legend: one swatch per component, left to right, in mesh order.
-        let s = (200 / 50).max(6);
-        let gap = (s / 3).max(2);
+        let (s, gap) = crate::swatch_size(200);
         assert_eq!(*img.get_pixel(2 * gap + s / 2, 2 * gap + s / 2), component_colour("AORTA"));
         assert_eq!(*img.get_pixel(2 * gap + s + gap + s / 2, 2 * gap + s / 2), component_colour("CA"));
     }
