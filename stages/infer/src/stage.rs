@@ -415,8 +415,6 @@ fn warp(net: &HeartModel, input: &[f32], g: &CropGeometry, bundle: &Bundle, para
     let mut mags = Vec::with_capacity(verts.len());
     let mut mean = [0f64; 3];
     let (mut out_before, mut out_after) = (0, 0);
-    let mut bmin = [f64::INFINITY; 3];
-    let mut bmax = [f64::NEG_INFINITY; 3];
     for ((node, v), d) in mesh.nodes.iter_mut().zip(&verts).zip(&disp) {
         let moved = [v[0] + d[0], v[1] + d[1], v[2] + d[2]];
         out_before += usize::from(outside(v));
@@ -424,8 +422,6 @@ fn warp(net: &HeartModel, input: &[f32], g: &CropGeometry, bundle: &Bundle, para
         for a in 0..3 {
             node[a] = corner[a] + s * moved[a];
             mean[a] += d[a] * s;
-            bmin[a] = bmin[a].min(node[a]);
-            bmax[a] = bmax[a].max(node[a]);
         }
         mags.push(s * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
     }
@@ -448,6 +444,8 @@ fn warp(net: &HeartModel, input: &[f32], g: &CropGeometry, bundle: &Bundle, para
             (a * a + b * b + c * c).sqrt() * half_n * s
         })
         .fold(0.0, f64::max);
+    // The template is never empty (bundle validation).
+    let (bmin, bmax) = tavr_mesh::bbox(&mesh.nodes).unwrap_or(([0.0; 3], [0.0; 3]));
     let centre = [0, 1, 2].map(|a| 0.5 * (bmin[a] + bmax[a]));
     let shift = [0, 1, 2].map(|a| centre[a] - g.centre[a]);
     let warp_s = t.elapsed().as_secs_f64();

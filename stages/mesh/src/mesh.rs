@@ -307,6 +307,15 @@ impl UnionFind {
     }
 }
 
+
+/// Axis-aligned bounding box `(min, max)` of `points` (world mm); `None` when empty.
+pub fn bbox(points: &[[f64; 3]]) -> Option<([f64; 3], [f64; 3])> {
+    let first = *points.first()?;
+    Some(points.iter().fold((first, first), |(lo, hi), x| {
+        ([0, 1, 2].map(|a| lo[a].min(x[a])), [0, 1, 2].map(|a| hi[a].max(x[a])))
+    }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -150,17 +150,10 @@ pub fn prepare(
     Ok(Sample { id: study.id.clone(), geometry: c.geometry, input, truth: pts, truth_nodes: truth.nodes, margin })
 }
 
-/// Centre of the axis-aligned bounding box of `nodes` (the template frame's origin).
+/// Centre of the axis-aligned bounding box of `nodes` (the template frame's origin; the origin
+/// for no nodes).
 pub fn bbox_centre(nodes: &[[f64; 3]]) -> [f64; 3] {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for x in nodes {
-        for a in 0..3 {
-            lo[a] = lo[a].min(x[a]);
-            hi[a] = hi[a].max(x[a]);
-        }
-    }
-    [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]))
+    tavr_mesh::bbox(nodes).map_or([0.0; 3], |(lo, hi)| [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a])))
 }
 
 /// Truth point clouds of a truth mesh (any frame) with the given per-component counts, on the
