@@ -14,6 +14,8 @@
 //! Input `[C_in, D, H, W]` (batch 1, C order), weight `[C_out, C_in, 3, 3, 3]` (PyTorch/burn
 //! layout), output `[C_out, D', H', W']` with `D' = (D − 1)/stride + 1`.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 /// 3×3×3 convolution, zero padding 1, no bias.
@@ -27,11 +29,25 @@ pub(crate) fn conv3x3(
 ) -> (Vec<f32>, [usize; 3]) {
     let [d, h, w] = dims;
     assert_eq!(input.len(), cin * d * h * w, "conv input size");
+    let xp = pad_channels_last(input, cin, dims);
+    conv3x3_padded(&xp, cin, dims, weight, cout, stride)
+}
+
+/// [`conv3x3`] of an input already padded by [`pad_sources`] (`cin` channels, unpadded
+/// `dims`).
+pub(crate) fn conv3x3_padded(
+    xp: &[f32],
+    cin: usize,
+    dims: [usize; 3],
+    weight: &[f32],
+    cout: usize,
+    stride: usize,
+) -> (Vec<f32>, [usize; 3]) {
+    let [d, h, w] = dims;
+    assert_eq!(xp.len(), cin * (d + 2) * (h + 2) * (w + 2), "padded conv input size");
     assert_eq!(weight.len(), cout * cin * 27, "conv weight size");
     let (hp, wp) = (h + 2, w + 2);
     let [od, oh, ow] = [out_len(d, stride), out_len(h, stride), out_len(w, stride)];
-
-    let xp = pad_channels_last(input, cin, dims);
 
     let cb = block_size(cout);
     let nblk = cout.div_ceil(cb);
@@ -50,10 +66,11 @@ pub(crate) fn conv3x3(
     // One rayon task per (z, y) output row: the kernel fills a channels-last row buffer (in
     // cache), which is then written channels-first into `out`. (A whole channels-last output
     // transposed afterwards cost a fifth of the 128³ forward: each channel's pass read the
-    // whole buffer with a stride of `cout` floats.)
+    // whole buffer with a stride of `cout` floats.) Every element of `out` is written by
+    // exactly one task, so it is not zeroed first (the memset was ~1 % of a 128³ forward).
     let n_out = od * oh * ow;
-    let mut out = vec![0f32; cout * n_out];
-    let out_ptr = SharedOut(out.as_mut_ptr());
+    let mut out = uninit_vec(cout * n_out);
+    let out_ptr = SharedOut(out.as_mut_ptr().cast::<f32>());
     let kernel = select_kernel(cb);
     (0..od * oh).into_par_iter().for_each_init(
         || vec![0f32; ow * cout],
@@ -61,7 +78,7 @@ pub(crate) fn conv3x3(
             let (z, y) = (row / oh, row % oh);
             let row_base = ((stride * z) * hp + stride * y) * wp * cin;
             let args = RowArgs {
-                xp: &xp,
+                xp,
                 wb: &wb,
                 offsets: &offsets,
                 cin,
@@ -74,18 +91,35 @@ pub(crate) fn conv3x3(
             };
             kernel(&args, rowbuf);
             for co in 0..cout {
-                // SAFETY: row `row` of channel `co` is `out[co·n_out + row·ow ..][..ow]`, inside
-                // `out` and written by this task only (tasks are distinct rows); `out` outlives
-                // the parallel loop and is not otherwise accessed during it.
-                let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.at(co * n_out + row * ow), ow) };
-                for (x, v) in dst.iter_mut().enumerate() {
-                    *v = rowbuf[x * cout + co];
+                let dst = out_ptr.at(co * n_out + row * ow);
+                for x in 0..ow {
+                    // SAFETY: row `row` of channel `co` is `out[co·n_out + row·ow ..][..ow]`,
+                    // inside `out` and written by this task only (tasks are distinct rows);
+                    // `out` outlives the parallel loop and is not otherwise accessed during it.
+                    unsafe { dst.add(x).write(rowbuf[x * cout + co]) };
                 }
             }
         },
     );
-    drop(xp);
-    (out, [od, oh, ow])
+    // SAFETY: the loop above wrote all `od·oh` rows of all `cout` channels.
+    (unsafe { assume_init(out) }, [od, oh, ow])
+}
+
+/// A vector of `n` uninitialised floats, to be filled completely before [`assume_init`].
+fn uninit_vec(n: usize) -> Vec<MaybeUninit<f32>> {
+    let mut v = Vec::with_capacity(n);
+    // SAFETY: `MaybeUninit` needs no initialisation, and the capacity is `n`.
+    unsafe { v.set_len(n) };
+    v
+}
+
+/// # Safety
+/// Every element of `v` must have been written.
+unsafe fn assume_init(v: Vec<MaybeUninit<f32>>) -> Vec<f32> {
+    let mut v = std::mem::ManuallyDrop::new(v);
+    // SAFETY: `MaybeUninit<f32>` has the layout of `f32`; the caller guarantees every element
+    // is initialised; pointer, length and capacity come from the same allocation.
+    unsafe { Vec::from_raw_parts(v.as_mut_ptr().cast::<f32>(), v.len(), v.capacity()) }
 }
 
 /// The output buffer shared by the row tasks of [`conv3x3`], which write disjoint rows.
@@ -108,28 +142,108 @@ impl SharedOut {
 /// Zero-padded (1 voxel each side) channels-last copy `[D+2][H+2][W+2][C]` of a channels-first
 /// `[C][D][H][W]` volume.
 pub(crate) fn pad_channels_last(input: &[f32], c: usize, dims: [usize; 3]) -> Vec<f32> {
+    pad_sources(&[Src { data: input, c, op: Op::Id, up: false }], dims).0
+}
+
+/// An element-wise map applied to a source while it is padded ([`pad_sources`]).
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Op<'a> {
+    /// The values as they are.
+    Id,
+    /// LeakyReLU (as [`crate::host_norm::lrelu`]).
+    Lrelu,
+    /// `LReLU((x − μ)·s)` with per-channel `(μ, s)` (as [`crate::host_norm::norm_lrelu`]).
+    NormLrelu(&'a [(f32, f32)]),
+}
+
+/// One channels-first `[c][D][H][W]` input of [`pad_sources`]: `up` reads it nearest-×2
+/// upsampled (then its dims are half the padded volume's).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Src<'a> {
+    pub data: &'a [f32],
+    pub c: usize,
+    pub op: Op<'a>,
+    pub up: bool,
+}
+
+/// Zero-padded channels-last copy `[D+2][H+2][W+2][C]` of the channel concatenation of
+/// `srcs` (each mapped by its [`Op`], upsampled if asked), `dims = [D, H, W]`; returns the
+/// buffer and `C`. Fusing the normalisation, the ×2 upsampling and the skip concatenation of
+/// the U-Net into this copy saves one full pass (or an 8× larger tensor) per fused op.
+pub(crate) fn pad_sources(srcs: &[Src<'_>], dims: [usize; 3]) -> (Vec<f32>, usize) {
     let [d, h, w] = dims;
+    let c: usize = srcs.iter().map(|s| s.c).sum();
+    for s in srcs {
+        if s.up {
+            assert!(d % 2 == 0 && h % 2 == 0 && w % 2 == 0, "upsampled source: odd dims {dims:?}");
+            assert_eq!(s.data.len() * 8, s.c * d * h * w, "upsampled source size");
+        } else {
+            assert_eq!(s.data.len(), s.c * d * h * w, "source size");
+        }
+        if let Op::NormLrelu(st) = s.op {
+            assert_eq!(st.len(), s.c, "one (mean, scale) per channel");
+        }
+    }
+    let slope = crate::net::LRELU_SLOPE as f32;
     let (hp, wp) = (h + 2, w + 2);
     let plane = hp * wp * c;
-    let mut xp = vec![0f32; (d + 2) * plane];
+    let mut xp = uninit_vec((d + 2) * plane);
+    let zero = |s: &mut [MaybeUninit<f32>]| s.fill(MaybeUninit::new(0.0));
     xp.par_chunks_mut(plane).enumerate().for_each(|(zp, dst)| {
         if zp == 0 || zp == d + 1 {
+            zero(dst);
             return;
         }
         let z = zp - 1;
-        // Contiguous writes, `c` sequential read streams (one per channel).
+        zero(&mut dst[..wp * c]);
+        zero(&mut dst[(h + 1) * wp * c..]);
+        // Contiguous writes, one sequential read stream per channel.
         for y in 0..h {
-            let base = ((y + 1) * wp + 1) * c;
-            let out = &mut dst[base..base + w * c];
-            for ch in 0..c {
-                let src = &input[((ch * d + z) * h + y) * w..][..w];
-                for (o, &v) in out[ch..].iter_mut().step_by(c).zip(src) {
-                    *o = v;
+            let row = &mut dst[(y + 1) * wp * c..(y + 2) * wp * c];
+            zero(&mut row[..c]);
+            zero(&mut row[(w + 1) * c..]);
+            let out = &mut row[c..(w + 1) * c];
+            let mut c0 = 0;
+            for s in srcs {
+                let (sdims, zz, yy) = if s.up { ([d / 2, h / 2, w / 2], z / 2, y / 2) } else { (dims, z, y) };
+                let sw = sdims[2];
+                for ch in 0..s.c {
+                    let src = &s.data[((ch * sdims[0] + zz) * sdims[1] + yy) * sw..][..sw];
+                    let col = &mut out[c0 + ch..];
+                    match s.op {
+                        Op::Id => copy_col(col, c, src, s.up, |v| v),
+                        Op::Lrelu => copy_col(col, c, src, s.up, |v| if v < 0.0 { v * slope } else { v }),
+                        Op::NormLrelu(st) => {
+                            let (m, sc) = st[ch];
+                            copy_col(col, c, src, s.up, |v| {
+                                let y = (v - m) * sc;
+                                if y >= 0.0 { y } else { y * slope }
+                            })
+                        }
+                    }
                 }
+                c0 += s.c;
             }
         }
     });
-    xp
+    // SAFETY: every plane, row border, voxel border and interior channel was written above.
+    (unsafe { assume_init(xp) }, c)
+}
+
+/// Writes `f(src)` (each value twice when `up`) into every `c`-th element of `col`.
+#[inline(always)]
+fn copy_col(col: &mut [MaybeUninit<f32>], c: usize, src: &[f32], up: bool, f: impl Fn(f32) -> f32) {
+    if up {
+        for (o, &v) in col.chunks_mut(2 * c).zip(src) {
+            let y = f(v);
+            o[0].write(y);
+            o[c].write(y);
+        }
+    } else {
+        for (o, &v) in col.iter_mut().step_by(c).zip(src) {
+            o.write(f(v));
+        }
+    }
 }
 
 /// Offsets of the 27 taps in a padded channels-last buffer, `k = kd·9 + kh·3 + kw`.

@@ -32,8 +32,17 @@ fn moments(v: &[f32]) -> (f64, f64) {
 /// In place `v ← LReLU((v − μ)/√(σ² + ε))` per channel of `spatial` values (biased
 /// variance); returns `1/√(σ² + ε)` per channel.
 pub(crate) fn norm_lrelu(v: &mut [f32], spatial: usize) -> Vec<f32> {
-    let slope = LRELU_SLOPE as f32;
-    v.par_chunks_mut(spatial)
+    let st = norm_stats(v, spatial);
+    apply_norm_lrelu(v, &st);
+    st.into_iter().map(|(_, s)| s).collect()
+}
+
+/// Per channel of `spatial` values, `(μ, 1/√(σ² + ε))` as f32 (biased variance, f64
+/// accumulation): what [`apply_norm_lrelu`] and the fused padding copy of the host forward
+/// apply.
+pub(crate) fn norm_stats(v: &[f32], spatial: usize) -> Vec<(f32, f32)> {
+    assert_eq!(v.len() % spatial, 0, "norm: {} values in channels of {spatial}", v.len());
+    v.par_chunks(spatial)
         .map(|ch| {
             let n = spatial as f64;
             // One pass for Σx and Σx² (f64): var = Σx²/n − μ². In f64 the cancellation costs
@@ -42,15 +51,31 @@ pub(crate) fn norm_lrelu(v: &mut [f32], spatial: usize) -> Vec<f32> {
             let (s1, s2) = moments(ch);
             let mean = s1 / n;
             let var = (s2 / n - mean * mean).max(0.0);
-            let inv = 1.0 / (var + IN_EPS).sqrt();
-            let (m, s) = (mean as f32, inv as f32);
-            for a in ch.iter_mut() {
-                let y = (*a - m) * s;
-                *a = if y >= 0.0 { y } else { y * slope };
-            }
-            s
+            (mean as f32, (1.0 / (var + IN_EPS).sqrt()) as f32)
         })
         .collect()
+}
+
+/// In place `v ← LReLU((v − μ)·s)` per channel, `(μ, s)` from [`norm_stats`].
+pub(crate) fn apply_norm_lrelu(v: &mut [f32], stats: &[(f32, f32)]) {
+    let slope = LRELU_SLOPE as f32;
+    let spatial = v.len() / stats.len();
+    v.par_chunks_mut(spatial).zip(stats.par_iter()).for_each(|(ch, &(m, s))| {
+        for a in ch.iter_mut() {
+            let y = (*a - m) * s;
+            *a = if y >= 0.0 { y } else { y * slope };
+        }
+    });
+}
+
+/// In place `a ← a + b`.
+pub(crate) fn add_assign(a: &mut [f32], b: &[f32]) {
+    assert_eq!(a.len(), b.len(), "add sizes");
+    a.par_chunks_mut(1 << 16).zip(b.par_chunks(1 << 16)).for_each(|(a, b)| {
+        for (x, &y) in a.iter_mut().zip(b) {
+            *x += y;
+        }
+    });
 }
 
 /// In place `g ← ∂L/∂x` of [`norm_lrelu`] from `g = ∂L/∂y`, its output `y` and `inv`:

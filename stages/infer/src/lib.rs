@@ -38,6 +38,7 @@
 
 mod backend;
 mod cpu_conv;
+mod host_forward;
 mod host_norm;
 pub mod malloc;
 pub mod field;

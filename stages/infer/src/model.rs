@@ -205,9 +205,12 @@ impl HeartModel {
     /// U-Net logits for an `N³` input in C order (D, H, W) = crop axes (R, A, S).
     pub fn logits(&self, input: &[f32], n: usize) -> Result<Vec<f32>, InferError> {
         check_input(input, n)?;
+        if self.backend == BackendKind::Flex {
+            // The fused host forward (crate::host_forward); burn ops elsewhere.
+            return Ok(crate::host_forward::forward(&self.net, input, n, &self.device));
+        }
         let x = Tensor::<5>::from_data(TensorData::new(input.to_vec(), [1, 1, n, n, n]), &self.device);
-        // Fused host-side norm on flex (see net::norm_lrelu); burn ops elsewhere.
-        let y = self.net.forward_with(x, false, self.backend == BackendKind::Flex);
+        let y = self.net.forward_with(x, false, false);
         y.into_data().try_to_vec::<f32>().map_err(|e| InferError::Backend { reason: format!("{e:?}") })
     }
 
