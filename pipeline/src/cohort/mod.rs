@@ -217,7 +217,8 @@ pub const BUNDLE_MODEL_DIR: &str = "model";
 /// A model trained on its own crop grid (`input.json`, written by `pipeline train`) sets the
 /// crop stage's `size` and `spacing_mm` unless the cohort sets them: a 64³ model at 2.5 mm then
 /// runs without the user knowing its grid. Per-study overrides still win (and the heart stage
-/// rejects a crop that does not match the model).
+/// rejects a crop that does not match the model). Its `locator.nii.gz` (blood-pool atlas,
+/// written by `pipeline train`) becomes the crop's `auto_centre.atlas` the same way.
 fn model_crop_defaults(model: &Path, stages: &mut BTreeMap<String, serde_json::Value>) -> Result<(), String> {
     let files = tavr_infer::ModelFiles::from_dir(model).map_err(|e| format!("model `{}`: {e}", model.display()))?;
     let Some(spec) = files.input_spec().map_err(|e| format!("model `{}`: {e}", model.display()))? else {
@@ -227,6 +228,18 @@ fn model_crop_defaults(model: &Path, stages: &mut BTreeMap<String, serde_json::V
     if let Some(map) = crop.as_object_mut() {
         map.entry("size").or_insert(spec.size.into());
         map.entry("spacing_mm").or_insert(spec.spacing_mm.into());
+        // The model's blood-pool atlas centres the automatic crop (tavr_volume::locator);
+        // cache keys see its digest.
+        let atlas = model.join(tavr_volume::locator::ATLAS_FILE);
+        if atlas.exists() {
+            let auto = map.entry("auto_centre").or_insert_with(|| serde_json::json!({}));
+            if let Some(auto) = auto.as_object_mut()
+                && !auto.contains_key("atlas")
+            {
+                let r = tavr_volume::locator::AtlasRef::of(&atlas).map_err(|e| format!("model `{}`: {e}", model.display()))?;
+                auto.insert("atlas".into(), serde_json::to_value(r).map_err(|e| e.to_string())?);
+            }
+        }
     }
     Ok(())
 }
@@ -466,6 +479,20 @@ studies:
             .expect("valid");
         assert_eq!(c.model.as_deref(), Some(dir.path().join("elsewhere").as_path()));
         assert!(!c.stages.contains_key("crop"), "an explicit model that is not a folder sets nothing");
+
+        // A model with a locator atlas centres the automatic crop with it (keyed by digest),
+        // unless the cohort names an atlas itself.
+        std::fs::write(model.join(tavr_volume::locator::ATLAS_FILE), b"atlas bytes").expect("write");
+        let c = parse(&format!("cohort: x\nwork_dir: w\ntemplate: bundle\n{studies}"), &file, testing::registry())
+            .expect("valid");
+        let atlas = &c.stages["crop"]["auto_centre"]["atlas"];
+        assert_eq!(atlas["path"], serde_json::json!(model.join(tavr_volume::locator::ATLAS_FILE)));
+        assert_eq!(atlas["blake3"], serde_json::json!(blake3::hash(b"atlas bytes").to_hex().to_string()));
+        let mut stages =
+            BTreeMap::from([("crop".to_string(), serde_json::json!({"auto_centre": {"atlas": {"path": "mine", "blake3": "x"}}}))]);
+        model_crop_defaults(&model, &mut stages).expect("defaults");
+        assert_eq!(stages["crop"]["auto_centre"]["atlas"]["path"], "mine");
+        std::fs::remove_file(model.join(tavr_volume::locator::ATLAS_FILE)).expect("rm");
 
         // A bundle without weights: no model.
         std::fs::remove_file(model.join("weights.bpk")).expect("rm");

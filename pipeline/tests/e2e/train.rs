@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crate::util::{json, run};
+use crate::util::{json, run, snapshot};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf8")
@@ -46,7 +46,7 @@ fn train_resume_and_eval_on_phantoms() {
     assert!(out.contains("trained 3 of 3 steps"), "{out}");
     let log = std::fs::read_to_string(model.join("log.csv")).expect("log");
     assert_eq!(log.lines().count(), 4, "{log}");
-    for f in ["config.json", "input.json", "weights.bpk", "val.csv", "loss_curve.svg", "train.json"] {
+    for f in ["config.json", "input.json", "weights.bpk", "val.csv", "loss_curve.svg", "train.json", "locator.nii.gz"] {
         assert!(model.join(f).exists(), "{f}");
     }
     let input = json(&model.join("input.json"));
@@ -62,6 +62,14 @@ fn train_resume_and_eval_on_phantoms() {
     let cohort = held.join("cohort.yaml");
     let (code, _, err) = run(&["run", s(&cohort), "--only", "heart", "-q"]);
     assert_eq!(code, 0, "{err}");
+    // The model's locator atlas placed the crop.
+    let crops: Vec<(String, Vec<u8>)> =
+        snapshot(&held.join("work"), &[]).into_iter().filter(|(p, _)| p.starts_with("store/") && p.ends_with("/out/crop.json")).collect();
+    assert!(!crops.is_empty(), "no crop.json under {}", held.display());
+    for (p, bytes) in &crops {
+        let v: serde_json::Value = serde_json::from_slice(bytes).expect("crop.json");
+        assert_eq!(v["centre_choice"]["kind"], "atlas", "{p}");
+    }
     let (code, out, err) = run(&["eval", s(&cohort)]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("deepcarve") && out.contains("template_rigid") && out.contains("affine_fit"), "{out}");

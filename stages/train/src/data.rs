@@ -193,6 +193,42 @@ pub fn prepare_all(
         .collect()
 }
 
+/// Spacing (mm) and side (voxels, odd) of the blood-pool atlas `pipeline train` builds: the
+/// locator's 4 mm grid ([`tavr_volume::AutoCentreParams`]) over 164 mm, the model field of
+/// view (160 mm) plus one voxel.
+pub const ATLAS_SPACING_MM: f64 = 4.0;
+pub const ATLAS_SIDE: usize = 41;
+
+/// The blood-pool atlas of `studies` around their truth centres (the centre the training
+/// labels put the template at: the truth mesh's bounding-box centre), for
+/// [`tavr_volume::locator`]. Reads the studies two at a time.
+pub fn build_atlas(
+    studies: &[LabelledStudy],
+    p: &tavr_volume::AutoCentreParams,
+) -> Result<tavr_volume::locator::BloodAtlas, TrainError> {
+    use rayon::prelude::*;
+    let one = |study: &LabelledStudy| -> Result<tavr_volume::locator::AtlasBuilder, TrainError> {
+        let bad = |what: &str, path: &Path, e: String| TrainError::Data {
+            study: study.id.clone(),
+            path: path.to_path_buf(),
+            reason: format!("{what}: {e}"),
+        };
+        let truth = tavr_mesh::vtu::read_vtu(&study.truth)
+            .map_err(|e| bad("reading the truth mesh", &study.truth, e.to_string()))?;
+        let vol = tavr_volume::read_volume(&study.ct, &ReadOptions::default())
+            .map_err(|e| bad("reading the CT", &study.ct, e.to_string()))?;
+        let mut b = tavr_volume::locator::AtlasBuilder::new(ATLAS_SPACING_MM, ATLAS_SIDE);
+        b.add(&vol, bbox_centre(&truth.nodes), p).map_err(|e| bad("atlas", &study.ct, e.to_string()))?;
+        Ok(b)
+    };
+    let parts: Vec<_> = studies.par_iter().with_max_len(1).map(one).collect::<Result<_, _>>()?;
+    let mut all = tavr_volume::locator::AtlasBuilder::new(ATLAS_SPACING_MM, ATLAS_SIDE);
+    for b in &parts {
+        all.merge(b);
+    }
+    all.finish().ok_or_else(|| TrainError::Model("no studies for the locator atlas".into()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

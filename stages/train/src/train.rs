@@ -60,6 +60,12 @@ pub struct TrainParams {
     /// locator, as inference's first pass. Absent from older checkpoints, which used 0.
     #[serde(default)]
     pub centre_jitter_mm: f64,
+    /// BLAKE3 of the blood-pool atlas (`locator.nii.gz` in `--out`, [`tavr_volume::locator`])
+    /// that centres the locator crops; [`train`] builds it from the training studies when the
+    /// folder has none. It may change on resume (recorded in `changes`); `None` in older
+    /// checkpoints, whose crops came from the blood-pool centroid.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub locator: Option<String>,
 }
 
 impl Default for TrainParams {
@@ -80,6 +86,7 @@ impl Default for TrainParams {
             augment: AugmentParams::default(),
             loss: LossWeights::default(),
             centre_jitter_mm: 0.0,
+            locator: None,
         }
     }
 }
@@ -139,6 +146,9 @@ pub struct ParamChange {
     pub step: usize,
     pub lr: f64,
     pub loss: LossWeights,
+    /// The locator atlas from this step on, when it changed ([`TrainParams::locator`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub locator: Option<String>,
 }
 
 /// Progress events for the CLI.
@@ -237,7 +247,8 @@ pub fn train(
             serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", p.display())))?;
         // `steps`, `lr` and the loss weights may change between invocations (extend or end a
         // run; a fine-tuning phase, recorded in `changes`); nothing else may.
-        let fixed = |p: &TrainParams| TrainParams { steps: 0, lr: 0.0, loss: LossWeights::default(), ..p.clone() };
+        let fixed =
+            |p: &TrainParams| TrainParams { steps: 0, lr: 0.0, loss: LossWeights::default(), locator: None, ..p.clone() };
         if fixed(&st.params) != fixed(params) {
             return Err(TrainError::Model(format!(
                 "{}: the checkpoint was made with other settings; resume with the same ones or use a new --out",
@@ -266,7 +277,17 @@ pub fn train(
     }
 
     let prep = Prepared::new(bundle, params)?;
-    let crop = prep.crop_params();
+    let mut crop = prep.crop_params();
+    // The locator atlas: built once from the training studies (never the validation ones), then
+    // reused by resumed runs; inference finds it in the model folder.
+    let atlas_path = out.join(tavr_volume::locator::ATLAS_FILE);
+    if !atlas_path.exists() {
+        let atlas = crate::data::build_atlas(&tr, &crop.auto_centre)?;
+        atlas.write(&atlas_path).map_err(|e| TrainError::Model(format!("{}: {e}", atlas_path.display())))?;
+    }
+    let atlas = tavr_volume::locator::AtlasRef::of(&atlas_path).map_err(|e| TrainError::Model(e.to_string()))?;
+    let params = &TrainParams { locator: Some(atlas.blake3.clone()), ..params.clone() };
+    crop.auto_centre.atlas = Some(atlas);
     let j = params.jitter_vox();
     let train_centre = |_: usize| if j == 0 { CropCentre::Locator } else { CropCentre::Truth { margin: j, offset_vox: [0; 3] } };
     let val_centre = |i: usize| {
@@ -315,8 +336,9 @@ pub fn train_samples(
                 .from_bytes(Bytes::from_bytes_vec(bytes))
                 .map_err(|e| TrainError::Model(format!("{}: {e:?}", ob.display())))?;
             let mut st = st;
-            if st.params.lr != params.lr || st.params.loss != params.loss {
-                st.changes.push(ParamChange { step: st.next_step, lr: params.lr, loss: params.loss.clone() });
+            if st.params.lr != params.lr || st.params.loss != params.loss || st.params.locator != params.locator {
+                let locator = (st.params.locator != params.locator).then(|| params.locator.clone()).flatten();
+                st.changes.push(ParamChange { step: st.next_step, lr: params.lr, loss: params.loss.clone(), locator });
             }
             st.params = params.clone();
             st

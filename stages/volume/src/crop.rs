@@ -74,6 +74,11 @@ pub struct AutoCentreParams {
     /// Centrality weight: a component's score is its volume × exp(−d² / 2σ²), d = distance of
     /// its centroid from the scan centre (mm).
     pub centrality_sigma_mm: f64,
+    /// A blood-pool atlas of the model's crop frame ([`crate::locator`]): when set, the centre
+    /// is where the atlas matches best, not the blood-pool centroid. A model folder's
+    /// `locator.nii.gz` sets it unless the cohort does.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub atlas: Option<crate::locator::AtlasRef>,
 }
 
 impl Default for AutoCentreParams {
@@ -84,6 +89,7 @@ impl Default for AutoCentreParams {
             max_hu: 1200.0,
             min_volume_ml: 10.0,
             centrality_sigma_mm: 60.0,
+            atlas: None,
         }
     }
 }
@@ -236,6 +242,15 @@ pub enum CentreChoice {
         /// Spacing of the grid it was found on (mm).
         grid_mm: f64,
     },
+    /// Where the blood-pool atlas matched best ([`crate::locator`]).
+    Atlas {
+        /// Normalised correlation at the optimum (1 = perfect match).
+        score: f64,
+        /// Distance from the blood-pool centroid (mm), for diagnosis.
+        from_blood_pool_mm: f64,
+        /// Spacing of the atlas and of the search lattice (mm).
+        grid_mm: f64,
+    },
     /// No blood pool was found; the scan's centre was used. A warning is recorded.
     ScanCentre { reason: String },
 }
@@ -275,7 +290,10 @@ pub fn crop(vol: &Volume, params: &CropParams) -> Result<Crop, CropError> {
     params.validate()?;
     let (centre, centre_choice) = match params.centre {
         Some(c) => (c, CentreChoice::Given),
-        None => auto_centre(vol, &params.auto_centre)?,
+        None => match &params.auto_centre.atlas {
+            None => auto_centre(vol, &params.auto_centre)?,
+            Some(r) => atlas_centre(vol, &params.auto_centre, r)?,
+        },
     };
     let geometry = CropGeometry {
         size: params.size,
@@ -479,6 +497,23 @@ impl<'a> Sampler<'a> {
 fn floor(x: f64) -> isize {
     let t = x as isize;
     if (t as f64) > x { t - 1 } else { t }
+}
+
+/// The centre of [`crate::locator::BloodAtlas::locate`] with the atlas `r`; the scan centre
+/// (with the reason) when the scan holds no contrast blood at all.
+fn atlas_centre(
+    vol: &Volume,
+    p: &AutoCentreParams,
+    r: &crate::locator::AtlasRef,
+) -> Result<([f64; 3], CentreChoice), CropError> {
+    let (pool, choice) = auto_centre(vol, p)?;
+    if matches!(choice, CentreChoice::ScanCentre { .. }) {
+        return Ok((pool, choice));
+    }
+    let atlas = crate::locator::BloodAtlas::read(r)?;
+    let m = atlas.locate(vol, p)?;
+    let d = (0..3).map(|a| (m.centre[a] - pool[a]).powi(2)).sum::<f64>().sqrt();
+    Ok((m.centre, CentreChoice::Atlas { score: m.score, from_blood_pool_mm: d, grid_mm: atlas.spacing_mm }))
 }
 
 /// Largest coarse-grid side the locator uses; the grid spacing grows for larger scans.

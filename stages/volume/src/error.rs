@@ -266,6 +266,8 @@ pub enum CropError {
     SingularSource,
     #[error("the volume is unusable: {reason}")]
     BadVolume { reason: String },
+    #[error("locator atlas `{path}`: {reason}")]
+    Atlas { path: PathBuf, reason: String },
 }
 
 /// Failure of a stage entry point ([`crate::load_stage`], [`crate::crop_stage`], [`crate::Crop::read`]).

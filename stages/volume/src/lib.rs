@@ -61,6 +61,7 @@
 //!   "affine": [[1.25, 0, 0, x - 80], [0, 1.25, 0, y - 80], [0, 0, 1.25, z - 80], [0, 0, 0, 1]],
 //!   "centre_choice": { "kind": "given" }
 //!                  | { "kind": "blood_pool", "volume_ml": .., "mean_hu": .., "offset_from_scan_centre_mm": .., "grid_mm": 4.0 }
+//!                  | { "kind": "atlas", "score": .., "from_blood_pool_mm": .., "grid_mm": 4.0 }
 //!                  | { "kind": "scan_centre", "reason": "..." },
 //!   "window": { "min_hu": -158.0, "max_hu": 864.0 }, "fill_hu": 0.0, "outside_fraction": 0.0,
 //!   "params": { CropParams as given },
@@ -99,6 +100,7 @@ pub mod affine;
 pub mod crop;
 pub mod error;
 pub mod header;
+pub mod locator;
 pub mod read;
 pub mod stage;
 pub mod write;
