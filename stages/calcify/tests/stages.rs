@@ -13,7 +13,7 @@ fn tetgen_worker_entry() {
 
 #[test]
 fn calcified_study_is_meshed_and_stitched() {
-    // Seed 7, study 12: four nodules, 221 truth voxels, blood 413 HU; production template.
+    // Seed 7, study 12: four nodules, 230 truth voxels, blood 413 HU; production template.
     let s = common::study_at(12, tavr_template::Resolution::Fine);
     let dir = tempfile::tempdir().expect("tmp");
     let d = dir.path();
@@ -134,11 +134,14 @@ fn calcified_study_is_meshed_and_stitched() {
     // other tests, 7 s alone). The time is printed above.
 }
 
-/// A bright blood pool (542 HU, noise σ 39 HU) no longer floods the band: the seed bound rose
-/// above 590 HU to blood + 4σ.
+/// A bright blood pool (542 HU) with noise σ 39 HU (near the top of the phantom's 15–40 HU)
+/// no longer floods the band: the seed bound rose above 590 HU to blood + 4σ.
 #[test]
 fn bright_blood_pool_is_not_segmented() {
-    let s = common::study(7);
+    let mut s = common::study(7);
+    // Phantom-007's own draw is σ 21 HU; the same study rendered again at 39 HU.
+    s.params.noise_sigma_hu = 39.0;
+    (s.ct, s.ca_mask) = tavr_phantom::render::render(&s.params, &s.patient, 7);
     let g = Grid::new(s.params.dims, s.params.affine).expect("grid");
     let ct: Vec<f32> = s.ct.iter().map(|&v| f32::from(v)).collect();
     let truth: Vec<bool> = s.ca_mask.iter().map(|&v| v > 0).collect();

@@ -10,7 +10,8 @@
 //!    rejected and redrawn.
 //! 2. **Image** ([`render`]): analytic, partial-volume rendering of blood pool, myocardium and
 //!    aortic wall from the same formulas the mesh was built from (mapped back through the
-//!    inverse field), leaflets and calcium nodules rasterised with supersampling, distractors
+//!    inverse field), leaflets rasterised with supersampling, calcium nodules on the aortic face
+//!    of the leaflets and at the hinges (calcium = nodule outside the truth mesh), distractors
 //!    around the heart ([`scene`]: body, fat, chest wall, lungs, spine, ribs, sternum, right
 //!    heart, left atrium, pulmonary artery, descending aorta), Gaussian PSF blur and noise.
 //! 3. **Acquisition**: random spacing, field of view, heart position and orientation (RAS, LPS or
@@ -33,7 +34,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tavr_mesh::Mesh;
-use tavr_template::{procedural, Anatomy, Grid, Pose, Resolution};
+use tavr_template::{Anatomy, Grid, Pose, Resolution, procedural};
 use tavr_volume::affine::Affine;
 
 use crate::field::RbfField;
@@ -186,13 +187,7 @@ pub fn sample_anatomy(rng: &mut ChaCha8Rng) -> (Anatomy, Pose) {
 }
 
 /// Builds the patient mesh for sampled anatomy, pose and field, placed at `centre`.
-pub fn build_patient(
-    anatomy: &Anatomy,
-    pose: &Pose,
-    field: &RbfField,
-    centre: [f64; 3],
-    res: Resolution,
-) -> Patient {
+pub fn build_patient(anatomy: &Anatomy, pose: &Pose, field: &RbfField, centre: [f64; 3], res: Resolution) -> Patient {
     let t = procedural::build_with(anatomy, Grid::for_resolution(res), pose, res);
     let mut mesh = t.mesh;
     mesh.map_nodes(|p| {
@@ -415,7 +410,6 @@ pub fn cohort_yaml(ids: &[String], template: Option<&Path>) -> String {
     s
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -472,7 +466,10 @@ mod tests {
                 (0..20).map(|t| [0, 1, 2].map(|a| c[a] + (25.0 + t as f64) * axis[a] / an)).collect();
             let (hl, hm, hb) = (mean_at(&s, &leaflets), mean_at(&s, &myo), mean_at(&s, &lumen));
             let hu = &s.params.hu;
-            eprintln!("seed {seed}: leaflets {hl:.0} (tissue {:.0}), myocardium {hm:.0} ({:.0}), lumen {hb:.0} ({:.0})", hu.leaflet, hu.myocardium, hu.blood);
+            eprintln!(
+                "seed {seed}: leaflets {hl:.0} (tissue {:.0}), myocardium {hm:.0} ({:.0}), lumen {hb:.0} ({:.0})",
+                hu.leaflet, hu.myocardium, hu.blood
+            );
             assert!((hb - hu.blood).abs() < 40.0, "lumen {hb} vs contrast {}", hu.blood);
             assert!((hm - hu.myocardium).abs() < 40.0, "myocardium {hm} vs {}", hu.myocardium);
             // Leaflets (0.6–1 mm) are thinner than a voxel plus PSF, so their centroid voxels hold
@@ -480,5 +477,127 @@ mod tests {
             // to 0.1 %): they must stand clearly below the contrast around them.
             assert!(hl < hu.blood - 0.3 * (hu.blood - hu.leaflet), "leaflets {hl}");
         }
+    }
+
+    /// Point in tet by barycentric coordinates (Cramer's rule).
+    fn in_tet(t: &[[f64; 3]; 4], p: [f64; 3]) -> bool {
+        let d = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+        let det = |a: [f64; 3], b: [f64; 3], c: [f64; 3]| {
+            a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0])
+        };
+        let (e1, e2, e3, q) = (d(t[1], t[0]), d(t[2], t[0]), d(t[3], t[0]), d(p, t[0]));
+        let v = det(e1, e2, e3);
+        if v.abs() < 1e-12 {
+            return false;
+        }
+        let l = [det(q, e2, e3) / v, det(e1, q, e3) / v, det(e1, e2, q) / v];
+        l.iter().all(|&x| x >= 0.0) && l.iter().sum::<f64>() <= 1.0
+    }
+
+    #[test]
+    fn nodules_sit_on_the_aortic_face_and_the_mask_leaves_tissue_out() {
+        let (mut leaflet_sites, mut hinge_sites) = (0, 0);
+        for index in [1, 6, 13] {
+            let s = generate_study(index, &params(7)).expect("study");
+            let m = &s.patient.mesh;
+            let (tets, _) = m.tet_split();
+            let nd = &s.params.nodules;
+            // The tets near a nodule (every mask voxel lies in one).
+            let tets: Vec<[[f64; 3]; 4]> = tets
+                .iter()
+                .map(|t| t.map(|v| m.nodes[v as usize]))
+                .filter(|t| {
+                    nd.iter().any(|n| {
+                        (0..3).all(|a| {
+                            t.iter().any(|p| p[a] >= n.centre[a] - n.radii[a] - 1.0)
+                                && t.iter().any(|p| p[a] <= n.centre[a] + n.radii[a] + 1.0)
+                        })
+                    })
+                })
+                .collect();
+            let in_tissue = |p: [f64; 3]| tets.iter().any(|t| in_tet(t, p));
+            assert!(!nd.is_empty(), "{}: seed 7 draws calcium here", s.id);
+            let axis = s.params.pose.aortic_axis;
+            for n in nd {
+                // Points of the ellipsoid (5³ grid, those within it).
+                let pts: Vec<[f64; 3]> = (0..125)
+                    .map(|c| [c % 5, c / 5 % 5, c / 25].map(|d| (d as f64 - 2.0) / 2.0))
+                    .filter(|o| o.iter().map(|v| v * v).sum::<f64>() <= 1.0)
+                    .map(|o| std::array::from_fn(|a| n.centre[a] + o[a] * n.radii[a]))
+                    .collect();
+                let near: Vec<&[[f64; 3]; 4]> = tets
+                    .iter()
+                    .filter(|t| {
+                        (0..3).all(|a| {
+                            t.iter().any(|p| p[a] >= n.centre[a] - n.radii[a] - 0.1)
+                                && t.iter().any(|p| p[a] <= n.centre[a] + n.radii[a] + 0.1)
+                        })
+                    })
+                    .collect();
+                let in_near = |p: [f64; 3]| near.iter().any(|t| in_tet(t, p));
+                let buried = pts.iter().filter(|&&p| in_near(p)).count();
+                // Its surface (2000 Fibonacci directions): part of it lies in the tissue.
+                let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+                let touching = (0..2000)
+                    .filter(|&i| {
+                        let z = 1.0 - (i as f64 + 0.5) / 1000.0;
+                        let (sn, cs) = (golden * i as f64).sin_cos();
+                        let u = [(1.0 - z * z).sqrt() * cs, (1.0 - z * z).sqrt() * sn, z];
+                        in_near(std::array::from_fn(|a| n.centre[a] + u[a] * n.radii[a]))
+                    })
+                    .count();
+                eprintln!(
+                    "{} {}: {buried}/{} inner points and {touching}/2000 surface points in tissue, normal·axis {:.2}",
+                    s.id,
+                    n.site,
+                    pts.len(),
+                    n.normal.iter().zip(&axis).map(|(a, b)| a * b).sum::<f64>()
+                );
+                // Touching, slightly embedded: some of it in the tissue, most of it outside.
+                assert!(touching > 0 && 2 * buried <= pts.len(), "{} {n:?}: {buried}/{}, {touching}", s.id, pts.len());
+                assert!(!in_tissue(n.centre), "{} {n:?}: centre in tissue", s.id);
+                // The aortic face looks up the aortic axis (the ventricular face looks down it).
+                let up: f64 = n.normal.iter().zip(&axis).map(|(a, b)| a * b).sum();
+                assert!(up > -0.2, "{} {n:?}: faces the ventricle", s.id);
+                leaflet_sites += usize::from(n.site.starts_with("LEAFLET"));
+                hinge_sites += usize::from(n.site.starts_with("HINGE"));
+            }
+            // The mask: nodule voxels outside the tissue, in the CT as calcium.
+            let d = s.params.dims;
+            let mut n_mask = 0;
+            let mut n_in = 0;
+            let mut hu = Vec::new();
+            for (idx, _) in s.ca_mask.iter().enumerate().filter(|(_, v)| **v > 0) {
+                let ijk = [idx % d[0], idx / d[0] % d[1], idx / (d[0] * d[1])].map(|x| x as f64);
+                let x = s.params.affine.apply(ijk);
+                n_mask += 1;
+                n_in += usize::from(in_tissue(x));
+                let rho = nd
+                    .iter()
+                    .map(|n| (0..3).map(|a| ((x[a] - n.centre[a]) / n.radii[a]).powi(2)).sum::<f64>().sqrt())
+                    .fold(f64::INFINITY, f64::min);
+                assert!(
+                    rho < 1.0
+                        + 0.7
+                            / nd.iter()
+                                .map(|n| n.radii[0].min(n.radii[1]).min(n.radii[2]))
+                                .fold(f64::INFINITY, f64::min),
+                    "{}: mask voxel outside every nodule",
+                    s.id
+                );
+                hu.push(s.ct[idx]);
+            }
+            hu.sort_unstable();
+            let median = f64::from(hu[hu.len() / 2]);
+            eprintln!(
+                "{}: {n_mask} mask voxels, {n_in} with the centre in tissue, median {median} HU (blood {:.0})",
+                s.id, s.params.hu.blood
+            );
+            assert!(n_mask > 0);
+            // Voxel centres vs half-covered voxels: a few boundary voxels only.
+            assert!(n_in * 10 <= n_mask, "{}: {n_in} of {n_mask} mask voxels in tissue", s.id);
+            assert!(median > s.params.hu.blood + 100.0, "{}: median {median}", s.id);
+        }
+        assert!(leaflet_sites > 0 && hinge_sites > 0, "{leaflet_sites} leaflet, {hinge_sites} hinge nodules");
     }
 }

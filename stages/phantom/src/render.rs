@@ -7,6 +7,15 @@
 //! (radial distance in the local frame) and the voxel size `h`. Leaflets, whose surfaces are
 //! the mesh itself, are rasterised with 3³ supersamples per voxel, so the truth mesh and the
 //! image agree by construction.
+//!
+//! # Calcium
+//! Nodules ([`sample_nodules`]) sit on the tissue surface, slightly embedded. Calcification is
+//! what lies outside the heart tissue of the truth mesh: the calcification mask holds the voxels
+//! more than half inside a nodule and less than half heart tissue (every component of the
+//! truth mesh rasterised with 3³ supersamples), and the CT gets the nodule's HU in proportion
+//! to its fraction of the voxel's non-tissue part, so where a nodule overlaps tissue the
+//! tissue keeps its own HU. Mask and image agree, and the truth is what a mesh that leaves the
+//! heart mesh unchanged (DeepCarve §IV-D subtracts the heart from the calcium) can represent.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -46,37 +55,201 @@ pub struct Nodule {
     pub centre: [f64; 3],
     pub radii: [f64; 3],
     pub hu: f64,
+    /// Where it sits: `LEAFLETk` (aortic face of leaflet k) or `HINGEk` (annulus at the hinge
+    /// of leaflet k: its aortic face or the sinus wall's lumen face beside it).
+    #[serde(default)]
+    pub site: String,
+    /// Outward unit normal of the tissue surface it sits on.
+    #[serde(default)]
+    pub normal: [f64; 3],
 }
 
-/// Samples 0–6 nodules (none in about one study of five) on leaflet nodes and at the annulus
-/// (hinges), 0.8–2.5 mm, 600–1500 HU.
+/// One triangle of a tissue surface a nodule may sit on.
+struct SiteTri {
+    /// Corners (world mm).
+    x: [[f64; 3]; 3],
+    /// Outward unit normal (away from the tissue).
+    n: [f64; 3],
+    /// Tissue thickness under it (mm).
+    thickness: f64,
+    area: f64,
+}
+
+/// Triangles of the base surface of component `name` (nodes 1–4 of its bottom hexes): the
+/// aortic face of a leaflet, the lumen face of the aortic wall. The outward normal is minus
+/// the thickness direction (the base face's right-hand normal points into the hex).
+fn base_tris(m: &tavr_mesh::Mesh, name: &str) -> Vec<SiteTri> {
+    let Some(c) = m.component_index(name) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for e in m.base_hexes(c) {
+        let n = m.elements[e as usize].nodes();
+        let x = |i: usize| m.nodes[n[i] as usize];
+        let thickness = (0..4).map(|i| norm(sub(x(i + 4), x(i)))).sum::<f64>() / 4.0;
+        for t in [[0, 1, 2], [0, 2, 3]] {
+            let p = t.map(x);
+            let c = cross(sub(p[1], p[0]), sub(p[2], p[0]));
+            let l = norm(c);
+            if l > 1e-12 {
+                out.push(SiteTri { x: p, n: c.map(|v| -v / l), thickness, area: 0.5 * l });
+            }
+        }
+    }
+    out
+}
+
+/// An area-weighted random point of `tris`: (point, its triangle).
+fn pick<'a>(rng: &mut ChaCha8Rng, tris: &[&'a SiteTri]) -> ([f64; 3], &'a SiteTri) {
+    let total: f64 = tris.iter().map(|t| t.area).sum();
+    let mut u = rng.random::<f64>() * total;
+    let mut chosen = tris[tris.len() - 1];
+    for t in tris {
+        if u < t.area {
+            chosen = t;
+            break;
+        }
+        u -= t.area;
+    }
+    let (mut a, mut b) = (rng.random::<f64>(), rng.random::<f64>());
+    if a + b > 1.0 {
+        (a, b) = (1.0 - a, 1.0 - b);
+    }
+    let x = chosen.x;
+    (std::array::from_fn(|i| x[0][i] + a * (x[1][i] - x[0][i]) + b * (x[2][i] - x[0][i])), chosen)
+}
+
+/// Samples 0–6 nodules (none in about one study of five), 0.8–2.5 mm, 600–1500 HU, sitting on
+/// the tissue surface: 70 % on the aortic face of a leaflet (the side facing the sinus, where
+/// calcific aortic stenosis deposits form), 30 % at the annulus, within 3 mm of a leaflet's
+/// hinge, on the leaflet's aortic face or on the sinus wall's lumen face above the hinge.
+///
+/// A nodule touches its surface point `x` with normal `n` and is slightly embedded: its
+/// centre is `x + n·α·h`, with `h = sqrt(Σ rᵢ² nᵢ²)` the ellipsoid's half-width along `n`
+/// (its support function, so a flat surface is touched exactly at α = 1) and α in 0.6–0.9;
+/// the embedded depth `(1 − α)·h` is capped at half the tissue thickness there, so a nodule
+/// never pokes through a 0.6–1 mm leaflet to its ventricular side. The part inside the tissue
+/// is not calcification in the truth mask ([`render`]).
+///
+/// The count is drawn from `rng` as before (one draw, two with calcium); everything else from
+/// a stream seeded by one more draw, so the placement rules can change without moving the
+/// draws that follow in the study (PSF, noise).
 pub fn sample_nodules(rng: &mut ChaCha8Rng, p: &Patient) -> Vec<Nodule> {
     let n = if rng.random::<f64>() < 0.2 { 0 } else { rng.random_range(1..=6) };
+    if n == 0 {
+        return Vec::new();
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(rng.random());
     let m = &p.mesh;
-    let leaflet_elems: Vec<Vec<u32>> = (0..3)
+    let wall = base_tris(m, "AORTA");
+    let leaflets: Vec<Vec<SiteTri>> = (1..=3).map(|k| base_tris(m, &format!("LEAFLET{k}"))).collect();
+    const HINGE_REACH_MM: f64 = 3.0;
+    let hinge_sites: Vec<Vec<&SiteTri>> = (0..3)
         .map(|k| {
-            let c = m.component_index(&format!("LEAFLET{}", k + 1)).unwrap_or(0);
-            m.component_elements(c).collect()
+            let h = m.nodes[p.landmarks.hinges[k] as usize];
+            let near = |t: &&SiteTri| norm(sub(centroid(&t.x), h)) < HINGE_REACH_MM;
+            let leaf: Vec<&SiteTri> = leaflets[k].iter().filter(near).collect();
+            // The aortic side of the hinge: the side the leaflet's aortic face looks to there
+            // (the sinus wall above the attachment, not the LVOT below it).
+            let na = leaf.iter().fold([0.0; 3], |a, t| add(a, scale(t.n, t.area)));
+            let mut s: Vec<&SiteTri> =
+                wall.iter().filter(near).filter(|t| dot(sub(centroid(&t.x), h), na) > 0.0).collect();
+            s.extend(leaf);
+            s
         })
         .collect();
     (0..n)
         .map(|_| {
-            let centre = if rng.random::<f64>() < 0.7 {
-                let k = rng.random_range(0..3);
-                let es = &leaflet_elems[k];
-                let e = es[rng.random_range(0..es.len())];
-                let nodes = m.elements[e as usize].nodes();
-                m.nodes[nodes[rng.random_range(0..nodes.len())] as usize]
+            let hinge = rng.random::<f64>() >= 0.7 && hinge_sites.iter().any(|s| !s.is_empty());
+            let (site, tris): (String, Vec<&SiteTri>) = if hinge {
+                let ks: Vec<usize> = (0..3).filter(|&k| !hinge_sites[k].is_empty()).collect();
+                let k = ks[rng.random_range(0..ks.len())];
+                (format!("HINGE{}", k + 1), hinge_sites[k].clone())
             } else {
-                let h = p.landmarks.hinges[rng.random_range(0..3)];
-                let x = m.nodes[h as usize];
-                [0, 1, 2].map(|a| x[a] + rng.random_range(-2.5..2.5))
+                let k = rng.random_range(0..3);
+                (format!("LEAFLET{}", k + 1), leaflets[k].iter().collect())
             };
             let r = rng.random_range(0.8..2.5);
             let radii = [0, 1, 2].map(|_| r * rng.random_range(0.6..1.4));
-            Nodule { centre, radii, hu: rng.random_range(600.0..1500.0) }
+            let hu = rng.random_range(600.0..1500.0);
+            // A point where the nodule would lie mostly inside other tissue (a leaflet's aortic
+            // face pressed against the sinus wall or a neighbouring leaflet, the corner at a
+            // hinge) is drawn again on the same site, up to 20 times (then the least
+            // buried draw is kept).
+            let mut best: Option<(f64, Nodule)> = None;
+            for _ in 0..20 {
+                let (x, t) = pick(&mut rng, &tris);
+                let half = (0..3).map(|a| (radii[a] * t.n[a]).powi(2)).sum::<f64>().sqrt();
+                let depth = ((1.0 - rng.random_range(0.6..0.9)) * half).min(0.5 * t.thickness);
+                let centre = add(x, scale(t.n, half - depth));
+                let nd = Nodule { centre, radii, hu, site: site.clone(), normal: t.n };
+                let share = tissue_share(m, &nd);
+                if best.as_ref().is_none_or(|b| share < b.0) {
+                    best = Some((share, nd));
+                }
+                if share <= 1.0 / 3.0 {
+                    break;
+                }
+            }
+            best.expect("at least one draw").1
         })
         .collect()
+}
+
+/// Share of 27 points spread through the nodule (a 3³ grid at ±0.6 of its radii) that lie
+/// inside an element of the mesh; 1 when its centre does.
+fn tissue_share(m: &tavr_mesh::Mesh, nd: &Nodule) -> f64 {
+    let pts: Vec<[f64; 3]> = (0..27)
+        .map(|c| {
+            let o = [c % 3, c / 3 % 3, c / 9].map(|d| (d as f64 - 1.0) * 0.6);
+            std::array::from_fn(|a| nd.centre[a] + o[a] * nd.radii[a])
+        })
+        .collect();
+    let lo = [0, 1, 2].map(|a| nd.centre[a] - nd.radii[a]);
+    let hi = [0, 1, 2].map(|a| nd.centre[a] + nd.radii[a]);
+    let mut inside = vec![false; pts.len()];
+    for el in &m.elements {
+        let nodes = el.nodes();
+        let meets = (0..3).all(|a| {
+            nodes.iter().any(|&v| m.nodes[v as usize][a] >= lo[a])
+                && nodes.iter().any(|&v| m.nodes[v as usize][a] <= hi[a])
+        });
+        if !meets {
+            continue;
+        }
+        for t in el.kind.tet_split() {
+            let Some(b) = Barycentric::new(t.map(|l| m.nodes[nodes[l] as usize])) else {
+                continue;
+            };
+            for (p, f) in pts.iter().zip(inside.iter_mut()) {
+                *f = *f || b.contains(*p);
+            }
+        }
+    }
+    // The centre (point 13) in tissue counts as wholly buried.
+    if inside[13] { 1.0 } else { inside.iter().filter(|&&f| f).count() as f64 / pts.len() as f64 }
+}
+
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
+    a.map(|v| v * s)
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+fn centroid(x: &[[f64; 3]; 3]) -> [f64; 3] {
+    std::array::from_fn(|i| (x[0][i] + x[1][i] + x[2][i]) / 3.0)
 }
 
 /// Box-filter partial-volume fraction for signed distance `d` (positive inside) and voxel
@@ -155,6 +328,8 @@ pub fn render(sp: &StudyParams, patient: &Patient, noise_seed: u64) -> (Vec<i16>
 
     // Leaflet fractions, rasterised from the truth mesh.
     let leaf = rasterise_components(patient, &sp.affine, dims, &["LEAFLET1", "LEAFLET2", "LEAFLET3"]);
+    // Heart-tissue fraction (every component of the truth mesh) around the nodules.
+    let tissue = nodule_tissue_fraction(sp, patient);
 
     let mut img = vec![0f32; n];
     let mut mask = vec![0i16; n];
@@ -188,6 +363,11 @@ pub fn render(sp: &StudyParams, patient: &Patient, noise_seed: u64) -> (Vec<i16>
                 let idx = i + dims[0] * j;
                 let fl = leaf[k * plane + idx] as f64;
                 v += (hu.leaflet - v) * fl;
+                // Calcium lies on the tissue: where a nodule overlaps heart tissue of the truth
+                // mesh the tissue stays (its HU and the mesh are left as they are), so the
+                // calcium painted is the nodule's fraction of the voxel's non-tissue part, and
+                // the mask holds the voxels that are mostly nodule and mostly not tissue.
+                let ft = tissue.get(&(k * plane + idx)).map_or(0.0, |&t| f64::from(t));
                 let mut ca = 0.0f64;
                 for nd in &sp.nodules {
                     let q = [0, 1, 2].map(|c| (x[c] - nd.centre[c]) / nd.radii[c]);
@@ -196,13 +376,13 @@ pub fn render(sp: &StudyParams, patient: &Patient, noise_seed: u64) -> (Vec<i16>
                         let rmean = (nd.radii[0] + nd.radii[1] + nd.radii[2]) / 3.0;
                         let f = pv((1.0 - rho) * rmean, h);
                         if f > 0.0 {
-                            v += (nd.hu - v) * f;
+                            v += (nd.hu - v) * f * (1.0 - ft);
                             ca = ca.max(f);
                         }
                     }
                 }
                 slab[idx] = v as f32;
-                mslab[idx] = i16::from(ca > 0.5);
+                mslab[idx] = i16::from(ca > 0.5 && ft < 0.5);
             }
         }
     });
@@ -238,12 +418,68 @@ pub fn rasterise_components(
     dims: [usize; 3],
     names: &[&str],
 ) -> Vec<f32> {
+    let mut frac = vec![0f32; dims[0] * dims[1] * dims[2]];
+    rasterise_into(p, affine, dims, names, &[], &mut |i, f| {
+        let v = &mut frac[i];
+        *v = (*v + f).min(1.0);
+    });
+    frac
+}
+
+/// Heart-tissue fraction (all components of the truth mesh, 3³ supersamples) of the voxels
+/// near the nodules (voxel index → fraction; voxels not listed have none).
+fn nodule_tissue_fraction(sp: &StudyParams, p: &Patient) -> std::collections::HashMap<usize, f32> {
+    let mut out = std::collections::HashMap::new();
+    if sp.nodules.is_empty() {
+        return out;
+    }
+    let inv = sp.affine.inverse().map(|m| m.0).unwrap_or(tavr_volume::affine::Affine::IDENTITY.0);
+    // Voxel-index boxes of the nodules (radius plus 2 mm, every corner of the world box mapped).
+    let boxes: Vec<([f64; 3], [f64; 3])> = sp
+        .nodules
+        .iter()
+        .map(|nd| {
+            let mut lo = [f64::INFINITY; 3];
+            let mut hi = [f64::NEG_INFINITY; 3];
+            for c in 0..8 {
+                let w = [0, 1, 2].map(|a| {
+                    let s = if c >> a & 1 == 1 { 1.0 } else { -1.0 };
+                    nd.centre[a] + s * (nd.radii[a] + 2.0)
+                });
+                let v = mat_vec(&inv, w);
+                for a in 0..3 {
+                    lo[a] = lo[a].min(v[a]);
+                    hi[a] = hi[a].max(v[a]);
+                }
+            }
+            (lo, hi)
+        })
+        .collect();
+    let names: Vec<&str> = p.mesh.components.iter().map(|c| c.name.as_str()).collect();
+    rasterise_into(p, &sp.affine, sp.dims, &names, &boxes, &mut |i, f| {
+        let v = out.entry(i).or_insert(0.0);
+        *v = (*v + f).min(1.0);
+    });
+    out
+}
+
+/// Adds each covered voxel's supersample fraction to `add(index, fraction)`; with `boxes`
+/// (voxel-index space) non-empty, only tets whose bounding box meets one of them.
+fn rasterise_into(
+    p: &Patient,
+    affine: &tavr_volume::affine::Affine,
+    dims: [usize; 3],
+    names: &[&str],
+    boxes: &[([f64; 3], [f64; 3])],
+    add: &mut dyn FnMut(usize, f32),
+) {
     let inv = affine.inverse().map(|m| m.0).unwrap_or(tavr_volume::affine::Affine::IDENTITY.0);
     let m = &p.mesh;
-    let mut frac = vec![0f32; dims[0] * dims[1] * dims[2]];
     let sub = [-1.0 / 3.0, 0.0, 1.0 / 3.0];
     for name in names {
-        let Some(c) = m.component_index(name) else { continue };
+        let Some(c) = m.component_index(name) else {
+            continue;
+        };
         for e in m.component_elements(c) {
             let el = &m.elements[e as usize];
             let nodes = el.nodes();
@@ -251,6 +487,9 @@ pub fn rasterise_components(
                 let v = t.map(|l| mat_vec(&inv, m.nodes[nodes[l] as usize]));
                 let lo = [0, 1, 2].map(|a| v.iter().map(|p| p[a]).fold(f64::INFINITY, f64::min));
                 let hi = [0, 1, 2].map(|a| v.iter().map(|p| p[a]).fold(f64::NEG_INFINITY, f64::max));
+                if !boxes.is_empty() && !boxes.iter().any(|(bl, bh)| (0..3).all(|a| hi[a] >= bl[a] && lo[a] <= bh[a])) {
+                    continue;
+                }
                 let rng = |a: usize| {
                     let l = (lo[a] - 0.5).floor().max(0.0) as usize;
                     let h = ((hi[a] + 0.5).ceil() as i64).clamp(0, dims[a] as i64 - 1) as usize;
@@ -259,7 +498,9 @@ pub fn rasterise_components(
                 if (0..3).any(|a| hi[a] < -1.0 || lo[a] > dims[a] as f64) {
                     continue;
                 }
-                let Some(bary) = Barycentric::new(v) else { continue };
+                let Some(bary) = Barycentric::new(v) else {
+                    continue;
+                };
                 for k in rng(2) {
                     for j in rng(1) {
                         for i in rng(0) {
@@ -274,8 +515,7 @@ pub fn rasterise_components(
                                 }
                             }
                             if count > 0 {
-                                let f = &mut frac[i + dims[0] * (j + dims[1] * k)];
-                                *f = (*f + count as f32 / 27.0).min(1.0);
+                                add(i + dims[0] * (j + dims[1] * k), count as f32 / 27.0);
                             }
                         }
                     }
@@ -283,7 +523,6 @@ pub fn rasterise_components(
             }
         }
     }
-    frac
 }
 
 /// Point-in-tet test through the inverse of the tet's edge matrix.
