@@ -115,6 +115,25 @@ fn main() -> ExitCode {
         if let Some(v) = std::env::var("CA_OPT").ok().and_then(|v| v.parse().ok()) {
             mp.optimise_sj = v;
         }
+        let envf = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+        if let Some(v) = envf("CA_RAY") {
+            mp.ray_max_mm = v;
+        }
+        if let Some(v) = envf("CA_ALIGN") {
+            mp.align_angle_deg = v;
+        }
+        if let Some(v) = envf("CA_OVER") {
+            mp.overshoot_mm = v;
+        }
+        if let Some(v) = envf("CA_SLACK") {
+            mp.extend_slack_mm = v;
+        }
+        if let Some(v) = envf("CA_CONFORM") {
+            mp.conform_mm = v;
+        }
+        if let Some(v) = envf("CA_CLOSE") {
+            mp.closing_mm = v;
+        }
         if let Ok(sw) = std::env::var("CA_SWITCHES") {
             mp.switches = sw;
         }
@@ -184,6 +203,42 @@ fn main() -> ExitCode {
                     timings.join(" "),
                     sm.note.as_deref().unwrap_or(""),
                 );
+                if std::env::var_os("CA_LOSS").is_some() {
+                    // Where the Dice against the truth is lost, on the CT grid: truth voxels the
+                    // mesh misses (not segmented / segmented but within 0.6 mm of the heart
+                    // surface / segmented and further out) and mesh voxels outside the truth
+                    // (segmented / not segmented).
+                    let surf = heart.outer_surface(None);
+                    let bvh = tavr_calcify::bvh::Bvh::new(heart.nodes.clone(), surf);
+                    let near = |n: usize| {
+                        let x = g.world(g.ijk(n).map(|v| v as f64));
+                        bvh.closest(x, 0.6).is_some()
+                    };
+                    let (mut miss_seg, mut miss_near, mut miss_far, mut extra_seg, mut extra) =
+                        (0, 0, 0, 0, 0);
+                    for n in 0..truth.len() {
+                        if truth[n] && !vox[n] {
+                            if !segb[n] {
+                                miss_seg += 1;
+                            } else if near(n) {
+                                miss_near += 1;
+                            } else {
+                                miss_far += 1;
+                            }
+                        } else if vox[n] && !truth[n] {
+                            if segb[n] {
+                                extra_seg += 1;
+                            } else {
+                                extra += 1;
+                            }
+                        }
+                    }
+                    println!(
+                        "  loss: truth {n_truth} mesh {} seg {} | missed: unsegmented {miss_seg}, segmented near heart {miss_near}, segmented far {miss_far} | extra: segmented {extra_seg}, unsegmented {extra}",
+                        vox.iter().filter(|b| **b).count(),
+                        segb.iter().filter(|b| **b).count()
+                    );
+                }
                 if std::env::var_os("CA_VERBOSE").is_some() {
                     println!(
                         "  attempts {:?} subtracted {} rays {} valid {}",

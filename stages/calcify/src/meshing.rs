@@ -9,12 +9,17 @@
 //!    normal; a ray is valid when the first calcium hit is within `[0, ray_max_mm]` and nearer
 //!    than the first non-self heart hit.
 //! 5. Per component, extension direction `e = -mean(n_i)` over its valid rays; calcium nodes
-//!    whose normal is within `align_angle_deg` of `e` move along `e` to the heart surface plus
-//!    `overshoot_mm`. The moved surface is voxelised, united with the calcium, closed
-//!    (`closing_mm`) and the heart subtracted again.
+//!    whose normal is within `align_angle_deg` of `e`, and whose way along `e` to the heart is
+//!    at most `extend_slack_mm` longer than the component's shortest, move along `e` to the
+//!    heart surface plus `overshoot_mm` (the extension bridges the gap; the space under a
+//!    nodule's overhang is blood). The moved surface is voxelised, united with the calcium,
+//!    closed (`closing_mm`) and the heart subtracted again.
 //! 6. Marching tetrahedra, Taubin smoothing, isotropic remeshing to `target_edge_mm` (splits,
 //!    collapses, angle-improving flips, relaxation projected back onto the smoothed surface).
-//! 7. Stitch, from the heart side so it is one-to-one: a heart surface node whose nearest
+//! 7. The contact face onto the heart: free nodes within `conform_mm` of the heart surface whose
+//!    normal faces it are placed on it (0.05 mm outside), filling the `heart_margin_mm` shell
+//!    where the calcium touches the heart (done again after the remeshing below).
+//!    Stitch, from the heart side so it is one-to-one: a heart surface node whose nearest
 //!    calcium point is a contact point (within `merge_mm` of the heart surface), on the facing
 //!    sheet and within `max_snap_mm`, is inserted into the calcium surface there (an existing
 //!    vertex, an edge split or a triangle split) and that vertex is moved onto it, dragging its
@@ -58,7 +63,7 @@ use crate::march::march;
 use crate::remesh::{Surface, insert_targets, pieces, remesh, taubin};
 use crate::segment::index_box;
 
-pub const CA_MESH_VERSION: u32 = 3;
+pub const CA_MESH_VERSION: u32 = 4;
 
 /// Parameters of `ca_mesh` (serialised into the cache key).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -79,6 +84,13 @@ pub struct CaMeshParams {
     pub align_angle_deg: f64,
     /// How far past the heart surface moved nodes go (mm).
     pub overshoot_mm: f64,
+    /// Only calcium nodes whose way to the heart (along the extension direction) is at most
+    /// this much longer than their component's shortest one move (mm): the extension bridges
+    /// the gap between calcium and heart and leaves the space under a nodule's overhang empty.
+    pub extend_slack_mm: f64,
+    /// Free calcium surface nodes within this distance of the heart surface whose normal faces
+    /// it are placed on it (0.05 mm outside) after stitching (mm); 0 turns it off.
+    pub conform_mm: f64,
     /// Closing radius after the extension (mm).
     pub closing_mm: f64,
     /// Components with fewer work-grid voxels are dropped before meshing.
@@ -122,6 +134,8 @@ impl Default for CaMeshParams {
             ray_max_mm: 3.0,
             align_angle_deg: 60.0,
             overshoot_mm: 0.5,
+            extend_slack_mm: 0.5,
+            conform_mm: 0.8,
             closing_mm: 0.4,
             min_component_voxels: 8,
             smooth_iters: 6,
@@ -377,7 +391,8 @@ pub fn ca_mesh(
     }
     let m0 = vertex_normals(&s0.points, &s0.tris);
     let mut moved_per_piece = vec![0usize; n_pieces];
-    let moved: Vec<Option<P>> = (0..s0.points.len())
+    // Distance along its piece's extension direction from each aligned node to the heart.
+    let travel: Vec<Option<(P, f64)>> = (0..s0.points.len())
         .into_par_iter()
         .map(|j| {
             let k = node_piece[j] as usize;
@@ -394,7 +409,28 @@ pub fn ca_mesh(
                 .first_hit(x, e, 0.0, params.ray_max_mm + params.overshoot_mm, |_| {
                     false
                 })?;
-            Some(add(x, scale(e, h.t + params.overshoot_mm)))
+            Some((e, h.t))
+        })
+        .collect();
+    // A piece bridges its gap to the heart: the nodes that move are those whose way to the
+    // heart is at most `extend_slack_mm` longer than the piece's shortest one, so the space
+    // under the overhang of a nodule sitting on the heart (blood, not calcium) stays empty.
+    let mut gap = vec![f64::INFINITY; n_pieces];
+    for (j, t) in travel.iter().enumerate() {
+        if let Some((_, t)) = t {
+            let k = node_piece[j] as usize;
+            gap[k] = gap[k].min(*t);
+        }
+    }
+    let moved: Vec<Option<P>> = travel
+        .iter()
+        .enumerate()
+        .map(|(j, t)| {
+            let (e, t) = (*t)?;
+            if t > gap[node_piece[j] as usize] + params.extend_slack_mm {
+                return None;
+            }
+            Some(add(s0.points[j], scale(e, t + params.overshoot_mm)))
         })
         .collect();
     let mut ext_pts = s0.points.clone();
@@ -452,6 +488,12 @@ pub fn ca_mesh(
                 .iter()
                 .map(|&(v, _)| heart.nodes[v as usize])
                 .collect();
+            // The contact face onto the heart first, so that the heart nodes under it are
+            // contact points to stitch.
+            let mut conformed = candidate.clone();
+            let free = vec![false; conformed.points.len()];
+            conform_to_heart(&mut conformed, &free, &hs, heart, params.conform_mm);
+            let candidate = &conformed;
             let (s2, tags) = insert_targets(candidate, &targets, reach, |k, n, q| {
                 dot(n, heart_nodes[k].1) < -0.3 && hs.bvh.closest(q, params.merge_mm).is_some()
             });
@@ -515,6 +557,16 @@ pub fn ca_mesh(
                         contact_unshared[j] = true;
                     }
                 }
+            }
+            // The contact face onto the heart again: the remeshing moved free nodes.
+            for (c, m) in contact_unshared.iter_mut().zip(conform_to_heart(
+                &mut s2,
+                &fixed,
+                &hs,
+                heart,
+                params.conform_mm,
+            )) {
+                *c |= m;
             }
             tm.lap("stitch");
 
@@ -806,7 +858,6 @@ pub fn ca_mesh(
         .count();
     tm.lap("outputs");
     s.timings = tm.1;
-    let _ = dist; // (kept for symmetry with geom helpers)
     Ok(CaMeshResult {
         merged,
         ca,
@@ -846,6 +897,53 @@ pub fn extract_component(m: &Mesh, comp: u16) -> Mesh {
         out.element_component.push(c);
     }
     out
+}
+
+/// The contact face onto the heart: free nodes within `reach` of the heart surface whose normal
+/// faces it go onto it (0.05 mm outside), so the calcium fills the `heart_margin_mm` shell that
+/// the subtraction left empty where it touches the heart. A few passes: a node whose move would
+/// flip a triangle may go once its neighbours went. Returns which nodes moved.
+fn conform_to_heart(
+    s: &mut Surface,
+    fixed: &[bool],
+    hs: &HeartSurface,
+    heart: &Mesh,
+    reach: f64,
+) -> Vec<bool> {
+    let n = s.points.len();
+    let mut moved = vec![false; n];
+    if reach <= 0.0 {
+        return moved;
+    }
+    let mut vt: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for (ti, t) in s.tris.iter().enumerate() {
+        for &v in t {
+            vt[v as usize].push(ti as u32);
+        }
+    }
+    for _ in 0..3 {
+        let vn = vertex_normals(&s.points, &s.tris);
+        for j in 0..n {
+            if fixed[j] {
+                continue;
+            }
+            let x = s.points[j];
+            let Some((t, q, _)) = hs.bvh.closest(x, reach) else {
+                continue;
+            };
+            let tr = hs.bvh.tris[t as usize].map(|v| heart.nodes[v as usize]);
+            let nrm = normalize(tri_normal(tr[0], tr[1], tr[2]));
+            if dot(vn[j], nrm) > -0.5 {
+                continue;
+            }
+            let target = add(q, scale(nrm, 0.05));
+            if dist(x, target) > 1e-3 && moves_ok(s, &vt[j], j, target) {
+                s.points[j] = target;
+                moved[j] = true;
+            }
+        }
+    }
+    moved
 }
 
 /// Would moving node `j` to `x` keep its triangles non-degenerate and unflipped?

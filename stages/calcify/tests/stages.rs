@@ -102,8 +102,8 @@ fn calcified_study_is_meshed_and_stitched() {
         sum.n_shared_nodes
     );
 
-    // Dice on the CT grid against the truth mask minus the voxelised heart: the subtraction
-    // removes calcium inside the heart mesh by design (README).
+    // Dice on the CT grid against the truth mask (the phantom's calcium is what lies outside
+    // the truth mesh) and against it minus the voxelised heart.
     let g = Grid::new(s.params.dims, s.params.affine).expect("grid");
     let vox = metrics::voxelise_mesh(&merged, Some(ca_c), &g);
     let heart_v = metrics::voxelise_mesh(heart, None, &g);
@@ -129,6 +129,12 @@ fn calcified_study_is_meshed_and_stitched() {
     );
     assert!(metrics::dice(&segb, &truth) >= 0.85);
     assert!(dsc >= 0.7, "DSC {dsc}");
+    // 0.90 measured (README "Measured"); issue 8 asks for 0.80.
+    assert!(
+        metrics::dice(&vox, &truth) >= 0.85,
+        "DSC vs truth {}",
+        metrics::dice(&vox, &truth)
+    );
     // No time limit here: speed is a benchmark's job (`cargo bench -p tavr-calcify --bench
     // ca_mesh`), and a wall-clock assert fails on a loaded 2-core machine (70 s seen beside
     // other tests, 7 s alone). The time is printed above.
