@@ -77,7 +77,11 @@ fn main() -> ExitCode {
         let heart = &s.patient.mesh;
         let ct: Vec<f32> = s.ct.iter().map(|&v| f32::from(v)).collect();
         let t0 = Instant::now();
-        let (mask, seg) = ca_segment(&ct, &g, heart, &CaSegmentParams::default()).expect("seg");
+        let mut sp = CaSegmentParams::default();
+        if let Some(v) = std::env::var("CA_LEVEL").ok().and_then(|v| v.parse().ok()) {
+            sp.island_level = Some(v);
+        }
+        let (mask, seg) = ca_segment(&ct, &g, heart, &sp).expect("seg");
         let t_seg = t0.elapsed().as_secs_f64();
         if seg_only {
             let truth: Vec<bool> = s.ca_mask.iter().map(|&v| v > 0).collect();
