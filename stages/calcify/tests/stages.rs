@@ -13,7 +13,7 @@ fn tetgen_worker_entry() {
 
 #[test]
 fn calcified_study_is_meshed_and_stitched() {
-    // Seed 7, study 12: four nodules, 221 truth voxels, blood 413 HU; production template.
+    // Seed 7, study 12: four nodules, 230 truth voxels, blood 413 HU; production template.
     let s = common::study_at(12, tavr_template::Resolution::Fine);
     let dir = tempfile::tempdir().expect("tmp");
     let d = dir.path();
@@ -102,8 +102,8 @@ fn calcified_study_is_meshed_and_stitched() {
         sum.n_shared_nodes
     );
 
-    // Dice on the CT grid against the truth mask minus the voxelised heart: the subtraction
-    // removes calcium inside the heart mesh by design (README).
+    // Dice on the CT grid against the truth mask (the phantom's calcium is what lies outside
+    // the truth mesh) and against it minus the voxelised heart.
     let g = Grid::new(s.params.dims, s.params.affine).expect("grid");
     let vox = metrics::voxelise_mesh(&merged, Some(ca_c), &g);
     let heart_v = metrics::voxelise_mesh(heart, None, &g);
@@ -129,16 +129,25 @@ fn calcified_study_is_meshed_and_stitched() {
     );
     assert!(metrics::dice(&segb, &truth) >= 0.85);
     assert!(dsc >= 0.7, "DSC {dsc}");
+    // 0.90 measured (README "Measured"); issue 8 asks for 0.80.
+    assert!(
+        metrics::dice(&vox, &truth) >= 0.85,
+        "DSC vs truth {}",
+        metrics::dice(&vox, &truth)
+    );
     // No time limit here: speed is a benchmark's job (`cargo bench -p tavr-calcify --bench
     // ca_mesh`), and a wall-clock assert fails on a loaded 2-core machine (70 s seen beside
     // other tests, 7 s alone). The time is printed above.
 }
 
-/// A bright blood pool (542 HU, noise σ 39 HU) no longer floods the band: the seed bound rose
-/// above 590 HU to blood + 4σ.
+/// A bright blood pool (542 HU) with noise σ 39 HU (near the top of the phantom's 15–40 HU)
+/// no longer floods the band: the seed bound rose above 590 HU to blood + 4σ.
 #[test]
 fn bright_blood_pool_is_not_segmented() {
-    let s = common::study(7);
+    let mut s = common::study(7);
+    // Phantom-007's own draw is σ 21 HU; the same study rendered again at 39 HU.
+    s.params.noise_sigma_hu = 39.0;
+    (s.ct, s.ca_mask) = tavr_phantom::render::render(&s.params, &s.patient, 7);
     let g = Grid::new(s.params.dims, s.params.affine).expect("grid");
     let ct: Vec<f32> = s.ct.iter().map(|&v| f32::from(v)).collect();
     let truth: Vec<bool> = s.ca_mask.iter().map(|&v| v > 0).collect();
