@@ -6,7 +6,7 @@
 //! (an 8× larger tensor) and every skip concatenation before the convolution copies its input
 //! once more into a padded channels-last buffer. Here an activation stays raw with its
 //! per-channel statistics, and [`cpu_conv::pad_sources`] normalises, upsamples and
-//! concatenates while it pads: at 128³, base 16, that removed ~10 % of the forward
+//! concatenates while it pads: at 128³, base 16, that removed ~14 % of the forward
 //! (BENCHMARKS.md). The operations, their order and their f32 arithmetic are those of
 //! [`Kernels::Host`] (the 1×1×1 convolutions aside, which are gemms here), so the two agree to
 //! rounding; a test checks it and the golden test checks this path against PyTorch.
