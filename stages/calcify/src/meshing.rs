@@ -89,7 +89,8 @@ pub struct CaMeshParams {
     /// the gap between calcium and heart and leaves the space under a nodule's overhang empty.
     pub extend_slack_mm: f64,
     /// Free calcium surface nodes within this distance of the heart surface whose normal faces
-    /// it are placed on it (0.05 mm outside) after stitching (mm); 0 turns it off.
+    /// it are placed on it (0.05 mm outside), before stitching and again after the remeshing
+    /// (mm); 0 turns it off.
     pub conform_mm: f64,
     /// Closing radius after the extension (mm).
     pub closing_mm: f64,

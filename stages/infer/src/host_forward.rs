@@ -44,8 +44,8 @@ impl Act {
     }
     /// In place `LReLU(IN(·))`.
     fn norm_lrelu(mut self) -> Act {
-        let st = self.stats();
-        host_norm::apply_norm_lrelu(&mut self.v, &st);
+        let spatial = self.spatial();
+        host_norm::norm_lrelu(&mut self.v, spatial);
         self
     }
 }

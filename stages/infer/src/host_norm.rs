@@ -30,42 +30,44 @@ fn moments(v: &[f32]) -> (f64, f64) {
 }
 
 /// In place `v ← LReLU((v − μ)/√(σ² + ε))` per channel of `spatial` values (biased
-/// variance); returns `1/√(σ² + ε)` per channel.
+/// variance); returns `1/√(σ² + ε)` per channel. Statistics and application run in one task
+/// per channel, so the channel is still in cache when it is rewritten (training's path).
 pub(crate) fn norm_lrelu(v: &mut [f32], spatial: usize) -> Vec<f32> {
-    let st = norm_stats(v, spatial);
-    apply_norm_lrelu(v, &st);
-    st.into_iter().map(|(_, s)| s).collect()
-}
-
-/// Per channel of `spatial` values, `(μ, 1/√(σ² + ε))` as f32 (biased variance, f64
-/// accumulation): what [`apply_norm_lrelu`] and the fused padding copy of the host forward
-/// apply.
-pub(crate) fn norm_stats(v: &[f32], spatial: usize) -> Vec<(f32, f32)> {
-    assert_eq!(v.len() % spatial, 0, "norm: {} values in channels of {spatial}", v.len());
-    v.par_chunks(spatial)
+    v.par_chunks_mut(spatial)
         .map(|ch| {
-            let n = spatial as f64;
-            // One pass for Σx and Σx² (f64): var = Σx²/n − μ². In f64 the cancellation costs
-            // ~1e-16·(μ²/σ²) relative, far below f32 rounding for activations (|μ|/σ ≲ 1e3);
-            // the second pass of the two-pass form was ~3 % of a 128³ forward.
-            let (s1, s2) = moments(ch);
-            let mean = s1 / n;
-            let var = (s2 / n - mean * mean).max(0.0);
-            (mean as f32, (1.0 / (var + IN_EPS).sqrt()) as f32)
+            let st = channel_stats(ch);
+            apply_channel(ch, st);
+            st.1
         })
         .collect()
 }
 
-/// In place `v ← LReLU((v − μ)·s)` per channel, `(μ, s)` from [`norm_stats`].
-pub(crate) fn apply_norm_lrelu(v: &mut [f32], stats: &[(f32, f32)]) {
+/// Per channel of `spatial` values, `(μ, 1/√(σ² + ε))` as f32, as [`norm_lrelu`] applies them:
+/// for the fused padding copy of the host forward.
+pub(crate) fn norm_stats(v: &[f32], spatial: usize) -> Vec<(f32, f32)> {
+    assert_eq!(v.len() % spatial, 0, "norm: {} values in channels of {spatial}", v.len());
+    v.par_chunks(spatial).map(channel_stats).collect()
+}
+
+/// `(μ, 1/√(σ² + ε))` of one channel (biased variance, f64 accumulation).
+fn channel_stats(ch: &[f32]) -> (f32, f32) {
+    let n = ch.len() as f64;
+    // One pass for Σx and Σx² (f64): var = Σx²/n − μ². In f64 the cancellation costs
+    // ~1e-16·(μ²/σ²) relative, far below f32 rounding for activations (|μ|/σ ≲ 1e3); the
+    // second pass of the two-pass form was ~3 % of a 128³ forward.
+    let (s1, s2) = moments(ch);
+    let mean = s1 / n;
+    let var = (s2 / n - mean * mean).max(0.0);
+    (mean as f32, (1.0 / (var + IN_EPS).sqrt()) as f32)
+}
+
+/// In place `x ← LReLU((x − μ)·s)` on one channel.
+fn apply_channel(ch: &mut [f32], (m, s): (f32, f32)) {
     let slope = LRELU_SLOPE as f32;
-    let spatial = v.len() / stats.len();
-    v.par_chunks_mut(spatial).zip(stats.par_iter()).for_each(|(ch, &(m, s))| {
-        for a in ch.iter_mut() {
-            let y = (*a - m) * s;
-            *a = if y >= 0.0 { y } else { y * slope };
-        }
-    });
+    for a in ch.iter_mut() {
+        let y = (*a - m) * s;
+        *a = if y >= 0.0 { y } else { y * slope };
+    }
 }
 
 /// In place `a ← a + b`.

@@ -516,6 +516,16 @@ fn atlas_centre(
     Ok((m.centre, CentreChoice::Atlas { score: m.score, from_blood_pool_mm: d, grid_mm: atlas.spacing_mm }))
 }
 
+/// The lattice of spacing `h` anchored at the world origin (so every orientation of a file
+/// samples the same points) whose voxel centres lie inside `vol`'s bounding box: grid → world
+/// affine and dims (0 along an axis the box is thinner than `h`).
+pub(crate) fn world_lattice(vol: &Volume, h: f64) -> (Affine, [usize; 3]) {
+    let (lo, hi) = vol.world_bounds();
+    let start = lo.map(|l| (l / h).ceil());
+    let dims = [0, 1, 2].map(|a| ((hi[a] / h).floor() - start[a] + 1.0).max(0.0) as usize);
+    (Affine::scale_translate([h; 3], start.map(|s| s * h)), dims)
+}
+
 /// Largest coarse-grid side the locator uses; the grid spacing grows for larger scans.
 const MAX_GRID_SIDE: f64 = 200.0;
 
@@ -543,18 +553,11 @@ pub fn auto_centre(
     if extent / h > MAX_GRID_SIDE {
         h = extent / MAX_GRID_SIDE;
     }
-    let start = [(lo[0] / h).ceil(), (lo[1] / h).ceil(), (lo[2] / h).ceil()];
-    let end = [
-        (hi[0] / h).floor(),
-        (hi[1] / h).floor(),
-        (hi[2] / h).floor(),
-    ];
-    let dims = [0, 1, 2].map(|a| (end[a] - start[a] + 1.0).max(0.0) as usize);
+    let (grid, dims) = world_lattice(vol, h);
     if dims.iter().any(|&d| d < 3) {
         let reason = format!("scan is too thin for the {h:.1} mm locator grid");
         return Ok((scan_centre, CentreChoice::ScanCentre { reason }));
     }
-    let grid = Affine::scale_translate([h; 3], [start[0] * h, start[1] * h, start[2] * h]);
     let hu = resample(vol, &grid, dims, -1024.0)?;
     let [nx, ny, nz] = dims;
     let idx = |i: usize, j: usize, k: usize| i + nx * (j + ny * k);

@@ -29,7 +29,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::affine::Affine;
-use crate::crop::{AutoCentreParams, resample};
+use crate::crop::{AutoCentreParams, resample, world_lattice};
 use crate::error::{CropError, ReadError, WriteError};
 use crate::read::{ReadOptions, Volume, read_volume};
 
@@ -175,16 +175,12 @@ impl BloodAtlas {
     /// The centre at which the atlas best matches `vol`'s blood mask (module docs).
     pub fn locate(&self, vol: &Volume, p: &AutoCentreParams) -> Result<AtlasMatch, CropError> {
         let h = self.spacing_mm;
-        let (lo, hi) = vol.world_bounds();
-        // World-aligned lattice (anchored at the origin), every voxel centre inside the scan.
-        let start = lo.map(|l| (l / h).ceil());
-        let dims = [0, 1, 2].map(|a| ((hi[a] / h).floor() - start[a] + 1.0).max(0.0) as usize);
+        let (grid, dims) = world_lattice(vol, h);
         if dims.iter().any(|d| !(3..=MAX_SIDE).contains(d)) {
             return Err(CropError::BadVolume {
                 reason: format!("scan lattice {dims:?} at the atlas spacing {h} mm is outside 3..={MAX_SIDE} per axis"),
             });
         }
-        let grid = Affine::scale_translate([h; 3], start.map(|s| s * h));
         let m = blood_mask(vol, &grid, dims, p)?;
         let mean = self.prob.iter().map(|&v| f64::from(v)).sum::<f64>() / self.prob.len() as f64;
         let w: Vec<f32> = self.prob.iter().map(|&v| (f64::from(v) - mean) as f32).collect();
@@ -200,14 +196,10 @@ impl BloodAtlas {
         // coarse scan voxel b spans fine 2b, 2b + 1, the coarse atlas centre fine −1, 0).
         let guess = best.map(|b| 2 * b as i64 + 1);
         let fine = all_scores(&m, dims, &w, self.side, Some((guess, 2)));
-        let (c, s) = fine
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .map(|(i, &s)| (unflat(i, dims), s))
-            .expect("a non-empty lattice");
+        let c = argmax(&fine, dims);
         // Sub-voxel: a parabola through the best score and its neighbours on each axis.
         let at = |q: [usize; 3]| fine[q[0] + dims[0] * (q[1] + dims[1] * q[2])];
+        let s = at(c);
         let mut idx = c.map(|v| v as f64);
         for a in 0..3 {
             if c[a] == 0 || c[a] + 1 >= dims[a] {
