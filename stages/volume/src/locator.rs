@@ -4,8 +4,8 @@
 //! The blood-pool centroid of [`crate::crop::auto_centre`] depends on how much aorta, atrium
 //! and ventricle the scan holds: on the generated phantoms it lands 12.5 mm (mean) from the
 //! centre of the heart mesh's bounding box, which is where the model's crops are centred in
-//! training labels (fea_templates/default-coarse/model/MODEL.md; issue 7). An atlas fixes the offset by matching
-//! the *shape* of the blood pool instead of its centroid.
+//! training labels (fea_templates/default-coarse/model/MODEL.md; issue 7). An atlas fixes the
+//! offset by matching the *shape* of the blood pool instead of its centroid.
 //!
 //! The atlas is `P(x)`, the fraction of training studies whose CT is contrast blood
 //! (`[min_hu, max_hu]` of [`AutoCentreParams`]) at offset `x` from their truth centre, on an
