@@ -91,9 +91,11 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<u8> {
         return Err(ExpectedError::Invalid("no study could be evaluated".into()).into());
     }
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let names = &prep_for.as_ref().expect("a study was evaluated").1.landmark_names;
     let csv = eval::rows_csv(&rows);
     tavr_mesh::fsutil::atomic_write(&out.join("metrics.csv"), csv.as_bytes())?;
-    let summ = eval::summarise(&rows);
+    tavr_mesh::fsutil::atomic_write(&out.join("landmarks.csv"), eval::landmarks_csv(&rows, names).as_bytes())?;
+    let summ = eval::summarise(&rows, names);
     let mut text = serde_json::to_vec_pretty(&serde_json::json!({ "methods": summ, "skipped": skipped }))?;
     text.push(b'\n');
     tavr_mesh::fsutil::atomic_write(&out.join("summary.json"), &text)?;
@@ -105,6 +107,24 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<u8> {
             m.method, m.studies, f(m.cd_mm), f(m.hd_mm), f(m.corr_mm), f(m.thick_diff_mm), m.jac_nonpositive, f(m.one_minus_jac), f(m.skew)
         );
     }
-    println!("wrote {} and {}", out.join("metrics.csv").display(), out.join("summary.json").display());
+    // Which landmarks carry the correspondence error (Corr is their mean).
+    print!("\n{:<16}", "Corr by landmark");
+    for n in names {
+        print!(" {n:>11}");
+    }
+    println!();
+    for m in &summ {
+        print!("{:<16}", m.method);
+        for (_, (mean, _)) in &m.landmarks {
+            print!(" {mean:>11.3}");
+        }
+        println!();
+    }
+    println!(
+        "wrote {}, {} and {}",
+        out.join("metrics.csv").display(),
+        out.join("landmarks.csv").display(),
+        out.join("summary.json").display()
+    );
     Ok(PipelineExitCode::OK)
 }

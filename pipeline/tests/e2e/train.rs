@@ -85,4 +85,16 @@ fn train_resume_and_eval_on_phantoms() {
     assert!(cd("affine_fit") <= cd("template_rigid") + 1e-6, "affine {} rigid {}", cd("affine_fit"), cd("template_rigid"));
     let csv = std::fs::read_to_string(held.join("work/eval/metrics.csv")).expect("csv");
     assert_eq!(csv.lines().count(), 1 + 3 * 6, "{csv}");
+    // Per-landmark errors: 9 per method, and their mean is the method's Corr.
+    let lcsv = std::fs::read_to_string(held.join("work/eval/landmarks.csv")).expect("landmarks.csv");
+    assert_eq!(lcsv.lines().count(), 1 + 3 * 9, "{lcsv}");
+    for m in methods {
+        let l = m["landmarks"].as_array().expect("landmarks");
+        assert_eq!(l.len(), 9, "{m}");
+        assert_eq!(l[0][0], "commissure1");
+        assert_eq!(l[8][0], "tip3");
+        let mean = l.iter().map(|x| x[1][0].as_f64().expect("mean")).sum::<f64>() / 9.0;
+        let corr = m["corr_mm"][0].as_f64().expect("corr");
+        assert!((mean - corr).abs() < 1e-9, "landmark mean {mean} vs Corr {corr}");
+    }
 }

@@ -41,7 +41,9 @@ pub struct Prepared {
     /// Fixed samples of the predicted surfaces (area-uniform on the template).
     pub samples: Vec<Vec<(u32, [f32; 3])>>,
     pub tets: TetSet,
+    /// The 9 landmark nodes: commissures, hinges, tips (1–3 each), as `landmark_names`.
     pub landmarks: Vec<u32>,
+    pub landmark_names: Vec<String>,
     params: TrainParams,
 }
 
@@ -63,7 +65,9 @@ impl Prepared {
         let tets = TetSet::new(&template);
         let l = &bundle.landmark_indices;
         let landmarks = l.commissures.iter().chain(&l.hinges).chain(&l.tips).copied().collect();
-        Ok(Prepared { template, n, spacing: s, surfaces, samples, tets, landmarks, params: params.clone() })
+        let landmark_names =
+            ["commissure", "hinge", "tip"].iter().flat_map(|k| (1..=3).map(move |i| format!("{k}{i}"))).collect();
+        Ok(Prepared { template, n, spacing: s, surfaces, samples, tets, landmarks, landmark_names, params: params.clone() })
     }
 
     /// The crop the net is trained on (and must be run on): the crop stage's defaults with the
@@ -162,6 +166,9 @@ pub struct StudyMetrics {
     pub cd_mm: f64,
     pub hd_mm: f64,
     pub corr_mm: f64,
+    /// Distance of each landmark to its truth, in [`Prepared::landmark_names`] order (their
+    /// mean is `corr_mm`).
+    pub landmark_mm: Vec<f64>,
     /// Aortic wall + leaflet hexes (Table I is for those elements).
     pub thick_diff_mm: f64,
     pub jac_nonpositive: usize,
@@ -237,15 +244,15 @@ pub fn study_metrics(
             skew: csk / cnsk.max(1) as f64,
         });
     }
-    let corr = prep
+    let landmark_mm: Vec<f64> = prep
         .landmarks
         .iter()
         .map(|&i| {
             let (a, b) = (pred[i as usize], truth_nodes[i as usize]);
             ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
         })
-        .sum::<f64>()
-        / prep.landmarks.len().max(1) as f64;
+        .collect();
+    let corr = landmark_mm.iter().sum::<f64>() / landmark_mm.len().max(1) as f64;
     let nc = sm.len().max(1) as f64;
     StudyMetrics {
         study: study.to_string(),
@@ -253,6 +260,7 @@ pub fn study_metrics(
         cd_mm: sm.iter().map(|m| m.cd_mm).sum::<f64>() / nc,
         hd_mm: sm.iter().map(|m| m.hd_mm).sum::<f64>() / nc,
         corr_mm: corr,
+        landmark_mm,
         thick_diff_mm: th_sum / th_n.max(1) as f64,
         jac_nonpositive: bad,
         one_minus_jac: omj / ne.max(1) as f64,
@@ -356,6 +364,8 @@ pub struct MethodSummary {
     pub cd_mm: (f64, f64),
     pub hd_mm: (f64, f64),
     pub corr_mm: (f64, f64),
+    /// Mean ± std of each landmark's distance, by name.
+    pub landmarks: Vec<(String, (f64, f64))>,
     pub thick_diff_mm: (f64, f64),
     /// Total over the cohort.
     pub jac_nonpositive: usize,
@@ -363,7 +373,9 @@ pub struct MethodSummary {
     pub skew: (f64, f64),
 }
 
-pub fn summarise(rows: &[StudyMetrics]) -> Vec<MethodSummary> {
+/// `names`: the landmark names of [`Prepared::landmark_names`], in the order of
+/// [`StudyMetrics::landmark_mm`].
+pub fn summarise(rows: &[StudyMetrics], names: &[String]) -> Vec<MethodSummary> {
     let mut methods: Vec<String> = Vec::new();
     for r in rows {
         if !methods.contains(&r.method) {
@@ -381,6 +393,11 @@ pub fn summarise(rows: &[StudyMetrics]) -> Vec<MethodSummary> {
                 cd_mm: col(&|r| r.cd_mm),
                 hd_mm: col(&|r| r.hd_mm),
                 corr_mm: col(&|r| r.corr_mm),
+                landmarks: names
+                    .iter()
+                    .enumerate()
+                    .map(|(k, n)| (n.clone(), col(&|r| r.landmark_mm.get(k).copied().unwrap_or(f64::NAN))))
+                    .collect(),
                 thick_diff_mm: col(&|r| r.thick_diff_mm),
                 jac_nonpositive: rs.iter().map(|r| r.jac_nonpositive).sum(),
                 one_minus_jac: col(&|r| r.one_minus_jac),
@@ -411,6 +428,17 @@ pub fn rows_csv(rows: &[StudyMetrics]) -> String {
                 c.one_minus_jac,
                 c.skew
             ));
+        }
+    }
+    s
+}
+
+/// CSV of every landmark's distance to its truth: one line per study × method × landmark.
+pub fn landmarks_csv(rows: &[StudyMetrics], names: &[String]) -> String {
+    let mut s = String::from("study,method,landmark,error_mm\n");
+    for r in rows {
+        for (n, e) in names.iter().zip(&r.landmark_mm) {
+            s.push_str(&format!("{},{},{n},{e:.4}\n", r.study, r.method));
         }
     }
     s
