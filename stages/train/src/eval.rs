@@ -64,9 +64,11 @@ impl Prepared {
         let samples = surfaces.iter().zip(&counts).map(|(t, &k)| sample_surface(&template.nodes, t, k, &mut rng)).collect();
         let tets = TetSet::new(&template);
         let l = &bundle.landmark_indices;
-        let landmarks = l.commissures.iter().chain(&l.hinges).chain(&l.tips).copied().collect();
-        let landmark_names =
-            ["commissure", "hinge", "tip"].iter().flat_map(|k| (1..=3).map(move |i| format!("{k}{i}"))).collect();
+        // Names and nodes from one list, so they cannot fall out of step.
+        let (landmark_names, landmarks) = [("commissure", &l.commissures), ("hinge", &l.hinges), ("tip", &l.tips)]
+            .into_iter()
+            .flat_map(|(kind, ids)| ids.iter().enumerate().map(move |(i, &n)| (format!("{kind}{}", i + 1), n)))
+            .unzip();
         Ok(Prepared { template, n, spacing: s, surfaces, samples, tets, landmarks, landmark_names, params: params.clone() })
     }
 
