@@ -31,9 +31,9 @@ pub struct TrainArgs {
     /// Crop size: 64 (2.5 mm, the paper's half-resolution variant) or 128 (1.25 mm).
     #[arg(long, default_value_t = 64)]
     pub input_size: usize,
-    /// U-Net base width (16 in the paper).
-    #[arg(long, default_value_t = 16)]
-    pub base_filters: usize,
+    /// U-Net base width (16 in the paper; with --init-from, that model's).
+    #[arg(long)]
+    pub base_filters: Option<usize>,
     /// Total optimiser steps (batch 1).
     #[arg(long, default_value_t = 1000)]
     pub steps: usize,
@@ -71,6 +71,11 @@ pub struct TrainArgs {
     /// Continue the run in `--out` from its latest checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Start a new run from this trained model folder (e.g. the shipped
+    /// fea_templates/default-coarse/model) instead of random weights: fine-tuning on your own
+    /// labelled studies. Its net and crop size must match; its blood-pool atlas is kept.
+    #[arg(long, value_name = "MODEL_DIR")]
+    pub init_from: Option<PathBuf>,
     /// Stop after this many steps of this invocation (for tests; the run stays resumable).
     #[arg(long, hide = true)]
     pub stop_after: Option<usize>,
@@ -113,7 +118,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     };
     params.augment.chance = args.augment_chance;
     params.loss.lambda = [l0, l1, l2];
-    params.net = tavr_infer::NetConfig { dropout: args.dropout, ..tavr_infer::NetConfig::heart(args.base_filters) };
+    let base = match (args.base_filters, &args.init_from) {
+        (Some(b), _) => b,
+        (None, Some(dir)) => init_base_filters(dir)?,
+        (None, None) => 16,
+    };
+    params.net = tavr_infer::NetConfig { dropout: args.dropout, ..tavr_infer::NetConfig::heart(base) };
     params.sampling.points_per_mm2 = args.points_per_mm2;
     params.sampling.max_points = args.max_points;
 
@@ -127,7 +137,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     let mut last_val = String::new();
     // Without a terminal indicatif draws nothing: log a line every 10 steps instead.
     let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let state = tavr_train::train::train(&studies, &bundle, &params, &args.out, args.resume, args.stop_after, &mut |ev| match ev {
+    let init = args.init_from.as_ref().map(|dir| tavr_train::train::InitFrom { dir: dir.clone() });
+    let state = tavr_train::train::train(&studies, &bundle, &params, &args.out, args.resume, init.as_ref(), args.stop_after, &mut |ev| match ev {
         Event::Started { next_step, .. } => {
             bar.set_position(next_step as u64);
             bar.reset_eta();
@@ -166,6 +177,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         "data": args.data,
         "bundle": bundle.manifest.name,
         "bundle_digest": bundle.digest,
+        "init_from": args.init_from,
         "params": params,
         "crop": { "size": params.input_size, "spacing_mm": params.spacing_mm() },
         "steps_done": state.next_step,
@@ -189,4 +201,14 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         args.out.display()
     );
     Ok(PipelineExitCode::OK)
+}
+
+/// The base width of the model folder `dir` (its `config.json`).
+fn init_base_filters(dir: &std::path::Path) -> anyhow::Result<usize> {
+    let p = dir.join("config.json");
+    let text = std::fs::read_to_string(&p)
+        .map_err(|e| ExpectedError::Invalid(format!("--init-from: cannot read `{}`: {e}", p.display())))?;
+    let cfg: tavr_infer::NetConfig = serde_json::from_str(&text)
+        .map_err(|e| ExpectedError::Invalid(format!("--init-from: `{}` is not a net configuration: {e}", p.display())))?;
+    Ok(cfg.base)
 }

@@ -66,6 +66,10 @@ pub struct TrainParams {
     /// checkpoints, whose crops came from the blood-pool centroid.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub locator: Option<String>,
+    /// BLAKE3 of the weights the run started from when it fine-tunes a trained model
+    /// (`--init-from`, [`train`]); `None`: the net's own random initialisation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<String>,
 }
 
 impl Default for TrainParams {
@@ -87,6 +91,7 @@ impl Default for TrainParams {
             loss: LossWeights::default(),
             centre_jitter_mm: 0.0,
             locator: None,
+            init: None,
         }
     }
 }
@@ -222,15 +227,69 @@ pub fn study_of_step(k: usize, n: usize, seed: u64) -> usize {
     order[k % n]
 }
 
+/// A trained model folder to fine-tune from (`pipeline train --init-from`).
+///
+/// A new run starts from its `weights.bpk` (with a fresh Adam state) instead of a random
+/// initialisation, and takes over its blood-pool atlas when `out` has none, because the net
+/// learned on crops placed by that atlas. Its `config.json` and `input.json` must match the run's
+/// net (dropout aside, which only acts in training) and crop.
+#[derive(Clone, Debug)]
+pub struct InitFrom {
+    pub dir: PathBuf,
+}
+
+impl InitFrom {
+    /// Checks the folder against `params` and returns the weights' path and BLAKE3.
+    pub fn check(&self, params: &TrainParams) -> Result<(PathBuf, String), TrainError> {
+        let cfg_path = self.dir.join("config.json");
+        let text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
+        let cfg: NetConfig =
+            serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", cfg_path.display())))?;
+        if (NetConfig { dropout: params.net.dropout, ..cfg.clone() }) != params.net {
+            return Err(TrainError::Model(format!(
+                "{}: the model to start from is a net with {} base filters ({} in, {} out), this run's has {} ({} in, {} out)",
+                cfg_path.display(),
+                cfg.base,
+                cfg.n_in,
+                cfg.n_out,
+                params.net.base,
+                params.net.n_in,
+                params.net.n_out
+            )));
+        }
+        let spec_path = self.dir.join(tavr_infer::model::INPUT_JSON);
+        let text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
+        let spec: tavr_infer::model::InputSpec =
+            serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", spec_path.display())))?;
+        if spec.size != params.input_size || (spec.spacing_mm - params.spacing_mm()).abs() > 1e-9 {
+            return Err(TrainError::Model(format!(
+                "{}: the model to start from reads {}³ crops at {} mm, this run {}³ at {} mm (--input-size)",
+                spec_path.display(),
+                spec.size,
+                spec.spacing_mm,
+                params.input_size,
+                params.spacing_mm()
+            )));
+        }
+        let w = self.dir.join("weights.bpk");
+        let bytes = std::fs::read(&w).map_err(io(&w))?;
+        Ok((w, blake3::hash(&bytes).to_hex().to_string()))
+    }
+}
+
 /// Trains into `out`. `resume` continues from `out/checkpoint`; without it an existing
-/// checkpoint is an error (nothing is overwritten). `stop_after` ends the run early after that
-/// many steps of this invocation (tests use it to simulate a kill at a checkpoint).
+/// checkpoint is an error (nothing is overwritten). `init` starts a new run from a trained
+/// model ([`InitFrom`]); a resumed run has its weights already and ignores it. `stop_after` ends
+/// the run early after that many steps of this invocation (tests use it to simulate a kill at a
+/// checkpoint).
+#[allow(clippy::too_many_arguments)]
 pub fn train(
     studies: &[LabelledStudy],
     bundle: &tavr_template::bundle::Bundle,
     params: &TrainParams,
     out: &Path,
     resume: bool,
+    init: Option<&InitFrom>,
     stop_after: Option<usize>,
     on_event: &mut dyn FnMut(Event<'_>),
 ) -> Result<CheckpointState, TrainError> {
@@ -247,8 +306,15 @@ pub fn train(
             serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", p.display())))?;
         // `steps`, `lr` and the loss weights may change between invocations (extend or end a
         // run; a fine-tuning phase, recorded in `changes`); nothing else may.
-        let fixed =
-            |p: &TrainParams| TrainParams { steps: 0, lr: 0.0, loss: LossWeights::default(), locator: None, ..p.clone() };
+        // The starting weights (`init`) matter only before the first checkpoint.
+        let fixed = |p: &TrainParams| TrainParams {
+            steps: 0,
+            lr: 0.0,
+            loss: LossWeights::default(),
+            locator: None,
+            init: None,
+            ..p.clone()
+        };
         if fixed(&st.params) != fixed(params) {
             return Err(TrainError::Model(format!(
                 "{}: the checkpoint was made with other settings; resume with the same ones or use a new --out",
@@ -276,17 +342,31 @@ pub fn train(
         return Err(TrainError::Model("no training studies".into()));
     }
 
+    let start = match (&prev, init) {
+        (None, Some(init)) => Some(init.check(params)?),
+        _ => None,
+    };
     let prep = Prepared::new(bundle, params)?;
     let mut crop = prep.crop_params();
     // The locator atlas: built once from the training studies (never the validation ones), then
-    // reused by resumed runs; inference finds it in the model folder.
+    // reused by resumed runs; inference finds it in the model folder. A fine-tuned model keeps
+    // the atlas of the model it starts from.
     let atlas_path = out.join(tavr_volume::locator::ATLAS_FILE);
+    let init_atlas = init.map(|i| i.dir.join(tavr_volume::locator::ATLAS_FILE)).filter(|p| p.exists());
+    if let (Some(src), Some(_), false) = (&init_atlas, &start, atlas_path.exists()) {
+        let bytes = std::fs::read(src).map_err(io(src))?;
+        tavr_mesh::fsutil::atomic_write(&atlas_path, &bytes).map_err(io(&atlas_path))?;
+    }
     if !atlas_path.exists() {
         let atlas = crate::data::build_atlas(&tr, &crop.auto_centre)?;
         atlas.write(&atlas_path).map_err(|e| TrainError::Model(format!("{}: {e}", atlas_path.display())))?;
     }
     let atlas = tavr_volume::locator::AtlasRef::of(&atlas_path).map_err(|e| TrainError::Model(e.to_string()))?;
-    let params = &TrainParams { locator: Some(atlas.blake3.clone()), ..params.clone() };
+    let params = &TrainParams {
+        locator: Some(atlas.blake3.clone()),
+        init: start.as_ref().map(|(_, digest)| digest.clone()),
+        ..params.clone()
+    };
     crop.auto_centre.atlas = Some(atlas);
     let j = params.jitter_vox();
     let train_centre = |_: usize| if j == 0 { CropCentre::Locator } else { CropCentre::Truth { margin: j, offset_vox: [0; 3] } };
@@ -302,10 +382,13 @@ pub fn train(
         crate::data::prepare_all(&tr, &prep.template, &crop, &params.sampling, params.seed, &train_centre, &|| {})?;
     let val_samples: Vec<Sample> =
         crate::data::prepare_all(&va, &prep.template, &crop, &params.sampling, params.seed ^ 0x5641, &val_centre, &|| {})?;
-    train_samples(&prep, &samples, &val_samples, prev, latest.as_deref(), (train_ids, val_ids), params, out, stop_after, on_event)
+    let start = start.as_ref().map(|(w, _)| w.as_path());
+    let ids = (train_ids, val_ids);
+    train_samples(&prep, &samples, &val_samples, prev, latest.as_deref(), start, ids, params, out, stop_after, on_event)
 }
 
-/// The loop of [`train`] on prepared samples (tests call it with synthetic ones).
+/// The loop of [`train`] on prepared samples (tests call it with synthetic ones). A new run
+/// (`prev` is `None`) starts from `init_weights` when given.
 #[allow(clippy::too_many_arguments)]
 pub fn train_samples(
     prep: &Prepared,
@@ -313,6 +396,7 @@ pub fn train_samples(
     val_samples: &[Sample],
     prev: Option<CheckpointState>,
     latest: Option<&Path>,
+    init_weights: Option<&Path>,
     (train_ids, val_ids): (Vec<String>, Vec<String>),
     params: &TrainParams,
     out: &Path,
@@ -340,21 +424,26 @@ pub fn train_samples(
                 let locator = (st.params.locator != params.locator).then(|| params.locator.clone()).flatten();
                 st.changes.push(ParamChange { step: st.next_step, lr: params.lr, loss: params.loss.clone(), locator });
             }
-            st.params = params.clone();
+            st.params = TrainParams { init: st.params.init.clone(), ..params.clone() };
             st
         }
-        None => CheckpointState {
-            next_step: 0,
-            params: params.clone(),
-            train_ids,
-            val_ids,
-            history: Vec::new(),
-            validations: Vec::new(),
-            best_cd_mm: None,
-            elapsed_s: 0.0,
-            param_ids: Vec::new(),
-            changes: Vec::new(),
-        },
+        None => {
+            if let Some(w) = init_weights {
+                load_weights(&mut net, w)?;
+            }
+            CheckpointState {
+                next_step: 0,
+                params: params.clone(),
+                train_ids,
+                val_ids,
+                history: Vec::new(),
+                validations: Vec::new(),
+                best_cd_mm: None,
+                elapsed_s: 0.0,
+                param_ids: Vec::new(),
+                changes: Vec::new(),
+            }
+        }
     };
     write_json(&out.join("config.json"), &params.net)?;
     let spec = tavr_infer::model::InputSpec { size: params.input_size, spacing_mm: params.spacing_mm() };

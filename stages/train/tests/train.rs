@@ -236,17 +236,17 @@ fn killed_and_resumed_training_follows_the_uninterrupted_trajectory() {
     let ids = (vec!["s0".to_string(), "s1".to_string()], vec!["s2".to_string()]);
 
     let full_dir = tempfile::tempdir().expect("tmp");
-    let full = train_samples(&prep, &samples, &val, None, None, ids.clone(), &params, full_dir.path(), None, &mut |_| {})
+    let full = train_samples(&prep, &samples, &val, None, None, None, ids.clone(), &params, full_dir.path(), None, &mut |_| {})
         .expect("uninterrupted run");
 
     let dir = tempfile::tempdir().expect("tmp");
-    let first = train_samples(&prep, &samples, &val, None, None, ids.clone(), &params, dir.path(), Some(2), &mut |_| {})
+    let first = train_samples(&prep, &samples, &val, None, None, None, ids.clone(), &params, dir.path(), Some(2), &mut |_| {})
         .expect("first half");
     assert_eq!(first.next_step, 2);
     // As if the process had been killed after the checkpoint: resume from disk.
     let latest = tavr_train::train::latest_checkpoint(dir.path()).expect("read").expect("a checkpoint");
     let st = tavr_train::train::read_state(dir.path()).expect("state");
-    let resumed = train_samples(&prep, &samples, &val, Some(st), Some(&latest), ids, &params, dir.path(), None, &mut |_| {})
+    let resumed = train_samples(&prep, &samples, &val, Some(st), Some(&latest), None, ids, &params, dir.path(), None, &mut |_| {})
         .expect("resumed");
     assert_eq!(resumed.history.len(), 4);
     for (a, b) in full.history.iter().zip(&resumed.history) {
@@ -258,4 +258,48 @@ fn killed_and_resumed_training_follows_the_uninterrupted_trajectory() {
     for f in ["config.json", "input.json", "weights.bpk", "log.csv", "val.csv", "loss_curve.svg", "checkpoint/LATEST"] {
         assert!(dir.path().join(f).exists(), "{f} missing");
     }
+}
+
+#[test]
+fn fine_tuning_starts_from_the_given_weights() {
+    let mut params = TrainParams { input_size: 32, steps: 2, checkpoint_every: 2, validate_every: 2, lr: 1e-3, ..TrainParams::default() };
+    params.net = tavr_infer::NetConfig { dropout: 0.0, ..tavr_infer::NetConfig::heart(2) };
+    params.sampling.max_points = 300;
+    params.sampling.min_points = 50;
+    let b = bundle();
+    let prep = Prepared::new(&b, &params).expect("prepared");
+    let samples: Vec<Sample> = (0..2).map(|k| synthetic(&prep, k, 0)).collect();
+    let val = vec![synthetic(&prep, 2, 0)];
+    let ids = (vec!["s0".to_string(), "s1".to_string()], vec!["s2".to_string()]);
+
+    // A trained model: its weights.bpk is the one validated at step 2.
+    let trained = tempfile::tempdir().expect("tmp");
+    let a = train_samples(&prep, &samples, &val, None, None, None, ids.clone(), &params, trained.path(), None, &mut |_| {})
+        .expect("first run");
+    let cd_a = a.validations.last().expect("validated").cd_mm;
+
+    // A new run from those weights with a zero learning rate validates to the same CD after its
+    // first step; one from random weights does not.
+    let still = TrainParams { lr: 0.0, steps: 1, validate_every: 1, seed: 99, ..params.clone() };
+    let w = trained.path().join("weights.bpk");
+    let tuned = tempfile::tempdir().expect("tmp");
+    let b_run = train_samples(&prep, &samples, &val, None, None, Some(&w), ids.clone(), &still, tuned.path(), None, &mut |_| {})
+        .expect("fine-tuning run");
+    let cd_b = b_run.validations[0].cd_mm;
+    assert!((cd_a - cd_b).abs() <= 1e-6 * cd_a, "{cd_a} vs {cd_b}");
+    let fresh = tempfile::tempdir().expect("tmp");
+    let c_run = train_samples(&prep, &samples, &val, None, None, None, ids, &still, fresh.path(), None, &mut |_| {})
+        .expect("fresh run");
+    assert!((c_run.validations[0].cd_mm - cd_a).abs() > 1e-4, "a random start validated like the trained model");
+
+    // The model folder is checked against the run's net and crop before anything is trained.
+    let init = tavr_train::train::InitFrom { dir: trained.path().to_path_buf() };
+    let (_, digest) = init.check(&params).expect("matching model");
+    assert_eq!(digest.len(), 64);
+    let wider = TrainParams { net: tavr_infer::NetConfig { dropout: 0.0, ..tavr_infer::NetConfig::heart(4) }, ..params.clone() };
+    let e = init.check(&wider).expect_err("another width").to_string();
+    assert!(e.contains("config.json") && e.contains("2 base filters") && e.contains("has 4"), "{e}");
+    let bigger = TrainParams { input_size: 64, ..params };
+    let e = init.check(&bigger).expect_err("another crop").to_string();
+    assert!(e.contains("input.json") && e.contains("32³") && e.contains("64³"), "{e}");
 }
