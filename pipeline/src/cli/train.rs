@@ -178,7 +178,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         "bundle": bundle.manifest.name,
         "bundle_digest": bundle.digest,
         "init_from": args.init_from,
-        "params": params,
+        "params": state.params,
         "crop": { "size": params.input_size, "spacing_mm": params.spacing_mm() },
         "steps_done": state.next_step,
         "changes": state.changes,

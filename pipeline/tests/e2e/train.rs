@@ -1,5 +1,5 @@
-//! `pipeline train` (kill-free stop, refusal to overwrite, resume), the model folder, and
-//! `pipeline eval` on a held-out phantom run with the trained model.
+//! `pipeline train` (kill-free stop, refusal to overwrite, resume, fine-tuning with `--init-from`),
+//! the model folder, and `pipeline eval` on a held-out phantom run with the trained model.
 
 use std::path::Path;
 
@@ -52,6 +52,34 @@ fn train_resume_and_eval_on_phantoms() {
     let input = json(&model.join("input.json"));
     assert_eq!(input["size"], 64);
     assert_eq!(input["spacing_mm"], 2.5);
+
+    // Fine-tuning: a new run from the trained model keeps its width (no --base-filters) and its
+    // atlas, and records the weights it started from; a net of another width is refused.
+    let tuned = root.join("tuned");
+    let tune = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "train", "--data", s(&data.join("cohort.yaml")), "--bundle", s(&bundle), "--out", s(&tuned),
+            "--init-from", s(&model), "--input-size", "64", "--steps", "1", "--max-points", "300",
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+        v.extend(extra.iter().map(|x| x.to_string()));
+        v
+    };
+    let (code, _, err) = call(tune(&["--base-filters", "4"]));
+    assert_ne!(code, 0);
+    assert!(err.contains("config.json") && err.contains("2 base filters"), "{err}");
+    let (code, out, err) = call(tune(&[]));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("trained 1 of 1 steps"), "{out}");
+    let record = json(&tuned.join("train.json"));
+    assert_eq!(record["params"]["net"]["base"], 2, "{record}");
+    assert_eq!(record["params"]["init"].as_str().map(str::len), Some(64), "{record}");
+    assert_eq!(record["params"]["locator"], json(&model.join("train.json"))["params"]["locator"], "{record}");
+    assert!(record["init_from"].as_str().is_some_and(|p| p.ends_with("model")), "{record}");
+    let atlas = |d: &Path| std::fs::read(d.join("locator.nii.gz")).expect("atlas");
+    assert_eq!(atlas(&tuned), atlas(&model));
 
     // A held-out study (other seed) through the heart stage with the trained model, then eval.
     let held = root.join("held");
