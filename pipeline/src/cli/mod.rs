@@ -51,6 +51,8 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Train the heart net on a cohort with truth meshes (resumable).
     Train(train::TrainArgs),
+    /// Average weight files of one net (e.g. checkpoints of one training run) into one.
+    AverageWeights(train::AverageArgs),
     /// Generate a synthetic CT cohort with ground truth (demo, test and training data).
     Phantom(phantom::PhantomArgs),
     /// Convert a reference DeepCarve PyTorch checkpoint to burnpack (`.bpk`).
@@ -84,6 +86,7 @@ pub fn main() -> ExitCode {
         Command::Template(cmd) => template::run(cmd),
         Command::Phantom(args) => phantom::run(&args),
         Command::Train(args) => train::run(&args),
+        Command::AverageWeights(args) => train::average(&args),
         Command::Eval(args) => eval::run(&args),
         Command::ImportTorch(args) => import_torch::run(&args),
         Command::ExecJob(args) => exec_job::run(&args, registry()),

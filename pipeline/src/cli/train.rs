@@ -212,3 +212,36 @@ fn init_base_filters(dir: &std::path::Path) -> anyhow::Result<usize> {
         .map_err(|e| ExpectedError::Invalid(format!("--init-from: `{}` is not a net configuration: {e}", p.display())))?;
     Ok(cfg.base)
 }
+
+#[derive(Debug, Args)]
+pub struct AverageArgs {
+    /// Model folder whose `config.json` describes the net of the weight files.
+    #[arg(long, value_name = "MODEL_DIR")]
+    pub model: PathBuf,
+    /// Where to write the mean weights (`.bpk`; replaced atomically).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Weight files (`.bpk`) of that net, e.g. the `checkpoint/step-*/weights.bpk` of one run.
+    #[arg(required = true, num_args = 2..)]
+    pub weights: Vec<PathBuf>,
+}
+
+/// `pipeline average-weights`: the element-wise mean of the files (stochastic weight averaging).
+pub fn average(args: &AverageArgs) -> anyhow::Result<u8> {
+    let p = args.model.join("config.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| ExpectedError::Invalid(format!("cannot read `{}`: {e}", p.display())))?;
+    let cfg: tavr_infer::NetConfig = serde_json::from_str(&text)
+        .map_err(|e| ExpectedError::Invalid(format!("`{}` is not a net configuration: {e}", p.display())))?;
+    let bytes = tavr_train::train::average_weights(&cfg, &args.weights).map_err(|e| {
+        let cause = std::error::Error::source(&e).map(|s| format!(": {s}")).unwrap_or_default();
+        ExpectedError::Invalid(format!("{e}{cause}"))
+    })?;
+    tavr_mesh::fsutil::atomic_write(&args.out, &bytes).with_context(|| format!("failed to write `{}`", args.out.display()))?;
+    println!(
+        "averaged {} weight files into {} (BLAKE3 {})",
+        args.weights.len(),
+        args.out.display(),
+        blake3::hash(&bytes).to_hex()
+    );
+    Ok(PipelineExitCode::OK)
+}

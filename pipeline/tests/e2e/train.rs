@@ -1,4 +1,5 @@
 //! `pipeline train` (kill-free stop, refusal to overwrite, resume, fine-tuning with `--init-from`),
+//! `pipeline average-weights`,
 //! the model folder, and `pipeline eval` on a held-out phantom run with the trained model.
 
 use std::path::Path;
@@ -80,6 +81,21 @@ fn train_resume_and_eval_on_phantoms() {
     assert!(record["init_from"].as_str().is_some_and(|p| p.ends_with("model")), "{record}");
     let atlas = |d: &Path| std::fs::read(d.join("locator.nii.gz")).expect("atlas");
     assert_eq!(atlas(&tuned), atlas(&model));
+
+    // The two models' weights averaged (same net): a file of the same size, announced with its
+    // digest; a file of another net is refused with its path.
+    let avg = root.join("avg.bpk");
+    let (w1, w2) = (model.join("weights.bpk"), tuned.join("weights.bpk"));
+    let (code, out, err) = run(&["average-weights", "--model", s(&model), "--out", s(&avg), s(&w1), s(&w2)]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("averaged 2 weight files") && out.contains("BLAKE3"), "{out}");
+    assert_eq!(std::fs::metadata(&avg).expect("avg").len(), std::fs::metadata(&w1).expect("w1").len());
+    let cfg = root.join("cfg4");
+    std::fs::create_dir_all(&cfg).expect("mkdir");
+    std::fs::write(cfg.join("config.json"), r#"{"base": 4}"#).expect("write");
+    let (code, _, err) = run(&["average-weights", "--model", s(&cfg), "--out", s(&root.join("x.bpk")), s(&w1), s(&w2)]);
+    assert_ne!(code, 0);
+    assert!(err.contains("weights.bpk") && err.contains("do not fit"), "{err}");
 
     // A held-out study (other seed) through the heart stage with the trained model, then eval.
     let held = root.join("held");

@@ -198,10 +198,63 @@ pub fn weights_bytes(net: &HeartNet) -> Result<Vec<u8>, TrainError> {
     Ok(store.get_bytes().map_err(|e| TrainError::Model(e.to_string()))?.to_vec())
 }
 
+/// Collects every parameter's values, in module order.
+struct ValueCollector(Vec<Vec<f32>>);
+impl ModuleVisitor for ValueCollector {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.val().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 parameters"));
+    }
+}
+
+/// Replaces every parameter's values, in module order.
+struct ValueSetter(std::vec::IntoIter<Vec<f32>>);
+impl ModuleMapper for ValueSetter {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let vals = self.0.next().expect("one value list per parameter");
+        param.map(|t| Tensor::from_data(TensorData::new(vals, t.shape()), &t.device()))
+    }
+}
+
+/// The element-wise mean of several weight files of the net `cfg` (stochastic weight
+/// averaging of points along one training run: Izmailov et al., "Averaging Weights Leads to
+/// Wider Optima and Better Generalization", UAI 2018), as burnpack bytes. Every parameter of the
+/// heart net is a weight (its InstanceNorm has no running statistics to recompute).
+pub fn average_weights(cfg: &NetConfig, files: &[PathBuf]) -> Result<Vec<u8>, TrainError> {
+    let dev = Device::flex();
+    let mut sum: Option<Vec<Vec<f64>>> = None;
+    for f in files {
+        let mut net = cfg.init(&dev);
+        load_weights(&mut net, f)?;
+        let mut c = ValueCollector(Vec::new());
+        net.visit(&mut c);
+        match &mut sum {
+            None => sum = Some(c.0.iter().map(|v| v.iter().map(|&x| x as f64).collect()).collect()),
+            Some(acc) => {
+                for (a, v) in acc.iter_mut().zip(&c.0) {
+                    a.iter_mut().zip(v).for_each(|(a, &x)| *a += x as f64);
+                }
+            }
+        }
+    }
+    let Some(sum) = sum else {
+        return Err(TrainError::Model("no weight files to average".into()));
+    };
+    let k = files.len() as f64;
+    let mean: Vec<Vec<f32>> = sum.into_iter().map(|v| v.into_iter().map(|x| (x / k) as f32).collect()).collect();
+    let net = cfg.init(&dev).map(&mut ValueSetter(mean.into_iter()));
+    weights_bytes(&net)
+}
+
 fn load_weights(net: &mut HeartNet, path: &Path) -> Result<(), TrainError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(bytes)));
-    let r = net.load_from(&mut store).map_err(|e| TrainError::Model(format!("{}: {e}", path.display())))?;
+    // burn lists every mismatched tensor; the first one says enough.
+    let r = net.load_from(&mut store).map_err(|e| {
+        let e = e.to_string();
+        let short: String = e.chars().take(200).collect();
+        let more = if short.len() < e.len() { " …" } else { "" };
+        TrainError::Model(format!("{}: the weights do not fit the net ({short}{more})", path.display()))
+    })?;
     if !r.missing.is_empty() || !r.errors.is_empty() {
         return Err(TrainError::Model(format!("{}: weights do not fit the net", path.display())));
     }

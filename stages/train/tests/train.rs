@@ -1,5 +1,5 @@
 //! Gradient checks (finite differences against autodiff) for the training pieces, and the
-//! exact-resume property of the training loop.
+//! exact-resume property of the training loop, fine-tuning and weight averaging.
 
 use burn::tensor::{Device, Tensor, TensorData};
 use tavr_infer::{field_tensor, BsplineGrid};
@@ -12,6 +12,14 @@ use tavr_train::train::{train_samples, TrainParams};
 
 fn dev() -> Device {
     Device::flex()
+}
+
+/// The flex device's random stream is process-wide: tests that seed it or draw from it (net
+/// initialisation, dropout masks) hold this lock so that they cannot reorder each other's draws.
+static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn device_rng() -> std::sync::MutexGuard<'static, ()> {
+    DEVICE_RNG.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 fn t2(v: &[f32], r: usize, c: usize, d: &Device) -> Tensor<2> {
@@ -225,6 +233,7 @@ fn synthetic(prep: &Prepared, k: usize, margin: usize) -> Sample {
 
 #[test]
 fn killed_and_resumed_training_follows_the_uninterrupted_trajectory() {
+    let _rng = device_rng();
     let mut params = TrainParams { input_size: 32, steps: 4, checkpoint_every: 2, validate_every: 2, lr: 1e-3, ..TrainParams::default() };
     params.net = tavr_infer::NetConfig { dropout: 0.4, ..tavr_infer::NetConfig::heart(2) };
     params.sampling.max_points = 300;
@@ -262,6 +271,7 @@ fn killed_and_resumed_training_follows_the_uninterrupted_trajectory() {
 
 #[test]
 fn fine_tuning_starts_from_the_given_weights() {
+    let _rng = device_rng();
     let mut params = TrainParams { input_size: 32, steps: 2, checkpoint_every: 2, validate_every: 2, lr: 1e-3, ..TrainParams::default() };
     params.net = tavr_infer::NetConfig { dropout: 0.0, ..tavr_infer::NetConfig::heart(2) };
     params.sampling.max_points = 300;
@@ -302,4 +312,49 @@ fn fine_tuning_starts_from_the_given_weights() {
     let bigger = TrainParams { input_size: 64, ..params };
     let e = init.check(&bigger).expect_err("another crop").to_string();
     assert!(e.contains("input.json") && e.contains("32³") && e.contains("64³"), "{e}");
+}
+
+/// Every parameter value of a net, in module order.
+fn param_values(net: &tavr_infer::net::HeartNet) -> Vec<f32> {
+    struct C(Vec<f32>);
+    impl burn::module::ModuleVisitor for C {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            self.0.extend(p.val().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32"));
+        }
+    }
+    let mut c = C(Vec::new());
+    burn::module::Module::visit(net, &mut c);
+    c.0
+}
+
+#[test]
+fn averaged_weights_are_the_elementwise_mean() {
+    let _rng = device_rng();
+    let cfg = tavr_infer::NetConfig::heart(2);
+    let d = dev();
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut files = Vec::new();
+    let mut values = Vec::new();
+    for seed in [1u64, 2, 3] {
+        d.seed(seed);
+        let net = cfg.init(&d);
+        values.push(param_values(&net));
+        let f = dir.path().join(format!("w{seed}.bpk"));
+        std::fs::write(&f, tavr_train::train::weights_bytes(&net).expect("bytes")).expect("write");
+        files.push(f);
+    }
+    assert_ne!(values[0], values[1], "seeds gave the same net");
+    let bytes = tavr_train::train::average_weights(&cfg, &files).expect("average");
+    let mut net = cfg.init(&d);
+    let mut store = burn::store::BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
+    let r = burn::store::ModuleSnapshot::load_from(&mut net, &mut store).expect("load");
+    assert!(r.missing.is_empty() && r.errors.is_empty());
+    let got = param_values(&net);
+    assert_eq!(got.len(), values[0].len());
+    for (i, g) in got.iter().enumerate() {
+        let want = (values[0][i] as f64 + values[1][i] as f64 + values[2][i] as f64) / 3.0;
+        assert!((*g as f64 - want).abs() <= 1e-6 * want.abs().max(1e-3), "parameter value {i}: {g} vs {want}");
+    }
+    let e = tavr_train::train::average_weights(&cfg, &[]).expect_err("nothing to average").to_string();
+    assert!(e.contains("no weight files"), "{e}");
 }
