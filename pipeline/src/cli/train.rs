@@ -120,7 +120,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     params.loss.lambda = [l0, l1, l2];
     let base = match (args.base_filters, &args.init_from) {
         (Some(b), _) => b,
-        (None, Some(dir)) => init_base_filters(dir)?,
+        (None, Some(dir)) => model_net(dir)?.base,
         (None, None) => 16,
     };
     params.net = tavr_infer::NetConfig { dropout: args.dropout, ..tavr_infer::NetConfig::heart(base) };
@@ -203,19 +203,15 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     Ok(PipelineExitCode::OK)
 }
 
-/// The base width of the model folder `dir` (its `config.json`).
-fn init_base_filters(dir: &std::path::Path) -> anyhow::Result<usize> {
-    let p = dir.join("config.json");
-    let text = std::fs::read_to_string(&p)
-        .map_err(|e| ExpectedError::Invalid(format!("--init-from: cannot read `{}`: {e}", p.display())))?;
-    let cfg: tavr_infer::NetConfig = serde_json::from_str(&text)
-        .map_err(|e| ExpectedError::Invalid(format!("--init-from: `{}` is not a net configuration: {e}", p.display())))?;
-    Ok(cfg.base)
+/// The net of the model folder `dir` (its `config.json`).
+fn model_net(dir: &std::path::Path) -> anyhow::Result<tavr_infer::NetConfig> {
+    let files = tavr_infer::model::ModelFiles::from_dir(dir).map_err(|e| ExpectedError::Invalid(e.to_string()))?;
+    Ok(files.config)
 }
 
 #[derive(Debug, Args)]
 pub struct AverageArgs {
-    /// Model folder whose `config.json` describes the net of the weight files.
+    /// Model folder (`config.json` and weights) whose net the weight files are of.
     #[arg(long, value_name = "MODEL_DIR")]
     pub model: PathBuf,
     /// Where to write the mean weights (`.bpk`; replaced atomically).
@@ -228,10 +224,7 @@ pub struct AverageArgs {
 
 /// `pipeline average-weights`: the element-wise mean of the files (stochastic weight averaging).
 pub fn average(args: &AverageArgs) -> anyhow::Result<u8> {
-    let p = args.model.join("config.json");
-    let text = std::fs::read_to_string(&p).map_err(|e| ExpectedError::Invalid(format!("cannot read `{}`: {e}", p.display())))?;
-    let cfg: tavr_infer::NetConfig = serde_json::from_str(&text)
-        .map_err(|e| ExpectedError::Invalid(format!("`{}` is not a net configuration: {e}", p.display())))?;
+    let cfg = model_net(&args.model)?;
     let bytes = tavr_train::train::average_weights(&cfg, &args.weights).map_err(|e| {
         let cause = std::error::Error::source(&e).map(|s| format!(": {s}")).unwrap_or_default();
         ExpectedError::Invalid(format!("{e}{cause}"))

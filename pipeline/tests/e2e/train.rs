@@ -93,6 +93,7 @@ fn train_resume_and_eval_on_phantoms() {
     let cfg = root.join("cfg4");
     std::fs::create_dir_all(&cfg).expect("mkdir");
     std::fs::write(cfg.join("config.json"), r#"{"base": 4}"#).expect("write");
+    std::fs::copy(&w1, cfg.join("weights.bpk")).expect("copy");
     let (code, _, err) = run(&["average-weights", "--model", s(&cfg), "--out", s(&root.join("x.bpk")), s(&w1), s(&w2)]);
     assert_ne!(code, 0);
     assert!(err.contains("weights.bpk") && err.contains("do not fit"), "{err}");

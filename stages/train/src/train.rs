@@ -206,6 +206,13 @@ impl ModuleVisitor for ValueCollector {
     }
 }
 
+/// Every parameter's values of `net`, one list per parameter in module order.
+pub fn param_values(net: &HeartNet) -> Vec<Vec<f32>> {
+    let mut c = ValueCollector(Vec::new());
+    net.visit(&mut c);
+    c.0
+}
+
 /// Replaces every parameter's values, in module order.
 struct ValueSetter(std::vec::IntoIter<Vec<f32>>);
 impl ModuleMapper for ValueSetter {
@@ -225,12 +232,11 @@ pub fn average_weights(cfg: &NetConfig, files: &[PathBuf]) -> Result<Vec<u8>, Tr
     for f in files {
         let mut net = cfg.init(&dev);
         load_weights(&mut net, f)?;
-        let mut c = ValueCollector(Vec::new());
-        net.visit(&mut c);
+        let values = param_values(&net);
         match &mut sum {
-            None => sum = Some(c.0.iter().map(|v| v.iter().map(|&x| x as f64).collect()).collect()),
+            None => sum = Some(values.iter().map(|v| v.iter().map(|&x| x as f64).collect()).collect()),
             Some(acc) => {
-                for (a, v) in acc.iter_mut().zip(&c.0) {
+                for (a, v) in acc.iter_mut().zip(&values) {
                     a.iter_mut().zip(v).for_each(|(a, &x)| *a += x as f64);
                 }
             }
@@ -294,10 +300,10 @@ pub struct InitFrom {
 impl InitFrom {
     /// Checks the folder against `params` and returns the weights' path and BLAKE3.
     pub fn check(&self, params: &TrainParams) -> Result<(PathBuf, String), TrainError> {
+        let model = |e: tavr_infer::InferError| TrainError::Model(e.to_string());
+        let files = tavr_infer::model::ModelFiles::from_dir(&self.dir).map_err(model)?;
+        let cfg = &files.config;
         let cfg_path = self.dir.join("config.json");
-        let text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
-        let cfg: NetConfig =
-            serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", cfg_path.display())))?;
         if (NetConfig { dropout: params.net.dropout, ..cfg.clone() }) != params.net {
             return Err(TrainError::Model(format!(
                 "{}: the model to start from is a net with {} base filters ({} in, {} out), this run's has {} ({} in, {} out)",
@@ -311,9 +317,9 @@ impl InitFrom {
             )));
         }
         let spec_path = self.dir.join(tavr_infer::model::INPUT_JSON);
-        let text = std::fs::read_to_string(&spec_path).map_err(io(&spec_path))?;
-        let spec: tavr_infer::model::InputSpec =
-            serde_json::from_str(&text).map_err(|e| TrainError::Model(format!("{}: {e}", spec_path.display())))?;
+        let spec = files.input_spec().map_err(model)?.ok_or_else(|| {
+            TrainError::Model(format!("{}: missing; a model to start from records its crop there", spec_path.display()))
+        })?;
         if spec.size != params.input_size || (spec.spacing_mm - params.spacing_mm()).abs() > 1e-9 {
             return Err(TrainError::Model(format!(
                 "{}: the model to start from reads {}³ crops at {} mm, this run {}³ at {} mm (--input-size)",
@@ -324,7 +330,9 @@ impl InitFrom {
                 params.spacing_mm()
             )));
         }
-        let w = self.dir.join("weights.bpk");
+        let tavr_infer::model::Weights::Burnpack { path: w } = files.weights else {
+            return Err(TrainError::Model(format!("{}: no weights.bpk to start from", self.dir.display())));
+        };
         let bytes = std::fs::read(&w).map_err(io(&w))?;
         Ok((w, blake3::hash(&bytes).to_hex().to_string()))
     }

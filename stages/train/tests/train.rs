@@ -231,18 +231,31 @@ fn synthetic(prep: &Prepared, k: usize, margin: usize) -> Sample {
     }
 }
 
+/// A 32³ base-2 training run of `steps` steps, checkpointed and validated every 2.
+fn tiny_params(steps: usize, dropout: f64) -> TrainParams {
+    let mut params = TrainParams { input_size: 32, steps, checkpoint_every: 2, validate_every: 2, lr: 1e-3, ..TrainParams::default() };
+    params.net = tavr_infer::NetConfig { dropout, ..tavr_infer::NetConfig::heart(2) };
+    params.sampling.max_points = 300;
+    params.sampling.min_points = 50;
+    params
+}
+
+type Ids = (Vec<String>, Vec<String>);
+
+/// Two synthetic training samples (centre-jitter `margin`), one validation sample, their ids.
+fn tiny_data(params: &TrainParams, margin: usize) -> (Prepared, Vec<Sample>, Vec<Sample>, Ids) {
+    let prep = Prepared::new(&bundle(), params).expect("prepared");
+    let samples: Vec<Sample> = (0..2).map(|k| synthetic(&prep, k, margin)).collect();
+    let val = vec![synthetic(&prep, 2, 0)];
+    let ids = (vec!["s0".to_string(), "s1".to_string()], vec!["s2".to_string()]);
+    (prep, samples, val, ids)
+}
+
 #[test]
 fn killed_and_resumed_training_follows_the_uninterrupted_trajectory() {
     let _rng = device_rng();
-    let mut params = TrainParams { input_size: 32, steps: 4, checkpoint_every: 2, validate_every: 2, lr: 1e-3, ..TrainParams::default() };
-    params.net = tavr_infer::NetConfig { dropout: 0.4, ..tavr_infer::NetConfig::heart(2) };
-    params.sampling.max_points = 300;
-    params.sampling.min_points = 50;
-    let b = bundle();
-    let prep = Prepared::new(&b, &params).expect("prepared");
-    let samples: Vec<Sample> = (0..2).map(|k| synthetic(&prep, k, 2)).collect();
-    let val = vec![synthetic(&prep, 2, 0)];
-    let ids = (vec!["s0".to_string(), "s1".to_string()], vec!["s2".to_string()]);
+    let params = tiny_params(4, 0.4);
+    let (prep, samples, val, ids) = tiny_data(&params, 2);
 
     let full_dir = tempfile::tempdir().expect("tmp");
     let full = train_samples(&prep, &samples, &val, None, None, None, ids.clone(), &params, full_dir.path(), None, &mut |_| {})
@@ -272,15 +285,8 @@ fn killed_and_resumed_training_follows_the_uninterrupted_trajectory() {
 #[test]
 fn fine_tuning_starts_from_the_given_weights() {
     let _rng = device_rng();
-    let mut params = TrainParams { input_size: 32, steps: 2, checkpoint_every: 2, validate_every: 2, lr: 1e-3, ..TrainParams::default() };
-    params.net = tavr_infer::NetConfig { dropout: 0.0, ..tavr_infer::NetConfig::heart(2) };
-    params.sampling.max_points = 300;
-    params.sampling.min_points = 50;
-    let b = bundle();
-    let prep = Prepared::new(&b, &params).expect("prepared");
-    let samples: Vec<Sample> = (0..2).map(|k| synthetic(&prep, k, 0)).collect();
-    let val = vec![synthetic(&prep, 2, 0)];
-    let ids = (vec!["s0".to_string(), "s1".to_string()], vec!["s2".to_string()]);
+    let params = tiny_params(2, 0.0);
+    let (prep, samples, val, ids) = tiny_data(&params, 0);
 
     // A trained model: its weights.bpk is the one validated at step 2.
     let trained = tempfile::tempdir().expect("tmp");
@@ -316,15 +322,7 @@ fn fine_tuning_starts_from_the_given_weights() {
 
 /// Every parameter value of a net, in module order.
 fn param_values(net: &tavr_infer::net::HeartNet) -> Vec<f32> {
-    struct C(Vec<f32>);
-    impl burn::module::ModuleVisitor for C {
-        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
-            self.0.extend(p.val().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32"));
-        }
-    }
-    let mut c = C(Vec::new());
-    burn::module::Module::visit(net, &mut c);
-    c.0
+    tavr_train::train::param_values(net).concat()
 }
 
 #[test]
