@@ -46,6 +46,10 @@ pub struct TrainArgs {
     pub dropout: f64,
     #[arg(long, default_value_t = 1234)]
     pub seed: u64,
+    /// Share of the cohort's studies held out for validation (split by `--seed`; kept on
+    /// `--resume`). A large cohort needs fewer than the default 20 %.
+    #[arg(long, default_value_t = 0.2)]
+    pub val_fraction: f64,
     #[arg(long, default_value_t = 25)]
     pub checkpoint_every: usize,
     #[arg(long, default_value_t = 100)]
@@ -91,6 +95,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     if [l0, l1, l2].iter().any(|l| !(l.is_finite() && *l >= 0.0)) {
         return Err(ExpectedError::Invalid(format!("--lambda weights must be finite and ≥ 0, not {:?}", args.lambda)).into());
     }
+    if !(args.val_fraction > 0.0 && args.val_fraction < 1.0) {
+        return Err(ExpectedError::Invalid(format!("--val-fraction must lie in (0, 1), not {}", args.val_fraction)).into());
+    }
     let cohort = crate::cohort::load(&args.data, registry()).map_err(ExpectedError::Cohort)?;
     let mut studies = Vec::new();
     for s in &cohort.studies {
@@ -111,6 +118,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         lr: args.lr,
         steps: args.steps,
         seed: args.seed,
+        val_fraction: args.val_fraction,
         checkpoint_every: args.checkpoint_every.max(1),
         validate_every: args.validate_every.max(1),
         centre_jitter_mm: args.centre_jitter_mm,

@@ -71,10 +71,16 @@ fn train_resume_and_eval_on_phantoms() {
     let (code, _, err) = call(tune(&["--base-filters", "4"]));
     assert_ne!(code, 0);
     assert!(err.contains("config.json") && err.contains("2 base filters"), "{err}");
-    let (code, out, err) = call(tune(&[]));
+    let (code, _, err) = call(tune(&["--val-fraction", "1"]));
+    assert_ne!(code, 0);
+    assert!(err.contains("--val-fraction"), "{err}");
+    // Two of the three studies held out (the default 20 % holds out one).
+    let (code, out, err) = call(tune(&["--val-fraction", "0.5"]));
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("trained 1 of 1 steps"), "{out}");
     let record = json(&tuned.join("train.json"));
+    assert_eq!(record["val_studies"].as_array().map(Vec::len), Some(2), "{record}");
+    assert_eq!(json(&model.join("train.json"))["val_studies"].as_array().map(Vec::len), Some(1));
     assert_eq!(record["params"]["net"]["base"], 2, "{record}");
     assert_eq!(record["params"]["init"].as_str().map(str::len), Some(64), "{record}");
     assert_eq!(record["params"]["locator"], json(&model.join("train.json"))["params"]["locator"], "{record}");
