@@ -174,6 +174,26 @@ pub fn canonical(v: &serde_json::Value) -> serde_json::Value {
     }
 }
 
+/// The params as a cache key sees them: every object that references a file by content —
+/// both a `path` and a `blake3` field, as `tavr_volume::locator::AtlasRef` — loses its `path`.
+/// Paths never enter keys (moving a model folder must not re-run the crops that read its
+/// atlas); the content digest does.
+pub fn without_file_paths(v: &serde_json::Value) -> serde_json::Value {
+    match v {
+        serde_json::Value::Object(m) => {
+            let by_content = m.contains_key("path") && m.get("blake3").is_some_and(serde_json::Value::is_string);
+            serde_json::Value::Object(
+                m.iter()
+                    .filter(|(k, _)| !(by_content && k.as_str() == "path"))
+                    .map(|(k, v)| (k.clone(), without_file_paths(v)))
+                    .collect(),
+            )
+        }
+        serde_json::Value::Array(a) => serde_json::Value::Array(a.iter().map(without_file_paths).collect()),
+        other => other.clone(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -243,5 +263,21 @@ mod tests {
         let v = json!({"b": {"z": 1, "a": [ {"y": 1, "x": 2} ]}, "a": 0});
         let s = serde_json::to_string(&canonical(&v)).expect("json");
         assert_eq!(s, r#"{"a":0,"b":{"a":[{"x":2,"y":1}],"z":1}}"#);
+    }
+
+    #[test]
+    fn file_references_are_keyed_by_content_not_path() {
+        let crop = |path: &str, blake3: &str| {
+            let params = json!({"size": 64, "auto_centre": {"atlas": {"path": path, "blake3": blake3}}});
+            KeyParts { params: without_file_paths(&canonical(&params)), ..parts() }
+        };
+        let here = crop("/home/a/bundle/model/locator.nii.gz", "aa");
+        assert_eq!(crop("/mnt/moved/model/locator.nii.gz", "aa").key(), here.key());
+        let other = crop("/home/a/bundle/model/locator.nii.gz", "bb");
+        assert_ne!(other.key(), here.key());
+        assert_eq!(other.diff(&here), vec![KeyChange::Params { fields: vec!["auto_centre".into()] }]);
+        // A `path` without a content digest beside it is a plain parameter and stays.
+        let plain = json!({"out": {"path": "a"}});
+        assert_eq!(without_file_paths(&plain), plain);
     }
 }

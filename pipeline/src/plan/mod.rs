@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
@@ -199,13 +199,20 @@ pub fn plan(
 
     // Shared inputs, digested once and only if a selected stage reads them.
     let needs = |f: fn(&crate::stages::Reads) -> bool| registry.stages().find(|s| selected.contains(s.id()) && f(&s.reads()));
-    let shared = |stage: Option<&dyn crate::stages::ErasedStage>, path: &Option<PathBuf>, what, field| {
+    let shared = |stage: Option<&dyn crate::stages::ErasedStage>,
+                  path: &Option<PathBuf>,
+                  what,
+                  field,
+                  keep: &dyn Fn(&Path) -> bool| {
         let Some(stage) = stage else { return Ok(None) };
         let path = path.as_ref().ok_or(PlanError::MissingShared { stage: stage.id(), what, field })?;
-        digests.path(path).map(|d| Some((path.clone(), d))).map_err(|err| PlanError::Shared { what, path: path.clone(), err })
+        digests
+            .path_filtered(path, keep)
+            .map(|d| Some((path.clone(), d)))
+            .map_err(|err| PlanError::Shared { what, path: path.clone(), err })
     };
-    let bundle = shared(needs(|r| r.bundle), &cohort.template, "template bundle", "template")?;
-    let weights = shared(needs(|r| r.weights), &cohort.model, "model weights", "model")?;
+    let bundle = shared(needs(|r| r.bundle), &cohort.template, "template bundle", "template", &bundle_file_is_read)?;
+    let weights = shared(needs(|r| r.weights), &cohort.model, "model weights", "model", &model_file_is_read)?;
 
     let force_process = cohort.resources.isolation == IsolationChoice::Process;
     let mut jobs: Vec<Job> = Vec::new();
@@ -279,7 +286,7 @@ pub fn plan(
                 stage: id.to_string(),
                 stage_version: stage.version(),
                 study: study.info.id.clone(),
-                params: params.clone(),
+                params: key::without_file_paths(&params),
                 source: src,
                 bundle: if stage.reads().bundle { bundle.as_ref().map(|b| b.1.clone()) } else { None },
                 weights: if stage.reads().weights { weights.as_ref().map(|w| w.1.clone()) } else { None },
@@ -321,6 +328,22 @@ pub fn plan(
         }
     }
     Ok(Plan { jobs, notes })
+}
+
+/// Whether a file of the template bundle (path relative to it) enters its digest: all but the
+/// bundle's own `model/` folder, which is digested as the model weights when a stage reads
+/// them (a new model must not re-key the stages that read only the template).
+fn bundle_file_is_read(rel: &Path) -> bool {
+    !rel.starts_with(crate::cohort::BUNDLE_MODEL_DIR)
+}
+
+/// Whether a file of a model folder (path relative to it) enters the weights digest: the files
+/// the heart stage loads (`tavr_infer::ModelFiles::from_dir`, `input_spec`, the locator atlas).
+/// MODEL.md, loss curves, `train.json`, logs and earlier runs' records beside them do not.
+fn model_file_is_read(rel: &Path) -> bool {
+    const READ: [&str; 5] =
+        ["config.json", "weights.bpk", "weights.pt", tavr_infer::model::INPUT_JSON, tavr_volume::locator::ATLAS_FILE];
+    rel.to_str().is_some_and(|r| READ.contains(&r))
 }
 
 fn why_absent(store: &Store, study: &str, stage: &str, parts: &KeyParts, key: &CacheKey) -> Reason {

@@ -322,3 +322,47 @@ fn ct_rewritten_behind_the_stat_cache_is_caught_at_run_time() {
     assert!(a.error.as_deref().unwrap_or("").contains("changed after planning"), "{a:?}");
     assert_eq!(status_of(&r, "s2", "a").status, "done");
 }
+
+#[test]
+fn bundle_and_model_digests_cover_only_the_files_stages_read() {
+    use crate::store::digest::DigestCache;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let b = dir.path().join("bundle");
+    let m = b.join(crate::cohort::BUNDLE_MODEL_DIR);
+    std::fs::create_dir_all(m.join("tune1-run")).expect("mkdir");
+    let write = |p: PathBuf, bytes: &[u8]| std::fs::write(p, bytes).expect("write");
+    write(b.join("bundle.yaml"), b"manifest");
+    write(b.join("template.inp"), b"deck");
+    for f in ["config.json", "weights.bpk", "input.json", "locator.nii.gz", "MODEL.md", "loss_curve.png"] {
+        write(m.join(f), f.as_bytes());
+    }
+    write(m.join("tune1-run/log.csv"), b"step,loss");
+    let c = DigestCache::open(dir.path().join("d.json"));
+    let digests = || {
+        (
+            c.path_filtered(&b, &super::bundle_file_is_read).expect("bundle"),
+            c.path_filtered(&m, &super::model_file_is_read).expect("model"),
+        )
+    };
+    let (bundle0, model0) = digests();
+    // Documentation and training records: nothing re-keys.
+    write(m.join("MODEL.md"), b"a longer model card");
+    write(m.join("loss_curve.png"), b"another picture");
+    std::fs::create_dir_all(m.join("tune2-run")).expect("mkdir");
+    write(m.join("tune2-run/train.json"), b"{}");
+    assert_eq!(digests(), (bundle0.clone(), model0.clone()));
+    // New weights re-key the model, not the template.
+    write(m.join("weights.bpk"), b"new, longer weights");
+    let (bundle1, model1) = digests();
+    assert_eq!(bundle1, bundle0);
+    assert_ne!(model1, model0);
+    // Each file the heart stage loads counts.
+    for f in ["config.json", "input.json", "locator.nii.gz"] {
+        let before = digests().1;
+        write(m.join(f), b"changed contents");
+        assert_ne!(digests().1, before, "{f}");
+    }
+    // The template itself re-keys the bundle.
+    write(b.join("template.inp"), b"another deck");
+    assert_ne!(digests().0, bundle0);
+}

@@ -74,12 +74,20 @@ impl DigestCache {
 
     /// Digest of a file, or of a directory tree (sorted relative paths and file digests).
     pub fn path(&self, path: &Path) -> std::io::Result<String> {
+        self.path_filtered(path, &|_| true)
+    }
+
+    /// As [`DigestCache::path`], over only the files of a directory tree whose path relative
+    /// to it `keep` accepts (a single file is always digested): what a stage reads, so that
+    /// notes, pictures and training records beside it do not re-run studies.
+    pub fn path_filtered(&self, path: &Path, keep: &dyn Fn(&Path) -> bool) -> std::io::Result<String> {
         let meta = std::fs::metadata(path)?;
         if meta.is_file() {
             return self.file(path);
         }
         let mut files = Vec::new();
         walk(path, path, &mut files)?;
+        files.retain(|rel| keep(rel));
         files.sort();
         let mut h = blake3::Hasher::new();
         for rel in files {
@@ -174,5 +182,23 @@ mod tests {
         assert_ne!(d1, d2);
         std::fs::rename(b.join("sub/w.bin"), b.join("sub/x.bin")).expect("rename");
         assert_ne!(c.path(&b).expect("digest"), d2);
+    }
+
+    #[test]
+    fn filtered_digest_ignores_only_the_files_left_out() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let b = dir.path().join("bundle");
+        std::fs::create_dir_all(b.join("notes")).expect("mkdir");
+        std::fs::write(b.join("bundle.yaml"), b"a").expect("write");
+        std::fs::write(b.join("notes/README.md"), b"b").expect("write");
+        let c = DigestCache::open(dir.path().join("d.json"));
+        let keep = |rel: &Path| !rel.starts_with("notes");
+        let d1 = c.path_filtered(&b, &keep).expect("digest");
+        assert_ne!(d1, c.path(&b).expect("digest"));
+        std::fs::write(b.join("notes/README.md"), b"longer").expect("write");
+        std::fs::write(b.join("notes/new.png"), b"c").expect("write");
+        assert_eq!(c.path_filtered(&b, &keep).expect("digest"), d1);
+        std::fs::write(b.join("bundle.yaml"), b"aa").expect("write");
+        assert_ne!(c.path_filtered(&b, &keep).expect("digest"), d1);
     }
 }

@@ -36,8 +36,9 @@ use crate::read::{ReadOptions, Volume, read_volume};
 /// File name of the atlas in a model folder.
 pub const ATLAS_FILE: &str = "locator.nii.gz";
 
-/// A configured atlas: its file and the BLAKE3 of its bytes (what cache keys see; the file is
-/// checked against it when read).
+/// A configured atlas: its file and the BLAKE3 of its bytes (what cache keys see: the planner
+/// drops the `path` of any `{path, blake3}` object from keys, `pipeline::plan::key::without_file_paths`;
+/// the file is checked against the digest when read).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AtlasRef {
