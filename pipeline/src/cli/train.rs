@@ -3,7 +3,8 @@
 //! Labels are each study's `truth:` mesh (template connectivity: our phantoms' truth meshes,
 //! or a user's meshes fitted to the template). The model folder gets `config.json`,
 //! `weights.bpk` (best validation CD), `train.json`, `log.csv`, `val.csv`, `MODEL.md` and
-//! `checkpoint/`; `--resume` continues a killed run exactly.
+//! `checkpoint/` (and `snapshots/`, the weights of every checkpoint from `--keep-weights-from`
+//! on); `--resume` continues a killed run exactly.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -80,6 +81,11 @@ pub struct TrainArgs {
     /// labelled studies. Its net and crop size must match; its blood-pool atlas is kept.
     #[arg(long, value_name = "MODEL_DIR")]
     pub init_from: Option<PathBuf>,
+    /// From this step on, keep each checkpoint's weights as `snapshots/step-NNNNNNN.bpk` in
+    /// `--out` (`checkpoint/` holds only the latest), for `pipeline average-weights`: the
+    /// shipped model is a mean of late checkpoints.
+    #[arg(long, value_name = "STEP")]
+    pub keep_weights_from: Option<usize>,
     /// Stop after this many steps of this invocation (for tests; the run stays resumable).
     #[arg(long, hide = true)]
     pub stop_after: Option<usize>,
@@ -146,6 +152,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     // Without a terminal indicatif draws nothing: log a line every 10 steps instead.
     let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let init = args.init_from.as_ref().map(|dir| tavr_train::train::InitFrom { dir: dir.clone() });
+    let mut keep_failed: Option<anyhow::Error> = None;
     let state = tavr_train::train::train(&studies, &bundle, &params, &args.out, args.resume, init.as_ref(), args.stop_after, &mut |ev| match ev {
         Event::Started { next_step, .. } => {
             bar.set_position(next_step as u64);
@@ -173,7 +180,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
                 bar.println(format!("step {}: validation CD {:.3} mm", v.step, v.cd_mm));
             }
         }
-        Event::Checkpoint { .. } => {}
+        Event::Checkpoint { step } => {
+            if keep_failed.is_none() && args.keep_weights_from.is_some_and(|from| step >= from) {
+                keep_failed = keep_weights(&args.out, step).err();
+            }
+        }
     });
     bar.finish_and_clear();
     let state = state.map_err(|e| match e {
@@ -195,6 +206,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         "best_val_cd_mm": state.best_cd_mm,
         "training_seconds": state.elapsed_s,
     });
+    if let Some(err) = keep_failed {
+        return Err(err.context("--keep-weights-from: a checkpoint's weights were not kept (the run itself is resumable)"));
+    }
     let p = args.out.join("train.json");
     let mut text = serde_json::to_vec_pretty(&record)?;
     text.push(b'\n');
@@ -209,6 +223,17 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         args.out.display()
     );
     Ok(PipelineExitCode::OK)
+}
+
+/// Copies the weights of the checkpoint just written (step `step`) to `out/snapshots/`.
+fn keep_weights(out: &std::path::Path, step: usize) -> anyhow::Result<()> {
+    let dir = tavr_train::train::latest_checkpoint(out)?.context("no checkpoint after a checkpoint event")?;
+    let src = dir.join("weights.bpk");
+    let bytes = std::fs::read(&src).with_context(|| format!("failed to read `{}`", src.display()))?;
+    let snaps = out.join("snapshots");
+    std::fs::create_dir_all(&snaps).with_context(|| format!("failed to create `{}`", snaps.display()))?;
+    let dst = snaps.join(format!("step-{step:07}.bpk"));
+    tavr_mesh::fsutil::atomic_write(&dst, &bytes).with_context(|| format!("failed to write `{}`", dst.display()))
 }
 
 /// The net of the model folder `dir` (its `config.json`).

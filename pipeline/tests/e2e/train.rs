@@ -35,16 +35,29 @@ fn train_resume_and_eval_on_phantoms() {
     let call = |a: Vec<String>| run(&a.iter().map(String::as_str).collect::<Vec<_>>());
 
     // Two steps, then stop (as a kill after a checkpoint would leave it).
-    let (code, _, err) = call(args(&["--stop-after", "2"]));
+    let (code, _, err) = call(args(&["--stop-after", "2", "--keep-weights-from", "2"]));
     assert_eq!(code, 0, "{err}");
     assert_eq!(std::fs::read_to_string(model.join("checkpoint/LATEST")).expect("LATEST").trim(), "step-0000002");
     // Without --resume nothing is overwritten.
     let (code, _, err) = call(args(&[]));
     assert_ne!(code, 0);
     assert!(err.contains("already holds a checkpoint") && err.contains("--resume"), "{err}");
-    let (code, out, err) = call(args(&["--resume"]));
+    let (code, out, err) = call(args(&["--resume", "--keep-weights-from", "2"]));
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("trained 3 of 3 steps"), "{out}");
+    // The weights of checkpoints 2 and 3 (before and after the resume) are kept, not step 1's;
+    // the last is the final checkpoint's.
+    let kept: Vec<String> = std::fs::read_dir(model.join("snapshots"))
+        .expect("snapshots")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    assert_eq!(kept, ["step-0000002.bpk", "step-0000003.bpk"]);
+    assert_eq!(
+        std::fs::read(model.join("snapshots/step-0000003.bpk")).expect("kept"),
+        std::fs::read(model.join("checkpoint/step-0000003/weights.bpk")).expect("checkpoint")
+    );
     let log = std::fs::read_to_string(model.join("log.csv")).expect("log");
     assert_eq!(log.lines().count(), 4, "{log}");
     for f in ["config.json", "input.json", "weights.bpk", "val.csv", "loss_curve.svg", "train.json", "locator.nii.gz"] {
