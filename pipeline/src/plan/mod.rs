@@ -341,8 +341,8 @@ fn bundle_file_is_read(rel: &Path) -> bool {
 /// the heart stage loads (`tavr_infer::ModelFiles::from_dir`, `input_spec`, the locator atlas).
 /// MODEL.md, loss curves, `train.json`, logs and earlier runs' records beside them do not.
 fn model_file_is_read(rel: &Path) -> bool {
-    const READ: [&str; 5] =
-        ["config.json", "weights.bpk", "weights.pt", tavr_infer::model::INPUT_JSON, tavr_volume::locator::ATLAS_FILE];
+    use tavr_infer::model::{CONFIG_JSON, INPUT_JSON, WEIGHTS_BPK, WEIGHTS_PT};
+    const READ: [&str; 5] = [CONFIG_JSON, WEIGHTS_BPK, WEIGHTS_PT, INPUT_JSON, tavr_volume::locator::ATLAS_FILE];
     rel.to_str().is_some_and(|r| READ.contains(&r))
 }
 

@@ -50,7 +50,7 @@ impl ModelFiles {
     /// Reads an artifact folder: `config.json` (defaults when absent) and `weights.bpk`, else
     /// `weights.pt`.
     pub fn from_dir(dir: &Path) -> Result<ModelFiles, InferError> {
-        let cfg_path = dir.join("config.json");
+        let cfg_path = dir.join(CONFIG_JSON);
         let config = if cfg_path.exists() {
             let text = std::fs::read_to_string(&cfg_path)
                 .map_err(|source| InferError::Io { path: cfg_path.clone(), source })?;
@@ -61,8 +61,8 @@ impl ModelFiles {
         } else {
             NetConfig::default()
         };
-        let bpk = dir.join("weights.bpk");
-        let pt = dir.join("weights.pt");
+        let bpk = dir.join(WEIGHTS_BPK);
+        let pt = dir.join(WEIGHTS_PT);
         let weights = if bpk.exists() {
             Weights::Burnpack { path: bpk }
         } else if pt.exists() {
@@ -120,6 +120,13 @@ impl ModelFiles {
 
 /// File beside the weights that records the model's input crop.
 pub const INPUT_JSON: &str = "input.json";
+
+/// The net's configuration in a model folder ([`ModelFiles::from_dir`]).
+pub const CONFIG_JSON: &str = "config.json";
+/// Weights in burn's burnpack format (read first).
+pub const WEIGHTS_BPK: &str = "weights.bpk";
+/// Weights as a PyTorch state dict (read when there is no burnpack).
+pub const WEIGHTS_PT: &str = "weights.pt";
 
 /// The crop grid a model expects.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
