@@ -21,6 +21,8 @@
 //! - [`field_tensor`]: the same on burn tensors, differentiable (for training).
 //! - [`model`]: weights (`.bpk`, PyTorch `.pt`, seeded), [`HeartModel::predict`].
 //! - [`stage`]: the `heart` stage and `heart.json`.
+//! - [`refine`]: image-driven refinement after the net (the aortic wall onto the scan's
+//!   contrast edge by a smooth field; `heart.refine`).
 //! - [`train_ops`]: differentiable host ops for training on autodiff flex (3×3×3 conv,
 //!   InstanceNorm + LReLU, LReLU) as a burn backend extension; [`net`] uses them there.
 //!
@@ -33,8 +35,9 @@
 //! On real GPUs cubecl requests the adapter's own limits, i.e. its maximum buffer size.
 //!
 //! # Weights
-//! No trained weights ship yet (issue 7). Tests build seeded random weights in the test
-//! ([`model::Weights::Seeded`]); nothing in this crate pretends they are trained.
+//! Trained weights ship in `fea_templates/default-coarse/model` (its `MODEL.md` says how they
+//! were trained). Tests build seeded random weights in the test ([`model::Weights::Seeded`]);
+//! nothing in this crate pretends they are trained.
 
 mod backend;
 mod cpu_conv;
@@ -45,6 +48,7 @@ mod host_norm;
 pub mod malloc;
 pub mod model;
 pub mod net;
+pub mod refine;
 pub mod stage;
 pub mod train_ops;
 
@@ -64,7 +68,7 @@ pub use stage::{
 #[non_exhaustive]
 pub enum InferError {
     /// Re-cropping the CT for a re-centring pass failed.
-    #[error("re-centring: could not re-crop `{path}`: {reason}")]
+    #[error("could not read or re-crop the CT `{path}` (re-centring or refinement): {reason}")]
     Recrop { path: PathBuf, reason: String },
     /// Reading a file or writing an output failed.
     #[error("i/o error on `{path}`")]

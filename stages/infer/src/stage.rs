@@ -26,9 +26,10 @@ use crate::backend::BackendKind;
 use crate::field::{self, SCALING_STEPS};
 use crate::model::{HeartModel, ModelFiles};
 use crate::net::NetConfig;
+use crate::refine::{RefineParams, RefineRecord};
 
 /// Bump when the stage's outputs change for the same inputs (enters cache keys).
-pub const HEART_STAGE_VERSION: u32 = 1;
+pub const HEART_STAGE_VERSION: u32 = 2;
 /// `heart.json` format version.
 pub const HEART_RECORD_FORMAT: u32 = 1;
 
@@ -49,6 +50,8 @@ pub struct HeartParams {
     pub recentre_passes: u32,
     /// Stop re-centring once the suggested move is shorter than this (mm).
     pub recentre_tol_mm: f64,
+    /// Image-driven refinement of the aortic wall after the net ([`crate::refine`]).
+    pub refine: RefineParams,
 }
 
 impl Default for HeartParams {
@@ -58,6 +61,7 @@ impl Default for HeartParams {
             scaling_steps: SCALING_STEPS,
             recentre_passes: 0,
             recentre_tol_mm: 1.0,
+            refine: RefineParams::default(),
         }
     }
 }
@@ -148,6 +152,9 @@ pub struct Timings {
     pub net_s: f64,
     pub field_s: f64,
     pub warp_s: f64,
+    /// Image-driven refinement ([`crate::refine`]); 0 when off.
+    #[serde(default)]
+    pub refine_s: f64,
     pub write_s: f64,
     pub total_s: f64,
 }
@@ -181,6 +188,9 @@ pub struct HeartSummary {
     pub template: TemplateRecord,
     pub model: ModelRecord,
     pub params: HeartParams,
+    /// What the image-driven refinement did; absent when it is off or had no CT.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<RefineRecord>,
     pub n_nodes: usize,
     pub n_elements: usize,
     pub displacement: DisplacementStats,
@@ -264,6 +274,10 @@ pub fn heart_stage(
     out_dir: &Path,
 ) -> Result<HeartSummary, InferError> {
     let t_all = Instant::now();
+    params
+        .refine
+        .validate()
+        .map_err(|reason| InferError::Mismatch { reason })?;
     let crop = Crop::read(crop_dir).map_err(InferError::Crop)?;
     let read_s = t_all.elapsed().as_secs_f64();
     let g = crop.geometry;
@@ -309,15 +323,7 @@ pub fn heart_stage(
             break;
         }
         if vol.is_none() {
-            let opts = tavr_volume::ReadOptions {
-                digest: true,
-                series: src.series.map(str::to_owned),
-                ..tavr_volume::ReadOptions::frame(src.frame)
-            };
-            let v = tavr_volume::read_volume(src.path, &opts).map_err(|e| InferError::Recrop {
-                path: src.path.to_path_buf(),
-                reason: e.to_string(),
-            })?;
+            let v = read_ct(src)?;
             ct_blake3 = v.info.digest.as_ref().map(|d| d.blake3.clone());
             vol = Some(v);
         }
@@ -355,7 +361,7 @@ pub fn heart_stage(
         ));
     }
     let Warp {
-        mesh,
+        mut mesh,
         mags,
         mean,
         out_before,
@@ -374,6 +380,28 @@ pub fn heart_stage(
         ));
     }
     let g = geom;
+
+    let t = Instant::now();
+    let mut refine = None;
+    if params.refine.enabled {
+        match ct {
+            None => warnings.push("no CT given, so the mesh is not refined to the scan".into()),
+            Some(src) => {
+                if vol.is_none() {
+                    let v = read_ct(src)?;
+                    ct_blake3 = v.info.digest.as_ref().map(|d| d.blake3.clone());
+                    vol = Some(v);
+                }
+                if let Some(v) = vol.as_ref() {
+                    match crate::refine::refine(&mut mesh, v, &params.refine) {
+                        Ok(r) => refine = Some(r),
+                        Err(why) => warnings.push(format!("mesh not refined to the scan: {why:?}")),
+                    }
+                }
+            }
+        }
+    }
+    let refine_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
     std::fs::create_dir_all(out_dir).map_err(|source| InferError::Io {
@@ -410,6 +438,7 @@ pub fn heart_stage(
             backend: params.backend,
         },
         params: params.clone(),
+        refine,
         n_nodes: mesh.nodes.len(),
         n_elements: mesh.elements.len(),
         displacement: DisplacementStats {
@@ -432,6 +461,7 @@ pub fn heart_stage(
             net_s,
             field_s,
             warp_s,
+            refine_s,
             write_s: 0.0,
             total_s: 0.0,
         },
@@ -451,6 +481,19 @@ pub fn heart_stage(
         source,
     })?;
     Ok(summary)
+}
+
+/// Reads the CT a heart stage re-crops or refines against.
+fn read_ct(src: CtSource<'_>) -> Result<tavr_volume::Volume, InferError> {
+    let opts = tavr_volume::ReadOptions {
+        digest: true,
+        series: src.series.map(str::to_owned),
+        ..tavr_volume::ReadOptions::frame(src.frame)
+    };
+    tavr_volume::read_volume(src.path, &opts).map_err(|e| InferError::Recrop {
+        path: src.path.to_path_buf(),
+        reason: e.to_string(),
+    })
 }
 
 impl HeartSummary {

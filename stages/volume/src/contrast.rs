@@ -142,6 +142,12 @@ fn edt_1d(f: &mut [f64], v: &mut Vec<usize>, z: &mut Vec<f64>, out: &mut Vec<f64
 /// Squared Euclidean distance (in voxels²) from every voxel to the nearest voxel where
 /// `mask` is false; voxels beyond the lattice count as outside the mask.
 fn squared_edt(mask: &[bool], dims: [usize; 3]) -> Vec<f64> {
+    squared_edt_axes(mask, dims, &[0, 1, 2])
+}
+
+/// [`squared_edt`] over the given lattice axes only: `&[0, 1]` is the in-plane distance of
+/// every axial slice (the separable transform, one 1-D pass per axis).
+pub(crate) fn squared_edt_axes(mask: &[bool], dims: [usize; 3], axes: &[usize]) -> Vec<f64> {
     let [nx, ny, nz] = dims;
     // Padding by one outside voxel on each side makes the lattice boundary "outside".
     let p = [nx + 2, ny + 2, nz + 2];
@@ -159,7 +165,7 @@ fn squared_edt(mask: &[bool], dims: [usize; 3]) -> Vec<f64> {
     let (mut v, mut z, mut out) = (Vec::new(), Vec::new(), Vec::new());
     let mut line = Vec::new();
     let strides = [1, p[0], p[0] * p[1]];
-    for axis in 0..3 {
+    for &axis in axes {
         let n = p[axis];
         let s = strides[axis];
         let others: Vec<usize> = (0..3).filter(|&a| a != axis).collect();

@@ -111,6 +111,7 @@
 //! read of such a scan (~110 MB compressed) takes 0.9–1.1 s, inflate-bound.
 
 pub mod affine;
+pub mod aorta;
 pub mod contrast;
 pub mod crop;
 pub mod dicom;

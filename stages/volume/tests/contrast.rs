@@ -228,3 +228,61 @@ fn the_real_cta_with_its_contrast_removed_is_refused() {
     }
     refused_for(&v, "no contrast-filled heart chamber or aortic root");
 }
+
+#[test]
+fn the_real_ctas_ascending_aorta_is_a_tube_of_adult_size() {
+    // The ascending-aorta finder (not yet used by the crop stage) on the real scan: its
+    // ascending aorta is a free-standing tube of adult calibre (20–40 mm, Hager et al. 2002)
+    // running mostly upwards; without contrast, no tube is found.
+    use tavr_volume::aorta::{AortaParams, find};
+    let v = real_cta();
+    let f = find(&v, &AortaParams::default()).expect("find");
+    let a = f.ascending.expect("an ascending aorta");
+    assert!((10.0..=20.0).contains(&a.radius_mm), "{a:?}");
+    assert!(a.axis[2] > 30f64.to_radians().cos(), "{a:?}");
+    assert!(a.length_mm >= 20.0, "{a:?}");
+    let mut v = v;
+    for x in &mut v.data {
+        if *x > 150.0 {
+            *x = 40.0;
+        }
+    }
+    let f = find(&v, &AortaParams::default()).expect("find");
+    assert!(f.ascending.is_none() && f.tubes.is_empty(), "{f:?}");
+}
+
+#[test]
+fn a_synthetic_ascending_aorta_is_found_with_its_axis_and_radius() {
+    // A 30 mm tube tilted 20° from S (400 HU) rising from a 60 mm ventricle, in 40 HU tissue
+    // inside air; a 22 mm descending aorta straight up behind it.
+    let tilt = 20f64.to_radians();
+    let axis = [tilt.sin(), 0.0, tilt.cos()];
+    let v = draw([100, 100, 120], 2.0, |x| {
+        let asc_a = [0.0, 20.0, -40.0];
+        let asc_b = [0, 1, 2].map(|i| asc_a[i] + 120.0 * axis[i]);
+        if ellipsoid(x, [0.0, 20.0, -60.0], [30.0, 30.0, 30.0])
+            || seg_dist(x, asc_a, asc_b) < 15.0
+            || seg_dist(x, [-10.0, -50.0, -110.0], [-10.0, -50.0, 110.0]) < 11.0
+        {
+            400.0
+        } else if ellipsoid(x, [0.0, 0.0, 0.0], [95.0, 95.0, 500.0]) {
+            40.0
+        } else {
+            -1000.0
+        }
+    });
+    let f = tavr_volume::aorta::find(&v, &Default::default()).expect("find");
+    let a = f.ascending.clone().expect("ascending aorta");
+    assert!((a.radius_mm - 15.0).abs() <= 2.0, "{a:?}");
+    assert!(
+        a.bottom[1] > 0.0,
+        "the anterior tube, not the descending one: {a:?}"
+    );
+    let cos = (0..3).map(|i| a.axis[i] * axis[i]).sum::<f64>();
+    assert!(
+        cos > 5f64.to_radians().cos(),
+        "axis {:?} vs {axis:?}",
+        a.axis
+    );
+    assert_eq!(f.tubes.len(), 2, "{f:?}");
+}
