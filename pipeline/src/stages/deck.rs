@@ -58,7 +58,8 @@ impl Stage for Deck {
     type Params = tavr_deck::DeckParams;
     const ID: &'static str = "deck";
     // 3: the heading names the study; provenance comments (cohort, digests, params).
-    const VERSION: u32 = 3;
+    // 4: Nitinol as Abaqus' superelastic user material with *DEPVAR, frame at 37 °C.
+    const VERSION: u32 = 4;
     // `heart` for the model digest of its record (already upstream through ca_mesh and qc).
     const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc", "heart"];
     const READS: Reads = Reads {

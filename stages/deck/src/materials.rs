@@ -80,18 +80,44 @@ pub const CALCIUM_DENSITY: f64 = 2.0e-9;
 /// Nitinol density 6.45 g/cm³ (ASTM F2063 nominal for NiTi).
 pub const NITINOL_DENSITY: f64 = 6.45e-9;
 
-/// Auricchio–Taylor–Lubliner superelastic constants in the data-line order of Abaqus'
-/// `*SUPERELASTIC` keyword (Abaqus Keywords Guide, *SUPERELASTIC; Materials Guide,
-/// "Superelasticity"): E_A, ν_A, E_M, ν_M, ε_L, (δσ/δT)_L, σ_tL^S, σ_tL^E, T0, (δσ/δT)_U,
-/// σ_tU^S, σ_tU^E, σ_cL^S, ε_V^L.
+/// Superelastic Nitinol constants (Auricchio–Taylor model) in the order of the constants of
+/// Abaqus' built-in superelastic user material (`*MATERIAL, NAME=ABQ_SUPER_ELASTIC…`,
+/// `*USER MATERIAL, CONSTANTS=15 + NA`; Dassault Systèmes, "UMAT for Superelasticity and
+/// Plasticity of Shape Memory Alloys", and Abaqus Analysis User's Guide, "Superelasticity"):
+/// E_A, ν_A, E_M, ν_M, ε_L, (δσ/δT)_L, σ_tL^S, σ_tL^E (first data line), T0, (δσ/δT)_U, σ_tU^S,
+/// σ_tU^E, σ_cL^S, ε_V^L (second data line, followed there by NA, [`NITINOL_ANNEALINGS`]).
+/// ε_V^L = ε_L selects the associated flow rule.
 ///
-/// Values: the Nitinol set used for CoreValve frames by Morganti et al. 2014 (J Biomech
+/// Values: the Nitinol of the CoreValve frame in Morganti et al. 2014 (J Biomech
 /// 47:2547–2555, "Simulation of transcatheter aortic valve implantation through
-/// patient-specific finite element analysis: two clinical cases"), which is also the set of
-/// Abaqus' superelastic stent examples. Stresses in MPa, temperatures in °C.
+/// patient-specific finite element analysis: two clinical cases"). Stresses in MPa,
+/// temperatures in °C, slopes in MPa/°C. T0 = 22 °C is the reference temperature of the
+/// transformation stresses; at body temperature ([`BODY_TEMPERATURE_C`]) the plateaus lie
+/// (37 − 22) · 6.527 ≈ 98 MPa higher, which is why the deck sets the initial temperature.
 pub const NITINOL: [f64; 14] = [
     51700.0, 0.3, 47800.0, 0.3, 0.063, 6.527, 600.0, 670.0, 22.0, 6.527, 288.0, 254.0, 900.0, 0.063,
 ];
+
+/// Material name of the Nitinol: Abaqus selects its built-in superelastic user material by a
+/// material name that starts with `ABQ_SUPER_ELASTIC` (same source as [`NITINOL`]); `_N3D`
+/// names the variant we use it for (3-D continuum elements, the frame's C3D8R hexes).
+pub const NITINOL_MATERIAL: &str = "ABQ_SUPER_ELASTIC_N3D";
+
+/// Number of annealings NA performed during the analysis (none): the constant after ε_V^L.
+pub const NITINOL_ANNEALINGS: u32 = 0;
+
+/// Solution-dependent state variables of the superelastic user material (`*DEPVAR`): 24 for
+/// the superelastic-only model (same source as [`NITINOL`]).
+pub const NITINOL_DEPVAR: u32 = 24;
+
+/// Body temperature (°C), the initial (and, the analysis having no thermal step, constant)
+/// temperature of the frame: `*INITIAL CONDITIONS, TYPE=TEMPERATURE`.
+pub const BODY_TEMPERATURE_C: f64 = 37.0;
+
+/// Transformation start stress in tension at `t_c` (°C): σ_tL^S + (δσ/δT)_L · (T − T0).
+pub fn nitinol_loading_start_mpa(t_c: f64) -> f64 {
+    NITINOL[6] + NITINOL[5] * (t_c - NITINOL[8])
+}
 
 /// Sheath: a stiff, displacement-driven tube (all its nodes are prescribed), so only its
 /// contact surface matters; E = 200 GPa steel-like keeps it from deforming under the stent.

@@ -264,7 +264,7 @@ pub fn generate(
         "LEAFLET_TISSUE",
         "MYOCARDIUM",
         "CALCIUM",
-        "NITINOL",
+        materials::NITINOL_MATERIAL,
         "SHEATH_STEEL",
         "FRIC_TISSUE",
         "FRICTIONLESS",
@@ -406,19 +406,29 @@ pub fn generate(
     ));
     w.out.push_str(MARK_CA_SECTION);
     w.out.push('\n');
-    w.comment("Nitinol: Abaqus built-in superelastic model (Auricchio-Taylor-Lubliner); constants: Morganti et al. 2014");
-    w.comment("E_A, nu_A, E_M, nu_M, eps_L, (dsig/dT)_L, sig_tL_S, sig_tL_E / T0, (dsig/dT)_U, sig_tU_S, sig_tU_E, sig_cL_S, eps_VL");
-    w.keyword("*MATERIAL, NAME=NITINOL");
+    w.comment("Nitinol: Abaqus' built-in superelastic user material (Auricchio-Taylor); constants: Morganti et al. 2014 (materials.rs)");
+    w.comment("E_A, nu_A, E_M, nu_M, eps_L, (dsig/dT)_L, sig_tL_S, sig_tL_E / T0, (dsig/dT)_U, sig_tU_S, sig_tU_E, sig_cL_S, eps_VL, NA");
+    w.keyword(&format!("*MATERIAL, NAME={}", materials::NITINOL_MATERIAL));
     w.keyword("*DENSITY");
     w.data(&format!("{},", num("density", materials::NITINOL_DENSITY)?));
-    w.keyword("*SUPERELASTIC");
+    w.keyword("*DEPVAR");
+    w.data(&format!("{},", materials::NITINOL_DEPVAR));
     let ni: Vec<String> = materials::NITINOL
         .iter()
         .map(|&v| num("nitinol", v))
+        .chain(std::iter::once(Ok(format!(
+            "{}.",
+            materials::NITINOL_ANNEALINGS
+        ))))
         .collect::<Result<_, _>>()?;
-    w.data(&ni[..8].join(", "));
-    w.data(&ni[8..].join(", "));
-    w.keyword("*SOLID SECTION, ELSET=STENT, MATERIAL=NITINOL, CONTROLS=HG_ENH");
+    w.keyword(&format!("*USER MATERIAL, CONSTANTS={}", ni.len()));
+    for line in ni.chunks(8) {
+        w.data(&line.join(", "));
+    }
+    w.keyword(&format!(
+        "*SOLID SECTION, ELSET=STENT, MATERIAL={}, CONTROLS=HG_ENH",
+        materials::NITINOL_MATERIAL
+    ));
     w.data(",");
     w.keyword("*MATERIAL, NAME=SHEATH_STEEL");
     w.keyword("*DENSITY");
@@ -445,6 +455,16 @@ pub fn generate(
         w.keyword(&format!("*TRANSFORM, NSET={set}, TYPE=C"));
         w.data(&axis_line(a, b)?);
     }
+    w.comment(&format!(
+        "frame at body temperature, {} C: the transformation stresses are given at T0 = {} C",
+        materials::BODY_TEMPERATURE_C,
+        materials::NITINOL[8]
+    ));
+    w.keyword("*INITIAL CONDITIONS, TYPE=TEMPERATURE");
+    w.data(&format!(
+        "STENT_NODES, {}",
+        num("temperature", materials::BODY_TEMPERATURE_C)?
+    ));
     let st = &p.steps;
     w.keyword("*AMPLITUDE, NAME=CRIMP_RAMP, DEFINITION=SMOOTH STEP");
     w.data(&format!(
