@@ -9,6 +9,7 @@
 //! - [`ccx`]: the `fea_check` stage: a linear static CalculiX deck of the same heart +
 //!   calcification mesh, run with a timeout and judged from its outputs.
 //! - [`text`]: the deck writer and the rule checks every emitted deck passes.
+//! - [`keywords`]: the strict check against the Abaqus Keywords Reference.
 //!
 //! Units everywhere: mm, N, s, tonne (stresses in MPa).
 
@@ -16,6 +17,7 @@ pub mod ccx;
 pub mod deck;
 pub mod error;
 pub mod geom;
+pub mod keywords;
 pub mod materials;
 pub mod stent;
 pub mod study;

@@ -12,5 +12,8 @@ mod template_deck;
 /// The deck stage on a phantom cohort (correspondence, counts, placement, meshio, ccx).
 mod deck;
 
+/// The strict keyword check against the Abaqus Keywords Reference.
+mod keywords;
+
 /// Deck-injection tests: hostile names, numbers and ids.
 mod injection;
