@@ -31,7 +31,7 @@ pub enum TemplateCmd {
         #[arg(long)]
         model: Option<String>,
     },
-    /// Generate the Abaqus TAVR template deck `<bundle>/tavr/` (stent, sheath, materials,
+    /// Generate the Abaqus TAVR template deck `<bundle>/tavr/` (stent, crimper, materials,
     /// steps) that the deck stage swaps study nodes into.
     ///
     /// A pure function of the bundle: `fea_templates/*/tavr/` are this command's output, and
@@ -96,12 +96,12 @@ pub fn run(cmd: TemplateCmd) -> anyhow::Result<u8> {
                 } else {
                     let m = template_deck::write(&b, &p)?;
                     println!(
-                        "wrote {}: {} heart nodes, stent {} nodes / {} hexes, sheath {} nodes, {} keyword lines",
+                        "wrote {}: {} heart nodes, stent {} nodes / {} hexes, crimper {} nodes, {} keyword lines",
                         tavr.display(),
                         m.n_heart_nodes,
                         m.n_stent_nodes,
                         m.n_stent_elements,
-                        m.n_sheath_nodes,
+                        m.n_crimper_nodes,
                         m.n_keyword_lines
                     );
                 }

@@ -59,7 +59,8 @@ impl Stage for Deck {
     const ID: &'static str = "deck";
     // 3: the heading names the study; provenance comments (cohort, digests, params).
     // 4: Nitinol as Abaqus' superelastic user material with *DEPVAR, frame at 37 °C.
-    const VERSION: u32 = 4;
+    // 5: SFM3D4R crimper, outflow held in release, self-, leaflet-wall and calcium contact.
+    const VERSION: u32 = 5;
     // `heart` for the model digest of its record (already upstream through ca_mesh and qc).
     const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc", "heart"];
     const READS: Reads = Reads {

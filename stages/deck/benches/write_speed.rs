@@ -21,7 +21,7 @@ use tavr_deck::{DeckParams, TemplateDeckParams, deck_stage};
 use tavr_template::bundle::{self, Bundle};
 use tavr_template::{Grid, Resolution, procedural};
 
-/// The fine grid with 252 instead of 180 columns: 159,753 deck nodes (heart, stent, sheath).
+/// The fine grid with 252 instead of 180 columns: 159,753 deck nodes (heart, stent, crimper).
 fn build_bundle(dir: &Path) {
     let g = Grid {
         n_theta: 252,

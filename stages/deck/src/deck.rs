@@ -2,9 +2,11 @@
 //!
 //! The template text is copied line by line; only these lines change (template_deck.rs, "What
 //! the deck stage changes"): `*NODE` data lines get the study's heart coordinates and the
-//! placed stent and sheath (same ids), `*TRANSFORM` data lines get the study's axes, the heading
+//! placed stent and crimper (same ids), `*TRANSFORM` data lines get the study's axes, the heading
 //! text line names the study and is followed by `**` provenance comments ([`Provenance`]), and the `@TAVR-DECK` markers become the calcification nodes,
-//! `*ELEMENT, TYPE=C3D4, ELSET=CA`, its surface line and section. The result is checked against
+//! `*ELEMENT, TYPE=C3D4, ELSET=CA`, its surface lines (in `TISSUE_S` and its own `CA_S`), its
+//! section, and in the `RELEASE` step its contact inclusion against the tissue with the
+//! exclusions of every tissue component it shares nodes with. The result is checked against
 //! the deck rules with the keyword count of the template plus the inserted keywords, and read
 //! back with tavr-mesh's strict reader.
 
@@ -198,7 +200,7 @@ fn build_deck_with<R: Send>(
     let dev = tp.device()?;
     let t = &bundle.mesh;
     if dev.stent.part.nodes.len() != tpl.manifest.n_stent_nodes
-        || dev.sheath.nodes.len() != tpl.manifest.n_sheath_nodes
+        || dev.crimper.nodes.len() != tpl.manifest.n_crimper_nodes
     {
         return Err(DeckError::Template {
             path: tpl.path.clone(),
@@ -207,19 +209,19 @@ fn build_deck_with<R: Send>(
     }
 
     // New coordinates in the template deck's node order (heart in template order, stent,
-    // sheath: template_deck.rs), looked up by position; an id out of that order falls back to a
+    // crimper: template_deck.rs), looked up by position; an id out of that order falls back to a
     // map built on first use.
-    let n_coord = t.nodes.len() + dev.stent.part.nodes.len() + dev.sheath.nodes.len();
+    let n_coord = t.nodes.len() + dev.stent.part.nodes.len() + dev.crimper.nodes.len();
     let mut ids: Vec<u64> = Vec::with_capacity(n_coord);
     let mut xs: Vec<V3> = Vec::with_capacity(n_coord);
     ids.extend_from_slice(&t.node_ids);
     xs.extend_from_slice(&split.heart_nodes);
-    let stent_x = td::place(&frame, &dev.stent.part, p.depth_below_annulus_mm);
+    let stent_x = td::place(&frame, &dev.stent.part.nodes, p.depth_below_annulus_mm);
     ids.extend((0..stent_x.len() as u64).map(|k| td::STENT_ID0 + 1 + k));
     xs.extend_from_slice(&stent_x);
-    let sheath_x = td::place(&frame, &dev.sheath, p.depth_below_annulus_mm);
-    ids.extend((0..sheath_x.len() as u64).map(|k| td::SHEATH_ID0 + 1 + k));
-    xs.extend_from_slice(&sheath_x);
+    let crimper_x = td::place(&frame, &dev.crimper.nodes, p.depth_below_annulus_mm);
+    ids.extend((0..crimper_x.len() as u64).map(|k| td::CRIMPER_ID0 + 1 + k));
+    xs.extend_from_slice(&crimper_x);
     let coord = Coords {
         ids: &ids,
         xs: &xs,
@@ -297,7 +299,29 @@ fn build_deck_with<R: Send>(
                         w.element_line(*id, n.iter().copied());
                     }
                 }
-                td::MARK_CA_SURFACE if has_ca => w.data(&format!("{CA_ELSET},")),
+                td::MARK_CA_SURFACE if has_ca => {
+                    w.data(&format!("{CA_ELSET},"));
+                    w.keyword(&format!("*SURFACE, NAME={}, TYPE=ELEMENT", td::CA_SURFACE));
+                    w.data(&format!("{CA_ELSET},"));
+                    inserted_keywords += 1;
+                }
+                td::MARK_CA_CONTACT if has_ca => {
+                    // Calcium against all tissue, except the components it is stitched to:
+                    // their shared nodes would be in contact with themselves from the start.
+                    w.data(&format!("{}, TISSUE_S", td::CA_SURFACE));
+                    let shared = shared_components(bundle, ca);
+                    if !shared.is_empty() {
+                        w.keyword("*CONTACT EXCLUSIONS");
+                        inserted_keywords += 1;
+                        for c in shared {
+                            w.data(&format!(
+                                "{}, {}",
+                                td::CA_SURFACE,
+                                td::component_surface(&t.components[c].name)
+                            ));
+                        }
+                    }
+                }
                 td::MARK_CA_SECTION if has_ca => {
                     w.keyword(&format!(
                         "*SOLID SECTION, ELSET={CA_ELSET}, MATERIAL=CALCIUM"
@@ -310,7 +334,8 @@ fn build_deck_with<R: Send>(
                 td::MARK_CA_NODES
                 | td::MARK_CA_ELEMENTS
                 | td::MARK_CA_SURFACE
-                | td::MARK_CA_SECTION => {}
+                | td::MARK_CA_SECTION
+                | td::MARK_CA_CONTACT => {}
                 other => return Err(tl(i + 1, format!("unknown marker `{other}`"))),
             }
             i += 1;
@@ -345,10 +370,13 @@ fn build_deck_with<R: Send>(
     if !w.out.ends_with('\n') {
         w.out.push('\n');
     }
-    if markers != 4 {
+    if markers != td::MARKERS.len() {
         return Err(DeckError::Template {
             path: tpl.path.clone(),
-            reason: format!("{markers} @TAVR-DECK markers (expected 4)"),
+            reason: format!(
+                "{markers} @TAVR-DECK markers (expected {})",
+                td::MARKERS.len()
+            ),
         });
     }
     if swapped != n_coord {
@@ -369,7 +397,10 @@ fn build_deck_with<R: Send>(
             || check_deck(text, tpl.manifest.n_keyword_lines + inserted_keywords),
             || {
                 rayon::join(
-                    || tavr_mesh::inp::parse_inp(text),
+                    || {
+                        let (solids, n_surface) = crate::text::without_surface_elements(text);
+                        tavr_mesh::inp::parse_inp(&solids).map(|d| (d, n_surface))
+                    },
                     || blake3::hash(text.as_bytes()),
                 )
             },
@@ -378,18 +409,22 @@ fn build_deck_with<R: Send>(
     });
     let side = side.unwrap_or_else(|panic| std::panic::resume_unwind(panic));
     rules?;
-    let parsed = parsed?.mesh;
+    let (parsed, n_surface) = parsed?;
+    let parsed = parsed.mesh;
     let n_nodes = n_coord + ca.nodes.len();
     let n_elements = t.elements.len()
         + tpl.manifest.n_stent_elements
-        + tpl.manifest.n_sheath_elements
+        + tpl.manifest.n_crimper_elements
         + ca.tets.len();
-    if parsed.nodes.len() != n_nodes || parsed.elements.len() != n_elements {
+    if parsed.nodes.len() != n_nodes
+        || parsed.elements.len() + n_surface != n_elements
+        || n_surface != tpl.manifest.n_crimper_elements
+    {
         return Err(DeckError::SelfCheck {
             reason: format!(
                 "read back {} nodes / {} elements, wrote {n_nodes} / {n_elements}",
                 parsed.nodes.len(),
-                parsed.elements.len()
+                parsed.elements.len() + n_surface
             ),
         });
     }
@@ -410,7 +445,7 @@ fn build_deck_with<R: Send>(
                 });
             }
         }
-        if *id > td::STENT_ID0 && *id < td::SHEATH_ID0 {
+        if *id > td::STENT_ID0 && *id < td::CRIMPER_ID0 {
             lowest = lowest.min(frame.height(*x));
         }
     }
@@ -442,6 +477,34 @@ fn build_deck_with<R: Send>(
         provenance: prov.clone(),
     };
     Ok((w.out, summary, side))
+}
+
+/// Template components (indices, ascending) that share at least one node with the
+/// calcification (the stitched pieces: `ca_mesh` inserts heart surface nodes into them).
+pub fn shared_components(bundle: &Bundle, ca: &study::CaPart) -> Vec<usize> {
+    let t = &bundle.mesh;
+    let index: FxHashMap<u64, u32> = t
+        .node_ids
+        .iter()
+        .enumerate()
+        .map(|(i, &id)| (id, i as u32))
+        .collect();
+    let mut shared = vec![false; t.nodes.len()];
+    for (_, nodes) in &ca.tets {
+        for id in nodes {
+            if let Some(&i) = index.get(id) {
+                shared[i as usize] = true;
+            }
+        }
+    }
+    let mut hit = vec![false; t.components.len()];
+    for (k, e) in t.elements.iter().enumerate() {
+        let c = t.element_component[k] as usize;
+        if !hit[c] && e.nodes().iter().any(|&n| shared[n as usize]) {
+            hit[c] = true;
+        }
+    }
+    (0..hit.len()).filter(|&c| hit[c]).collect()
 }
 
 /// The provenance comment lines written after the heading text (`**` lines, which Abaqus and

@@ -119,11 +119,8 @@ pub fn nitinol_loading_start_mpa(t_c: f64) -> f64 {
     NITINOL[6] + NITINOL[5] * (t_c - NITINOL[8])
 }
 
-/// Sheath: a stiff, displacement-driven tube (all its nodes are prescribed), so only its
-/// contact surface matters; E = 200 GPa steel-like keeps it from deforming under the stent.
-pub const SHEATH: Linear = Linear {
-    e_mpa: 200_000.0,
-    nu: 0.3,
-};
-/// Steel density 7.8 g/cm³ for the sheath.
-pub const SHEATH_DENSITY: f64 = 7.8e-9;
+/// Mass per unit area of the crimper's surface elements (`*SURFACE SECTION, DENSITY=`,
+/// tonne/mm²): 1.56e-9, a 0.2 mm steel sheet (7.8 g/cm³). Every crimper node is
+/// displacement-driven in all its degrees of freedom, so this mass only gives Abaqus/Explicit
+/// nodes with mass; it stores no energy the frame would feel.
+pub const CRIMPER_AREAL_DENSITY: f64 = 1.56e-9;

@@ -1,5 +1,6 @@
-//! A parametric self-expanding stent frame (diamond cells) and the crimping sheath, as hex
-//! meshes in a local frame: axis +z, lowest point of the frame at z = 0.
+//! A parametric self-expanding stent frame (diamond cells, a hex mesh) and the crimper (a
+//! cylinder of surface elements), in a local frame: axis +z, lowest point of the frame at
+//! z = 0.
 //!
 //! # Construction
 //! Unrolled, a diamond-cell frame is a square lattice turned by 45°: with u, v the lattice
@@ -60,15 +61,18 @@ impl Default for StentParams {
     }
 }
 
-/// Sheath parameters.
+/// Crimper parameters: a cylinder of surface elements (SFM3D4R with `*SURFACE SECTION`) whose
+/// nodes are all displacement-driven, so it has no stiffness of its own to store energy and
+/// only its surface matters (Abaqus Analysis User's Guide, "Surface elements": elements with
+/// no inherent stiffness, used to carry contact surfaces; the Confluent Medical
+/// shape-setting deck drives its expansion cylinder the same way). A rigid body cannot
+/// crimp: its radius cannot change.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SheathParams {
-    /// Radial gap between the stent's outer surface and the sheath at the start (mm), so the
+pub struct CrimperParams {
+    /// Radial gap between the stent's outer surface and the crimper at the start (mm), so the
     /// two do not touch before crimping.
     pub gap_mm: f64,
-    /// Sheath wall thickness (mm); it is displacement-driven, only its surface matters.
-    pub thickness_mm: f64,
     /// Axial overhang beyond each end of the stent (mm).
     pub overhang_mm: f64,
     /// Divisions around and along.
@@ -76,16 +80,24 @@ pub struct SheathParams {
     pub n_axial: usize,
 }
 
-impl Default for SheathParams {
-    fn default() -> SheathParams {
-        SheathParams {
+impl Default for CrimperParams {
+    fn default() -> CrimperParams {
+        CrimperParams {
             gap_mm: 0.5,
-            thickness_mm: 0.2,
             overhang_mm: 3.0,
             n_theta: 60,
             n_axial: 30,
         }
     }
+}
+
+/// A quadrilateral surface mesh in the local stent frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct QuadPart {
+    pub nodes: Vec<V3>,
+    /// Quads, Abaqus SFM3D4R order; the normal (right-hand rule) points radially outwards, so
+    /// the face towards the stent is the negative one (SNEG).
+    pub quads: Vec<[u32; 4]>,
 }
 
 /// A hex mesh in the local stent frame.
@@ -102,6 +114,9 @@ pub struct Stent {
     pub part: HexPart,
     /// Nodes at the inflow crown tips (z = 0): held axially during crimping.
     pub inflow: Vec<u32>,
+    /// Nodes at the outflow crown tips (highest z): held axially and circumferentially during
+    /// release, as the delivery system holds the outflow end of a self-expanding frame.
+    pub outflow: Vec<u32>,
     /// Frame length (mm) at the nominal diameter.
     pub length_mm: f64,
 }
@@ -229,54 +244,54 @@ impl StentParams {
         let inflow: Vec<u32> = (0..part.nodes.len() as u32)
             .filter(|&i| part.nodes[i as usize][2] < zmin + 1e-9)
             .collect();
-        if zmin.abs() > 1e-9 || inflow.len() != 2 * self.cells_around {
+        let outflow: Vec<u32> = (0..part.nodes.len() as u32)
+            .filter(|&i| part.nodes[i as usize][2] > zmax - 1e-9)
+            .collect();
+        if zmin.abs() > 1e-9
+            || inflow.len() != 2 * self.cells_around
+            || outflow.len() != 2 * self.cells_around
+        {
             return Err(format!(
-                "frame construction: lowest z {zmin}, {} inflow tip nodes",
-                inflow.len()
+                "frame construction: lowest z {zmin}, {} inflow and {} outflow tip nodes",
+                inflow.len(),
+                outflow.len()
             ));
         }
         Ok(Stent {
             part,
             inflow,
+            outflow,
             length_mm: zmax - zmin,
         })
     }
 }
 
-impl SheathParams {
-    /// Builds the sheath around a stent of outer diameter `d` and length `len`.
-    pub fn build(&self, d: f64, len: f64) -> HexPart {
-        let r_in = d / 2.0 + self.gap_mm;
-        let radii = [r_in, r_in + self.thickness_mm];
+impl CrimperParams {
+    /// Builds the crimper around a stent of outer diameter `d` and length `len`.
+    pub fn build(&self, d: f64, len: f64) -> QuadPart {
+        let r = self.r_inner(d);
         let (nt, na) = (self.n_theta.max(3), self.n_axial.max(1));
         let z0 = -self.overhang_mm;
         let dz = (len + 2.0 * self.overhang_mm) / na as f64;
-        let mut part = HexPart::default();
-        let id = |j: usize, k: usize, l: usize| (((j % nt) * (na + 1) + k) * 2 + l) as u32;
+        let mut part = QuadPart::default();
+        let id = |j: usize, k: usize| ((j % nt) * (na + 1) + k) as u32;
         for j in 0..nt {
             let t = 2.0 * PI * j as f64 / nt as f64;
             for k in 0..=na {
-                for r in radii {
-                    part.nodes
-                        .push([r * t.cos(), r * t.sin(), z0 + k as f64 * dz]);
-                }
+                part.nodes
+                    .push([r * t.cos(), r * t.sin(), z0 + k as f64 * dz]);
             }
         }
         for j in 0..nt {
             for k in 0..na {
-                let q = [(j, k), (j + 1, k), (j + 1, k + 1), (j, k + 1)];
-                let mut h = [0u32; 8];
-                for (m, &(a, b)) in q.iter().enumerate() {
-                    h[m] = id(a, b, 0);
-                    h[m + 4] = id(a, b, 1);
-                }
-                part.hexes.push(h);
+                part.quads
+                    .push([id(j, k), id(j + 1, k), id(j + 1, k + 1), id(j, k + 1)]);
             }
         }
         part
     }
 
-    /// Inner radius before crimping.
+    /// Radius of the crimper before crimping.
     pub fn r_inner(&self, stent_outer_diameter: f64) -> f64 {
         stent_outer_diameter / 2.0 + self.gap_mm
     }
@@ -324,13 +339,5 @@ mod tests {
         // Crimped frames get longer, not shorter.
         let lc = s.crimped_length(6.0);
         assert!(lc > st.length_mm && lc < 1.3 * st.length_mm, "crimped {lc}");
-    }
-
-    #[test]
-    fn sheath_is_valid() {
-        let p = SheathParams::default().build(26.0, 40.0);
-        let m = as_mesh(&p);
-        assert_eq!(tavr_mesh::quality::summary(&m).n_nonpositive(), 0);
-        assert_eq!(m.connected_pieces(|_| true), 1);
     }
 }

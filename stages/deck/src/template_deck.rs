@@ -4,20 +4,26 @@
 //!
 //! 1. a self-expanding Nitinol frame ([`crate::stent`]), coaxial with the aortic root, its lowest
 //!    point 5 mm below the annulus plane (the plane through the three hinges);
-//! 2. step `CRIMP`: a cylindrical sheath driven radially crimps the frame to 6 mm outer
-//!    diameter (the inflow crown tips are held axially, so the lowest point stays put);
-//! 3. step `RELEASE`: the sheath is pulled axially towards the ascending aorta; stent–tissue
-//!    general contact with friction 0.1 is switched on;
+//! 2. step `CRIMP`: a crimper (a cylinder of SFM3D4R surface elements with `*SURFACE
+//!    SECTION`, every node displacement-driven, so it stores no energy) moves radially inwards
+//!    and crimps the frame to 6 mm outer diameter; the inflow crown tips are held axially, so
+//!    the lowest point stays put; general contact: frame–crimper and frame self-contact;
+//! 3. step `RELEASE`: the crimper is pulled axially towards the ascending aorta while the
+//!    outflow crown tips are held axially and circumferentially (the delivery system's hold on
+//!    the outflow end), so the frame expands from its inflow end; general contact adds
+//!    stent–tissue contact with friction 0.1, leaflet–wall contact, and calcium–tissue contact
+//!    with the pairs that share nodes (stitched calcification) excluded;
 //!
 //! with the distal aortic ring and the LV base ring free to move radially only (cylindrical
 //! `*TRANSFORM`, θ and axial dofs fixed) and field outputs S, LE, U.
 //!
 //! # What the deck stage changes
 //! The template is a complete, valid deck for the template heart. The deck stage
-//! ([`crate::deck`]) rewrites only (a) `*NODE` data lines (heart, stent and sheath
+//! ([`crate::deck`]) rewrites only (a) `*NODE` data lines (heart, stent and crimper
 //! coordinates, ids kept; robustness-rules.md §2.3 rule 8), (b) `*TRANSFORM` data lines (axis
 //! points, numbers only), (c) the `*HEADING` text line, and (d) the `** @TAVR-DECK …` marker
-//! comments, where it inserts the calcification nodes, C3D4 tets, surface line and section. Every
+//! comments, where it inserts the calcification nodes, C3D4 tets, surfaces, section and its
+//! contact inclusion and exclusions. Every
 //! keyword line of a study deck is therefore a keyword line of this reviewed template or one of
 //! the fixed calcification keyword lines.
 //!
@@ -35,7 +41,7 @@ use crate::ccx::{RADIAL_RINGS, axis_line, ring_axis, write_mesh_blocks};
 use crate::error::DeckError;
 use crate::geom::{RootFrame, V3, add, scale};
 use crate::materials::{self, TissueMaterials};
-use crate::stent::{HexPart, SheathParams, StentParams};
+use crate::stent::{CrimperParams, QuadPart, StentParams};
 use crate::study::{self, CA_ELSET, Split};
 use crate::text::{DeckWriter, check_deck, check_unique, num};
 
@@ -46,12 +52,13 @@ pub const DECK_FILE: &str = "tavr_template.inp";
 /// Template manifest file (written last: a folder with a manifest is complete).
 pub const MANIFEST_FILE: &str = "template.json";
 /// Manifest format version.
-pub const FORMAT: u32 = 1;
+/// 2: the crimper (SFM3D4R surface elements) replaces the C3D8R sheath.
+pub const FORMAT: u32 = 2;
 
 /// First id of the device blocks. Heart and calcification ids must stay below it; the fine
 /// template has 107,769 nodes, so there is room for 99× that.
 pub const STENT_ID0: u64 = 10_000_000;
-pub const SHEATH_ID0: u64 = 11_000_000;
+pub const CRIMPER_ID0: u64 = 11_000_000;
 /// Ids at or above this are reserved for the device.
 pub const RESERVED_FROM: u64 = STENT_ID0 + 1;
 
@@ -60,6 +67,19 @@ pub const MARK_CA_NODES: &str = "** @TAVR-DECK CA NODES";
 pub const MARK_CA_ELEMENTS: &str = "** @TAVR-DECK CA ELEMENTS";
 pub const MARK_CA_SURFACE: &str = "** @TAVR-DECK CA SURFACE";
 pub const MARK_CA_SECTION: &str = "** @TAVR-DECK CA SECTION";
+/// In the `RELEASE` step's `*CONTACT INCLUSIONS`: calcium–tissue inclusion and the exclusions
+/// of the components the calcification shares nodes with.
+pub const MARK_CA_CONTACT: &str = "** @TAVR-DECK CA CONTACT";
+/// Every marker, in template order.
+pub const MARKERS: [&str; 5] = [
+    MARK_CA_NODES,
+    MARK_CA_ELEMENTS,
+    MARK_CA_SURFACE,
+    MARK_CA_SECTION,
+    MARK_CA_CONTACT,
+];
+/// Element-based surface of the calcification (inserted by the deck stage).
+pub const CA_SURFACE: &str = "CA_S";
 
 /// Template deck heading text. A study deck's heading names its study instead
 /// ([`crate::deck::Provenance::heading`]): study ids are checked to be 1–64 ASCII letters,
@@ -86,7 +106,7 @@ pub struct StepParams {
     pub mass_scaling_dt_s: f64,
     /// Field output frames per step.
     pub field_intervals: u32,
-    /// Extra axial pull of the sheath beyond its own length (mm).
+    /// Extra axial pull of the crimper beyond its own length (mm).
     pub pull_margin_mm: f64,
 }
 
@@ -109,7 +129,7 @@ impl Default for StepParams {
 #[serde(deny_unknown_fields, default)]
 pub struct TemplateDeckParams {
     pub stent: StentParams,
-    pub sheath: SheathParams,
+    pub crimper: CrimperParams,
     pub steps: StepParams,
     pub tissue: TissueMaterials,
     /// Depth of the stent's lowest point below the annulus in the template deck (the deck stage
@@ -121,7 +141,7 @@ impl Default for TemplateDeckParams {
     fn default() -> TemplateDeckParams {
         TemplateDeckParams {
             stent: StentParams::default(),
-            sheath: SheathParams::default(),
+            crimper: CrimperParams::default(),
             steps: StepParams::default(),
             tissue: TissueMaterials::default(),
             depth_below_annulus_mm: 5.0,
@@ -146,8 +166,8 @@ pub struct TemplateManifest {
     pub n_heart_elements: usize,
     pub n_stent_nodes: usize,
     pub n_stent_elements: usize,
-    pub n_sheath_nodes: usize,
-    pub n_sheath_elements: usize,
+    pub n_crimper_nodes: usize,
+    pub n_crimper_elements: usize,
     /// Keyword lines in the deck (the deck stage checks its output against this).
     pub n_keyword_lines: usize,
 }
@@ -155,38 +175,39 @@ pub struct TemplateManifest {
 /// Device geometry in the local root frame of a heart.
 pub struct Device {
     pub stent: crate::stent::Stent,
-    pub sheath: HexPart,
+    pub crimper: QuadPart,
 }
 
 impl TemplateDeckParams {
-    /// Builds the stent and sheath.
+    /// Builds the stent and crimper.
     pub fn device(&self) -> Result<Device, DeckError> {
         let stent = self.stent.build().map_err(|reason| DeckError::Param {
             field: "stent",
             reason,
         })?;
-        let sheath = self
-            .sheath
+        let crimper = self
+            .crimper
             .build(self.stent.outer_diameter_mm, stent.length_mm);
-        Ok(Device { stent, sheath })
+        Ok(Device { stent, crimper })
     }
 
-    /// Radial displacement of the sheath in `CRIMP` (negative: inwards) so its inner surface
-    /// ends at the crimped stent's outer radius.
-    pub fn sheath_crimp_mm(&self) -> f64 {
-        self.steps.crimp_outer_diameter_mm / 2.0 - self.sheath.r_inner(self.stent.outer_diameter_mm)
+    /// Radial displacement of the crimper in `CRIMP` (negative: inwards) so its surface ends
+    /// at the crimped stent's outer radius.
+    pub fn crimper_crimp_mm(&self) -> f64 {
+        self.steps.crimp_outer_diameter_mm / 2.0
+            - self.crimper.r_inner(self.stent.outer_diameter_mm)
     }
 
-    /// Axial pull of the sheath in `RELEASE`: its length plus a margin, so it clears the frame.
-    pub fn sheath_pull_mm(&self, stent_length: f64) -> f64 {
-        stent_length + 2.0 * self.sheath.overhang_mm + self.steps.pull_margin_mm
+    /// Axial pull of the crimper in `RELEASE`: its length plus a margin, so it clears the frame.
+    pub fn crimper_pull_mm(&self, stent_length: f64) -> f64 {
+        stent_length + 2.0 * self.crimper.overhang_mm + self.steps.pull_margin_mm
     }
 }
 
 /// World coordinates of a local device part: the local z axis along the root axis, local
 /// z = 0 at `depth` below the annulus plane.
-pub fn place(frame: &RootFrame, part: &HexPart, depth: f64) -> Vec<V3> {
-    part.nodes
+pub fn place(frame: &RootFrame, nodes: &[V3], depth: f64) -> Vec<V3> {
+    nodes
         .iter()
         .map(|p| frame.to_world([p[0], p[1], p[2] - depth]))
         .collect()
@@ -211,9 +232,15 @@ pub fn transform_axes(
             ring_axis(&split.heart_nodes, study::template_set(bundle, ring)?, ring)?,
         ));
     }
-    out.push(("STENT_INFLOW".to_string(), device_axis(frame)));
-    out.push(("SHEATH_NODES".to_string(), device_axis(frame)));
+    for set in ["STENT_INFLOW", "STENT_OUTFLOW", "CRIMPER_NODES"] {
+        out.push((set.to_string(), device_axis(frame)));
+    }
     Ok(out)
+}
+
+/// Element-based surface of a template component (contact exclusions name it).
+pub fn component_surface(name: &str) -> String {
+    format!("{}_S", name.to_ascii_uppercase())
 }
 
 /// Abaqus material name of a template component.
@@ -253,19 +280,21 @@ pub fn generate(
     }
     let names_fixed = [
         "STENT",
-        "SHEATH",
+        "CRIMPER",
         "STENT_NODES",
-        "SHEATH_NODES",
+        "CRIMPER_NODES",
         "STENT_INFLOW",
+        "STENT_OUTFLOW",
         "TISSUE_S",
         "STENT_S",
-        "SHEATH_S",
+        "CRIMPER_S",
+        "LEAFLETS_S",
+        CA_SURFACE,
         "AORTIC_WALL",
         "LEAFLET_TISSUE",
         "MYOCARDIUM",
         "CALCIUM",
         materials::NITINOL_MATERIAL,
-        "SHEATH_STEEL",
         "FRIC_TISSUE",
         "FRICTIONLESS",
         "CRIMP_RAMP",
@@ -283,6 +312,44 @@ pub fn generate(
             .chain(t.node_sets.keys().map(String::as_str))
             .chain(names_fixed),
     )?;
+    // One element-based surface per component (contact exclusions name them), `<NAME>_S`.
+    let comp_surfaces: Vec<String> = t
+        .components
+        .iter()
+        .map(|c| component_surface(&c.name))
+        .collect();
+    check_unique(
+        "deck",
+        comp_surfaces
+            .iter()
+            .map(String::as_str)
+            .chain(names_fixed)
+            .chain(t.components.iter().map(|c| c.name.as_str()))
+            .chain(t.node_sets.keys().map(String::as_str)),
+    )?;
+    for s in &comp_surfaces {
+        crate::text::check_name("surface", s)?;
+    }
+    let leaflets: Vec<&str> = t
+        .components
+        .iter()
+        .map(|c| c.name.as_str())
+        .filter(|n| n.to_ascii_uppercase().starts_with("LEAFLET"))
+        .collect();
+    let aorta = t
+        .components
+        .iter()
+        .find(|c| c.name.eq_ignore_ascii_case("AORTA"))
+        .ok_or_else(|| DeckError::Template {
+            path: bundle.dir.clone(),
+            reason: "template has no AORTA component".into(),
+        })?;
+    if leaflets.is_empty() {
+        return Err(DeckError::Template {
+            path: bundle.dir.clone(),
+            reason: "template has no LEAFLET components".into(),
+        });
+    }
 
     let mut w = DeckWriter::with_capacity(t.nodes.len() * 75 + t.elements.len() * 80 + (1 << 20));
     w.keyword("*HEADING");
@@ -290,23 +357,26 @@ pub fn generate(
     w.comment("Generated by tavr-deck (template_deck.rs); units mm, N, s, tonne, MPa. Do not edit by hand.");
     w.comment("Protocol: Pak et al. 2024 (DeepCarve) section V-F; sources of every constant in tavr-deck materials.rs.");
     w.comment("The deck stage rewrites only *NODE and *TRANSFORM data lines, the heading text and the @TAVR-DECK markers.");
-    w.comment("nodes: heart (template ids), then stent from 10000001, sheath from 11000001; coordinates replaced per study");
+    w.comment("nodes: heart (template ids), then stent from 10000001, crimper from 11000001; coordinates replaced per study");
     let stent_ids: Vec<u64> = (1..=dev.stent.part.nodes.len() as u64)
         .map(|i| STENT_ID0 + i)
         .collect();
-    let sheath_ids: Vec<u64> = (1..=dev.sheath.nodes.len() as u64)
-        .map(|i| SHEATH_ID0 + i)
+    let crimper_ids: Vec<u64> = (1..=dev.crimper.nodes.len() as u64)
+        .map(|i| CRIMPER_ID0 + i)
         .collect();
     let device_nodes: Vec<(u64, V3)> = stent_ids
         .iter()
         .copied()
-        .zip(place(&frame, &dev.stent.part, p.depth_below_annulus_mm))
-        .chain(
-            sheath_ids
-                .iter()
-                .copied()
-                .zip(place(&frame, &dev.sheath, p.depth_below_annulus_mm)),
-        )
+        .zip(place(
+            &frame,
+            &dev.stent.part.nodes,
+            p.depth_below_annulus_mm,
+        ))
+        .chain(crimper_ids.iter().copied().zip(place(
+            &frame,
+            &dev.crimper.nodes,
+            p.depth_below_annulus_mm,
+        )))
         .collect();
     write_mesh_blocks(
         &mut w,
@@ -331,12 +401,12 @@ pub fn generate(
             h.iter().map(|&n| stent_ids[n as usize]),
         );
     }
-    w.comment("crimping sheath: displacement-driven tube, C3D8R");
-    w.keyword("*ELEMENT, TYPE=C3D8R, ELSET=SHEATH");
-    for (k, h) in dev.sheath.hexes.iter().enumerate() {
+    w.comment("crimper: displacement-driven cylinder of surface elements (no stiffness), normals outwards");
+    w.keyword(crate::text::CRIMPER_ELEMENT_LINE);
+    for (k, q) in dev.crimper.quads.iter().enumerate() {
         w.element_line(
-            SHEATH_ID0 + 1 + k as u64,
-            h.iter().map(|&n| sheath_ids[n as usize]),
+            CRIMPER_ID0 + 1 + k as u64,
+            q.iter().map(|&n| crimper_ids[n as usize]),
         );
     }
     w.keyword("*NSET, NSET=STENT_NODES, GENERATE");
@@ -345,15 +415,18 @@ pub fn generate(
         stent_ids[0],
         stent_ids[stent_ids.len() - 1]
     ));
-    w.keyword("*NSET, NSET=SHEATH_NODES, GENERATE");
+    w.keyword("*NSET, NSET=CRIMPER_NODES, GENERATE");
     w.data(&format!(
         "{}, {}, 1",
-        sheath_ids[0],
-        sheath_ids[sheath_ids.len() - 1]
+        crimper_ids[0],
+        crimper_ids[crimper_ids.len() - 1]
     ));
     w.comment("inflow crown tips: held axially while crimping, so the lowest point stays 5 mm below the annulus");
     w.keyword("*NSET, NSET=STENT_INFLOW");
     w.list(dev.stent.inflow.iter().map(|&n| stent_ids[n as usize]));
+    w.comment("outflow crown tips: held axially and circumferentially during release (the delivery system's hold)");
+    w.keyword("*NSET, NSET=STENT_OUTFLOW");
+    w.list(dev.stent.outflow.iter().map(|&n| stent_ids[n as usize]));
 
     w.comment("contact surfaces: all exterior faces of each element set");
     w.keyword("*SURFACE, NAME=TISSUE_S, TYPE=ELEMENT");
@@ -364,8 +437,17 @@ pub fn generate(
     w.out.push('\n');
     w.keyword("*SURFACE, NAME=STENT_S, TYPE=ELEMENT");
     w.data("STENT,");
-    w.keyword("*SURFACE, NAME=SHEATH_S, TYPE=ELEMENT");
-    w.data("SHEATH,");
+    w.comment("the crimper's inner face (its normals point outwards)");
+    w.keyword("*SURFACE, NAME=CRIMPER_S, TYPE=ELEMENT");
+    w.data("CRIMPER, SNEG");
+    w.keyword("*SURFACE, NAME=LEAFLETS_S, TYPE=ELEMENT");
+    for l in &leaflets {
+        w.data(&format!("{l},"));
+    }
+    for (c, sname) in t.components.iter().zip(&comp_surfaces) {
+        w.keyword(&format!("*SURFACE, NAME={sname}, TYPE=ELEMENT"));
+        w.data(&format!("{},", c.name));
+    }
 
     w.comment("enhanced hourglass control for the reduced-integration hexes");
     w.keyword("*SECTION CONTROLS, NAME=HG_ENH, HOURGLASS=ENHANCED");
@@ -430,19 +512,13 @@ pub fn generate(
         materials::NITINOL_MATERIAL
     ));
     w.data(",");
-    w.keyword("*MATERIAL, NAME=SHEATH_STEEL");
-    w.keyword("*DENSITY");
-    w.data(&format!("{},", num("density", materials::SHEATH_DENSITY)?));
-    w.keyword("*ELASTIC");
-    w.data(&format!(
-        "{}, {}",
-        num("E", materials::SHEATH.e_mpa)?,
-        num("nu", materials::SHEATH.nu)?
+    w.comment("crimper: surface section with a mass per area only (materials.rs)");
+    w.keyword(&format!(
+        "*SURFACE SECTION, ELSET=CRIMPER, DENSITY={}",
+        num("crimper areal density", materials::CRIMPER_AREAL_DENSITY)?
     ));
-    w.keyword("*SOLID SECTION, ELSET=SHEATH, MATERIAL=SHEATH_STEEL, CONTROLS=HG_ENH");
-    w.data(",");
 
-    w.comment("contact properties: stent-tissue friction 0.1 (Pak et al. 2024 V-F); stent-sheath frictionless (assumption)");
+    w.comment("contact properties: stent-tissue friction 0.1 (Pak et al. 2024 V-F); stent-crimper frictionless (assumption)");
     w.keyword("*SURFACE INTERACTION, NAME=FRIC_TISSUE");
     w.keyword("*FRICTION");
     w.data(&num("friction", p.steps.friction)?);
@@ -482,8 +558,8 @@ pub fn generate(
         w.data(&format!("{ring}, 2, 3"));
     }
 
-    let dr = num("sheath crimp", p.sheath_crimp_mm())?;
-    let pull = num("sheath pull", p.sheath_pull_mm(dev.stent.length_mm))?;
+    let dr = num("crimper crimp", p.crimper_crimp_mm())?;
+    let pull = num("crimper pull", p.crimper_pull_mm(dev.stent.length_mm))?;
     let outputs = |w: &mut DeckWriter| {
         w.keyword(&format!(
             "*OUTPUT, FIELD, NUMBER INTERVAL={}",
@@ -507,21 +583,23 @@ pub fn generate(
         num("mass_scaling_dt_s", st.mass_scaling_dt_s)?
     ));
     w.keyword("*BOUNDARY, OP=NEW, AMPLITUDE=CRIMP_RAMP");
-    w.data(&format!("SHEATH_NODES, 1, 1, {dr}"));
+    w.data(&format!("CRIMPER_NODES, 1, 1, {dr}"));
     w.keyword("*BOUNDARY, OP=NEW");
     for ring in RADIAL_RINGS {
         w.data(&format!("{ring}, 2, 3"));
     }
-    w.data("SHEATH_NODES, 2, 3");
+    w.data("CRIMPER_NODES, 2, 3");
     w.data("STENT_INFLOW, 2, 3");
+    w.comment("general contact: frame-crimper, frame self-contact (a blank second surface)");
     w.keyword("*CONTACT, OP=NEW");
     w.keyword("*CONTACT INCLUSIONS");
-    w.data("STENT_S, SHEATH_S");
+    w.data("STENT_S, CRIMPER_S");
+    w.data("STENT_S,");
     w.keyword("*CONTACT PROPERTY ASSIGNMENT");
-    w.data("STENT_S, SHEATH_S, FRICTIONLESS");
+    w.data("STENT_S, CRIMPER_S, FRICTIONLESS");
     outputs(&mut w);
     w.keyword("*END STEP");
-    w.comment("step 2: release by pulling the sheath towards the aorta; stent-tissue contact on");
+    w.comment("step 2: release by pulling the crimper towards the aorta, outflow tips held; tissue contact on");
     w.keyword("*STEP, NAME=RELEASE, NLGEOM=YES");
     w.keyword("*DYNAMIC, EXPLICIT");
     w.data(&format!(", {}", num("release_time_s", st.release_time_s)?));
@@ -530,27 +608,55 @@ pub fn generate(
         num("mass_scaling_dt_s", st.mass_scaling_dt_s)?
     ));
     w.keyword("*BOUNDARY, OP=NEW, AMPLITUDE=RELEASE_RAMP");
-    w.data(&format!("SHEATH_NODES, 3, 3, {pull}"));
+    w.data(&format!("CRIMPER_NODES, 3, 3, {pull}"));
     w.keyword("*BOUNDARY, OP=NEW");
     for ring in RADIAL_RINGS {
         w.data(&format!("{ring}, 2, 3"));
     }
-    w.data(&format!("SHEATH_NODES, 1, 1, {dr}"));
-    w.data("SHEATH_NODES, 2, 2");
+    w.data(&format!("CRIMPER_NODES, 1, 1, {dr}"));
+    w.data("CRIMPER_NODES, 2, 2");
+    w.data("STENT_OUTFLOW, 2, 3");
+    w.comment("general contact: frame-crimper, frame self-contact, frame-tissue, leaflet-wall; calcium-tissue per study");
     w.keyword("*CONTACT, OP=NEW");
     w.keyword("*CONTACT INCLUSIONS");
-    w.data("STENT_S, SHEATH_S");
+    w.data("STENT_S, CRIMPER_S");
+    w.data("STENT_S,");
     w.data("STENT_S, TISSUE_S");
+    w.data(&format!("LEAFLETS_S, {}", component_surface(&aorta.name)));
+    w.out.push_str(MARK_CA_CONTACT);
+    w.out.push('\n');
     w.keyword("*CONTACT PROPERTY ASSIGNMENT");
-    w.data("STENT_S, SHEATH_S, FRICTIONLESS");
+    w.data("STENT_S, CRIMPER_S, FRICTIONLESS");
     w.data("STENT_S, TISSUE_S, FRIC_TISSUE");
     outputs(&mut w);
     w.keyword("*END STEP");
 
     check_deck(&w.out, w.keyword_count())?;
+    // The strict check against the Abaqus Keywords Reference (crate::keywords).
+    if let Err(v) = crate::keywords::check(&w.out, crate::keywords::Product::Explicit) {
+        let first = &v[0];
+        return Err(DeckError::DeckRule {
+            line: first.line,
+            rule: "keyword reference (crate::keywords)",
+            text: format!("{} ({} violation(s))", first.what, v.len()),
+        });
+    }
     // Rule 7: the deck reads back with our strict reader.
-    let parsed = tavr_mesh::inp::parse_inp(&w.out)?;
-    let n_nodes = t.nodes.len() + dev.stent.part.nodes.len() + dev.sheath.nodes.len();
+    // (the crimper's surface elements are counted separately: the reader knows solids only)
+    let (solids, n_surface) = crate::text::without_surface_elements(&w.out);
+    let parsed = tavr_mesh::inp::parse_inp(&solids)?;
+    if n_surface != dev.crimper.quads.len()
+        || parsed.mesh.elements.len() + n_surface
+            != t.elements.len() + dev.stent.part.hexes.len() + dev.crimper.quads.len()
+    {
+        return Err(DeckError::SelfCheck {
+            reason: format!(
+                "{} solid and {n_surface} surface elements read back",
+                parsed.mesh.elements.len()
+            ),
+        });
+    }
+    let n_nodes = t.nodes.len() + dev.stent.part.nodes.len() + dev.crimper.nodes.len();
     if parsed.mesh.nodes.len() != n_nodes {
         return Err(DeckError::SelfCheck {
             reason: format!(
@@ -571,8 +677,8 @@ pub fn generate(
         n_heart_elements: t.elements.len(),
         n_stent_nodes: dev.stent.part.nodes.len(),
         n_stent_elements: dev.stent.part.hexes.len(),
-        n_sheath_nodes: dev.sheath.nodes.len(),
-        n_sheath_elements: dev.sheath.hexes.len(),
+        n_crimper_nodes: dev.crimper.nodes.len(),
+        n_crimper_elements: dev.crimper.quads.len(),
         n_keyword_lines: w.keyword_count(),
     };
     Ok((w.out, manifest))

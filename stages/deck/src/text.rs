@@ -45,6 +45,8 @@ pub const ALLOWED_KEYWORDS: &[&str] = &[
     "FRICTION",
     "CONTACT",
     "CONTACTINCLUSIONS",
+    "CONTACTEXCLUSIONS",
+    "SURFACESECTION",
     "CONTACTPROPERTYASSIGNMENT",
     "OUTPUT",
     "NODEOUTPUT",
@@ -203,6 +205,35 @@ pub fn keyword_of(line: &str) -> String {
         .filter(|c| !c.is_ascii_whitespace())
         .collect::<String>()
         .to_ascii_uppercase()
+}
+
+/// Keyword line of the crimper's surface elements (`template_deck`).
+pub const CRIMPER_ELEMENT_LINE: &str = "*ELEMENT, TYPE=SFM3D4R, ELSET=CRIMPER";
+
+/// The deck without its surface-element block (the crimper's SFM3D4R elements), for the
+/// readers that know only solid elements: tavr-mesh's strict reader, and meshio 5.3, whose
+/// Abaqus reader has no SFM3D4R (nor R3D4) type. Returns the text and the number of element
+/// lines removed; the text is returned unchanged (borrowed) when there is no such block.
+pub fn without_surface_elements(text: &str) -> (std::borrow::Cow<'_, str>, usize) {
+    let Some(start) = text
+        .match_indices(CRIMPER_ELEMENT_LINE)
+        .map(|(k, _)| k)
+        .find(|&k| k == 0 || text.as_bytes()[k - 1] == b'\n')
+    else {
+        return (std::borrow::Cow::Borrowed(text), 0);
+    };
+    let body = start + CRIMPER_ELEMENT_LINE.len() + 1;
+    let mut end = body;
+    let mut n = 0;
+    while end < text.len() && !text[end..].starts_with('*') {
+        let next = text[end..].find('\n').map_or(text.len(), |k| end + k + 1);
+        n += 1;
+        end = next;
+    }
+    let mut out = String::with_capacity(text.len() - (end - start));
+    out.push_str(&text[..start]);
+    out.push_str(&text[end..]);
+    (std::borrow::Cow::Owned(out), n)
 }
 
 /// Bytes of number-only data lines (see [`check_deck`]).

@@ -4,7 +4,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use tavr_deck::geom::RootFrame;
-use tavr_deck::template_deck::{self, SHEATH_ID0, STENT_ID0};
+use tavr_deck::template_deck::{self, CRIMPER_ID0, STENT_ID0};
 use tavr_deck::{DeckParams, DeckSummary, FeaCheckParams, deck_stage, fea_check_stage};
 
 use crate::util;
@@ -58,7 +58,12 @@ fn cohort_decks_match_their_studies_and_solve() {
         .expect("deck");
         let path = dir.path().join("tavr.inp");
         let text = std::fs::read_to_string(&path).expect("tavr.inp");
-        let deck = tavr_mesh::inp::parse_inp(&text).expect("our reader").mesh;
+        // The crimper's SFM3D4R block is read by neither tavr-mesh nor meshio (solid and shell
+        // types only): both read the deck without it, and its element lines are counted here.
+        let (solids, n_crimper) = tavr_deck::text::without_surface_elements(&text);
+        let deck = tavr_mesh::inp::parse_inp(&solids).expect("our reader").mesh;
+        let solids_path = dir.path().join("tavr_solids.inp");
+        std::fs::write(&solids_path, solids.as_bytes()).expect("write");
         // Node coordinates equal the study's (ids kept): exactly for 0.1 <= |x| < 1e15, else to
         // the ≤ 20-character format's bound (tavr_mesh::inp_text).
         let by_id: HashMap<u64, [f64; 3]> = deck
@@ -89,15 +94,16 @@ fn cohort_decks_match_their_studies_and_solve() {
         let n_ca_nodes = m.nodes.len() - b.mesh.nodes.len();
         assert_eq!(
             deck.nodes.len(),
-            m_t.n_heart_nodes + m_t.n_stent_nodes + m_t.n_sheath_nodes + n_ca_nodes
+            m_t.n_heart_nodes + m_t.n_stent_nodes + m_t.n_crimper_nodes + n_ca_nodes
         );
         assert_eq!(
             deck.elements.len(),
-            m_t.n_heart_elements + m_t.n_stent_elements + m_t.n_sheath_elements + n_ca
+            m_t.n_heart_elements + m_t.n_stent_elements + n_ca
         );
+        assert_eq!(n_crimper, m_t.n_crimper_elements);
         assert_eq!(
             (s.n_nodes, s.n_elements, s.n_ca_elements),
-            (deck.nodes.len(), deck.elements.len(), n_ca)
+            (deck.nodes.len(), deck.elements.len() + n_crimper, n_ca)
         );
         if n_ca > 0 {
             let ca = deck.component_index("CA").expect("CA element set");
@@ -112,7 +118,7 @@ fn cohort_decks_match_their_studies_and_solve() {
             .node_ids
             .iter()
             .zip(&deck.nodes)
-            .filter(|(id, _)| **id > STENT_ID0 && **id < SHEATH_ID0)
+            .filter(|(id, _)| **id > STENT_ID0 && **id < CRIMPER_ID0)
             .map(|(_, x)| f.height(*x))
             .fold(f64::INFINITY, f64::min);
         eprintln!(
@@ -134,11 +140,13 @@ fn cohort_decks_match_their_studies_and_solve() {
             assert!(
                 tpl_kw.contains(l)
                     || l == "*ELEMENT, TYPE=C3D4, ELSET=CA"
+                    || l == "*SURFACE, NAME=CA_S, TYPE=ELEMENT"
+                    || l == "*CONTACT EXCLUSIONS"
                     || l == "*SOLID SECTION, ELSET=CA, MATERIAL=CALCIUM",
                 "unexpected keyword line {l:?}"
             );
         }
-        if let Some((n, cells)) = meshio_counts(&path) {
+        if let Some((n, cells)) = meshio_counts(&solids_path) {
             assert_eq!(n, deck.nodes.len(), "meshio point count");
             assert_eq!(cells.get("tetra").copied().unwrap_or(0), n_ca);
             assert_eq!(cells.values().sum::<usize>(), deck.elements.len());
@@ -264,4 +272,115 @@ fn split_fast_path_agrees_with_the_general_path() {
             "general path accepted: {what}"
         );
     }
+}
+
+#[test]
+fn crimper_is_a_closed_cylinder_facing_outwards() {
+    let p = tavr_deck::stent::CrimperParams::default().build(26.0, 40.0);
+    assert_eq!(p.quads.len(), 60 * 30);
+    assert_eq!(p.nodes.len(), 60 * 31);
+    for q in &p.quads {
+        let x: Vec<[f64; 3]> = q.iter().map(|&i| p.nodes[i as usize]).collect();
+        let (u, v) = (
+            [x[2][0] - x[0][0], x[2][1] - x[0][1], x[2][2] - x[0][2]],
+            [x[3][0] - x[1][0], x[3][1] - x[1][1], x[3][2] - x[1][2]],
+        );
+        let n = tavr_deck::geom::cross(u, v);
+        let c = [0, 1].map(|a| x.iter().map(|y| y[a]).sum::<f64>() / 4.0);
+        assert!(n[0] * c[0] + n[1] * c[1] > 0.0, "normal points inwards");
+        assert!(n[2].abs() < 1e-9);
+    }
+    // Every edge is shared by two quads or lies on an end ring: closed round.
+    let mut edges = std::collections::HashMap::new();
+    for q in &p.quads {
+        for k in 0..4 {
+            let (a, b) = (q[k], q[(k + 1) % 4]);
+            *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+        }
+    }
+    let open = edges.values().filter(|&&n| n == 1).count();
+    assert_eq!(open, 2 * 60, "only the two end rings are open");
+}
+
+#[test]
+fn outflow_tips_are_the_top_crowns() {
+    let st = tavr_deck::stent::StentParams::default()
+        .build()
+        .expect("build");
+    assert_eq!(st.outflow.len(), 30);
+    for &i in &st.outflow {
+        assert!((st.part.nodes[i as usize][2] - st.length_mm).abs() < 1e-9);
+    }
+}
+
+/// The crimper and the contact definitions of a study deck: SFM3D4R crimper with its inner
+/// face as contact surface, frame self-contact, leaflet-wall contact, the outflow tips held in
+/// `RELEASE`, and calcium-tissue contact with the stitched components excluded.
+#[test]
+fn crimper_and_contact_of_a_study_deck() {
+    let b = util::coarse();
+    let tpl = template_deck::load(&b).expect("template deck");
+    let deck_text = |stitched: bool| {
+        let (mut m, _) = util::patient(0);
+        util::add_ca(&mut m, 4, stitched, "Calc_patch");
+        tavr_deck::deck::build_deck(&m, &b, &tpl, &DeckParams::default(), &util::prov("s1"))
+            .expect("deck")
+            .0
+    };
+    let text = deck_text(true);
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with("**")).collect();
+    let after = |kw: &str| -> Vec<&str> {
+        let k = lines
+            .iter()
+            .position(|l| *l == kw)
+            .unwrap_or_else(|| panic!("no {kw}"));
+        lines[k + 1..]
+            .iter()
+            .take_while(|l| !l.starts_with('*'))
+            .copied()
+            .collect()
+    };
+    assert_eq!(
+        after("*ELEMENT, TYPE=SFM3D4R, ELSET=CRIMPER").len(),
+        tpl.manifest.n_crimper_elements
+    );
+    assert_eq!(
+        after("*SURFACE, NAME=CRIMPER_S, TYPE=ELEMENT"),
+        ["CRIMPER, SNEG"]
+    );
+    assert!(!lines.iter().any(|l| l.contains("C3D8R, ELSET=SHEATH")));
+    let release = lines
+        .iter()
+        .position(|l| l.starts_with("*STEP, NAME=RELEASE"))
+        .expect("release");
+    let rel = &lines[release..];
+    let inc = rel
+        .iter()
+        .position(|l| *l == "*CONTACT INCLUSIONS")
+        .expect("inclusions");
+    let pairs: Vec<&str> = rel[inc + 1..]
+        .iter()
+        .take_while(|l| !l.starts_with('*'))
+        .copied()
+        .collect();
+    assert_eq!(
+        pairs,
+        [
+            "STENT_S, CRIMPER_S",
+            "STENT_S,",
+            "STENT_S, TISSUE_S",
+            "LEAFLETS_S, AORTA_S",
+            "CA_S, TISSUE_S"
+        ]
+    );
+    // add_ca stitches the patch to LEAFLET1's top faces: that pair alone is excluded.
+    assert_eq!(rel[inc + 1 + pairs.len()], "*CONTACT EXCLUSIONS");
+    assert_eq!(rel[inc + 2 + pairs.len()], "CA_S, LEAFLET1_S");
+    assert!(rel[inc + 3 + pairs.len()].starts_with('*'));
+    assert!(rel.contains(&"STENT_OUTFLOW, 2, 3"));
+    assert!(!rel.contains(&"STENT_INFLOW, 2, 3"));
+    // A floating piece shares no node: included against the tissue, nothing excluded.
+    let text = deck_text(false);
+    assert!(text.contains("\nCA_S, TISSUE_S\n"));
+    assert!(!text.contains("*CONTACT EXCLUSIONS"));
 }

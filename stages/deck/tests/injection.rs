@@ -35,7 +35,7 @@ fn long() -> String {
 }
 
 /// Every line is ≤ 256 ASCII characters and every keyword line is the template's or one of
-/// the three calcification keyword lines.
+/// the fixed calcification keyword lines.
 fn assert_clean(text: &str, tpl: &str) {
     let tpl_kw: std::collections::HashSet<&str> = tpl
         .lines()
@@ -48,6 +48,8 @@ fn assert_clean(text: &str, tpl: &str) {
             assert!(
                 tpl_kw.contains(l)
                     || l == "*ELEMENT, TYPE=C3D4, ELSET=CA"
+                    || l == "*SURFACE, NAME=CA_S, TYPE=ELEMENT"
+                    || l == "*CONTACT EXCLUSIONS"
                     || l == "*SOLID SECTION, ELSET=CA, MATERIAL=CALCIUM",
                 "keyword line we did not write: {l:?}"
             );
