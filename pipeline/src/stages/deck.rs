@@ -60,7 +60,8 @@ impl Stage for Deck {
     // 3: the heading names the study; provenance comments (cohort, digests, params).
     // 4: Nitinol as Abaqus' superelastic user material with *DEPVAR, frame at 37 °C.
     // 5: SFM3D4R crimper, outflow held in release, self-, leaflet-wall and calcium contact.
-    const VERSION: u32 = 5;
+    // 6: energy, contact-force, SDV and restart output; ANNULUS and LVOT regions.
+    const VERSION: u32 = 6;
     // `heart` for the model digest of its record (already upstream through ca_mesh and qc).
     const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc", "heart"];
     const READS: Reads = Reads {

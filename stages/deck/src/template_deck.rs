@@ -15,7 +15,12 @@
 //!    with the pairs that share nodes (stitched calcification) excluded;
 //!
 //! with the distal aortic ring and the LV base ring free to move radially only (cylindrical
-//! `*TRANSFORM`, θ and axial dofs fixed) and field outputs S, LE, U.
+//! `*TRANSFORM`, θ and axial dofs fixed). Outputs per step (`outputs` in [`generate`]): field
+//! U, S, LE, the frame's SDV (the superelastic state variables) and the general-contact
+//! stresses CSTRESS; history ALLKE, ALLIE, ALLAE, ALLWK, ETOTAL and DMASS (`*ENERGY
+//! OUTPUT`: a quasi-static run keeps ALLKE a few % of ALLIE, and DMASS shows what the mass
+//! scaling added) and the total contact force CFN, CFS on the annulus (`ANNULUS_S`) and LVOT
+//! (`LVOT_S`) regions; `*RESTART, WRITE` so an interrupted job can be recovered.
 //!
 //! # What the deck stage changes
 //! The template is a complete, valid deck for the template heart. The deck stage
@@ -106,6 +111,10 @@ pub struct StepParams {
     pub mass_scaling_dt_s: f64,
     /// Field output frames per step.
     pub field_intervals: u32,
+    /// History output points per step (energies, contact forces).
+    pub history_intervals: u32,
+    /// Restart frames per step.
+    pub restart_intervals: u32,
     /// Extra axial pull of the crimper beyond its own length (mm).
     pub pull_margin_mm: f64,
 }
@@ -119,6 +128,8 @@ impl Default for StepParams {
             release_time_s: 0.03,
             mass_scaling_dt_s: 1e-6,
             field_intervals: 20,
+            history_intervals: 200,
+            restart_intervals: 2,
             pull_margin_mm: 5.0,
         }
     }
@@ -238,6 +249,34 @@ pub fn transform_axes(
     Ok(out)
 }
 
+/// Half height of the annulus region (mm): aortic-wall and leaflet elements whose centroid
+/// lies within this distance of the annulus plane (the plane through the hinges) make up
+/// `ANNULUS`, where the frame's contact force on the annulus is measured.
+pub const ANNULUS_HALF_HEIGHT_MM: f64 = 3.0;
+/// Depth of the LVOT region (mm): LV elements whose centroid lies between the annulus plane
+/// and this depth below it make up `LVOT`.
+pub const LVOT_DEPTH_MM: f64 = 10.0;
+
+/// Element ids of the annulus and LVOT regions of the template (heights in `frame`).
+fn regions(bundle: &Bundle, frame: &RootFrame) -> (Vec<u64>, Vec<u64>) {
+    let t = &bundle.mesh;
+    let (mut annulus, mut lvot) = (Vec::new(), Vec::new());
+    for (k, e) in t.elements.iter().enumerate() {
+        let n = e.nodes();
+        let c = n.iter().fold([0.0; 3], |a, &i| add(a, t.nodes[i as usize]));
+        let h = frame.height(scale(c, 1.0 / n.len() as f64));
+        let comp = t.components[t.element_component[k] as usize]
+            .name
+            .to_ascii_uppercase();
+        if (comp == "AORTA" || comp.starts_with("LEAFLET")) && h.abs() <= ANNULUS_HALF_HEIGHT_MM {
+            annulus.push(t.element_ids[k]);
+        } else if comp == "LV" && (-LVOT_DEPTH_MM..=0.0).contains(&h) {
+            lvot.push(t.element_ids[k]);
+        }
+    }
+    (annulus, lvot)
+}
+
 /// Element-based surface of a template component (contact exclusions name it).
 pub fn component_surface(name: &str) -> String {
     format!("{}_S", name.to_ascii_uppercase())
@@ -289,6 +328,10 @@ pub fn generate(
         "STENT_S",
         "CRIMPER_S",
         "LEAFLETS_S",
+        "ANNULUS",
+        "LVOT",
+        "ANNULUS_S",
+        "LVOT_S",
         CA_SURFACE,
         "AORTIC_WALL",
         "LEAFLET_TISSUE",
@@ -428,6 +471,28 @@ pub fn generate(
     w.keyword("*NSET, NSET=STENT_OUTFLOW");
     w.list(dev.stent.outflow.iter().map(|&n| stent_ids[n as usize]));
 
+    let (annulus, lvot) = regions(bundle, &frame);
+    if annulus.is_empty() || lvot.is_empty() {
+        return Err(DeckError::Template {
+            path: bundle.dir.clone(),
+            reason: format!(
+                "{} annulus and {} LVOT elements: no region for the contact-force output",
+                annulus.len(),
+                lvot.len()
+            ),
+        });
+    }
+    w.comment(&format!(
+        "annulus region: aortic wall and leaflet elements within {ANNULUS_HALF_HEIGHT_MM} mm of the annulus plane"
+    ));
+    w.keyword("*ELSET, ELSET=ANNULUS");
+    w.list(annulus.iter().copied());
+    w.comment(&format!(
+        "LVOT region: LV elements up to {LVOT_DEPTH_MM} mm below the annulus plane"
+    ));
+    w.keyword("*ELSET, ELSET=LVOT");
+    w.list(lvot.iter().copied());
+
     w.comment("contact surfaces: all exterior faces of each element set");
     w.keyword("*SURFACE, NAME=TISSUE_S, TYPE=ELEMENT");
     for c in &t.components {
@@ -440,6 +505,10 @@ pub fn generate(
     w.comment("the crimper's inner face (its normals point outwards)");
     w.keyword("*SURFACE, NAME=CRIMPER_S, TYPE=ELEMENT");
     w.data("CRIMPER, SNEG");
+    for (name, set) in [("ANNULUS_S", "ANNULUS"), ("LVOT_S", "LVOT")] {
+        w.keyword(&format!("*SURFACE, NAME={name}, TYPE=ELEMENT"));
+        w.data(&format!("{set},"));
+    }
     w.keyword("*SURFACE, NAME=LEAFLETS_S, TYPE=ELEMENT");
     for l in &leaflets {
         w.data(&format!("{l},"));
@@ -569,7 +638,26 @@ pub fn generate(
         w.data("U,");
         w.keyword("*ELEMENT OUTPUT");
         w.data("S, LE");
-        w.keyword("*OUTPUT, HISTORY, VARIABLE=PRESELECT");
+        w.keyword("*ELEMENT OUTPUT, ELSET=STENT");
+        w.data("SDV,");
+        w.keyword("*CONTACT OUTPUT, GENERAL CONTACT");
+        w.data("CSTRESS,");
+        w.keyword(&format!(
+            "*OUTPUT, HISTORY, NUMBER INTERVAL={}",
+            st.history_intervals.max(1)
+        ));
+        w.keyword("*ENERGY OUTPUT");
+        w.data("ALLKE, ALLIE, ALLAE, ALLWK, ETOTAL, DMASS");
+        for surface in ["ANNULUS_S", "LVOT_S"] {
+            w.keyword(&format!(
+                "*CONTACT OUTPUT, GENERAL CONTACT, SURFACE={surface}"
+            ));
+            w.data("CFN, CFS");
+        }
+        w.keyword(&format!(
+            "*RESTART, WRITE, NUMBER INTERVAL={}",
+            st.restart_intervals.max(1)
+        ));
     };
     w.comment(&format!(
         "step 1: crimp to {} mm outer diameter",

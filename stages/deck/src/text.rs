@@ -51,6 +51,9 @@ pub const ALLOWED_KEYWORDS: &[&str] = &[
     "OUTPUT",
     "NODEOUTPUT",
     "ELEMENTOUTPUT",
+    "ENERGYOUTPUT",
+    "CONTACTOUTPUT",
+    "RESTART",
     "FIXEDMASSSCALING",
     "SECTIONCONTROLS",
 ];

@@ -63,3 +63,99 @@ fn edited_template_deck_is_refused() {
         .to_string();
     assert!(err.contains("digest"), "{err}");
 }
+
+/// The outputs a batch study needs, in both steps: energies (ALLKE, ALLIE, ALLAE, ALLWK,
+/// ETOTAL, DMASS), the frame's state variables, general-contact stresses, the contact force on
+/// the annulus and LVOT regions, restart frames; and those regions are where they should be.
+#[test]
+fn template_deck_requests_the_batch_outputs() {
+    let b = util::coarse();
+    let tpl = template_deck::load(&b).expect("template deck");
+    let lines: Vec<&str> = tpl.text.lines().filter(|l| !l.starts_with("**")).collect();
+    let steps: Vec<usize> = (0..lines.len())
+        .filter(|&k| lines[k].starts_with("*STEP"))
+        .collect();
+    assert_eq!(steps.len(), 2);
+    for (i, &s) in steps.iter().enumerate() {
+        let end = steps.get(i + 1).copied().unwrap_or(lines.len());
+        let step = &lines[s..end];
+        let next = |kw: &str| {
+            let k = step
+                .iter()
+                .position(|l| *l == kw)
+                .unwrap_or_else(|| panic!("step {i}: no {kw}"));
+            step[k + 1]
+        };
+        assert_eq!(
+            next("*ENERGY OUTPUT"),
+            "ALLKE, ALLIE, ALLAE, ALLWK, ETOTAL, DMASS"
+        );
+        assert_eq!(next("*ELEMENT OUTPUT, ELSET=STENT"), "SDV,");
+        assert_eq!(next("*CONTACT OUTPUT, GENERAL CONTACT"), "CSTRESS,");
+        for s in ["ANNULUS_S", "LVOT_S"] {
+            assert_eq!(
+                next(&format!("*CONTACT OUTPUT, GENERAL CONTACT, SURFACE={s}")),
+                "CFN, CFS"
+            );
+        }
+        assert!(
+            step.iter()
+                .any(|l| l.starts_with("*RESTART, WRITE, NUMBER INTERVAL="))
+        );
+        assert!(!step.iter().any(|l| l.contains("VARIABLE=PRESELECT")));
+    }
+    // The regions, measured on the template mesh: heights above the annulus plane.
+    let split = tavr_deck::study::Split {
+        heart_nodes: b.mesh.nodes.clone(),
+        ca: Default::default(),
+    };
+    let frame = tavr_deck::study::root_frame(&split, &b).expect("frame");
+    let set = |name: &str| -> Vec<u64> {
+        let k = lines
+            .iter()
+            .position(|l| *l == format!("*ELSET, ELSET={name}"))
+            .expect("set");
+        lines[k + 1..]
+            .iter()
+            .take_while(|l| !l.starts_with('*'))
+            .flat_map(|l| l.split(',').filter_map(|x| x.trim().parse::<u64>().ok()))
+            .collect()
+    };
+    let index: std::collections::HashMap<u64, usize> = b
+        .mesh
+        .element_ids
+        .iter()
+        .enumerate()
+        .map(|(k, &id)| (id, k))
+        .collect();
+    for (name, lo, hi, comps) in [
+        (
+            "ANNULUS",
+            -3.0,
+            3.0,
+            &["AORTA", "LEAFLET1", "LEAFLET2", "LEAFLET3"][..],
+        ),
+        ("LVOT", -10.0, 0.0, &["LV"][..]),
+    ] {
+        let ids = set(name);
+        assert!(ids.len() > 20, "{name}: {} elements", ids.len());
+        for id in ids {
+            let k = index[&id];
+            let e = &b.mesh.elements[k];
+            let n = e.nodes();
+            let mut c = [0.0; 3];
+            for &i in n {
+                for a in 0..3 {
+                    c[a] += b.mesh.nodes[i as usize][a] / n.len() as f64;
+                }
+            }
+            let h = frame.height(c);
+            assert!((lo..=hi).contains(&h), "{name} element {id} at {h} mm");
+            let comp = &b.mesh.components[b.mesh.element_component[k] as usize].name;
+            assert!(
+                comps.contains(&comp.as_str()),
+                "{name} element {id} in {comp}"
+            );
+        }
+    }
+}
