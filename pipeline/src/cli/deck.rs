@@ -45,6 +45,7 @@ pub fn run(args: &DeckArgs) -> anyhow::Result<u8> {
         .map_err(|e| ExpectedError::Invalid(format!("{:#}", anyhow::Error::new(e))))?;
     let params = tavr_deck::DeckParams {
         depth_below_annulus_mm: args.depth_below_annulus_mm,
+        ..Default::default()
     };
     let prov = crate::stages::deck_provenance(
         &args.study,

@@ -61,7 +61,8 @@ impl Stage for Deck {
     // 4: Nitinol as Abaqus' superelastic user material with *DEPVAR, frame at 37 °C.
     // 5: SFM3D4R crimper, outflow held in release, self-, leaflet-wall and calcium contact.
     // 6: energy, contact-force, SDV and restart output; ANNULUS and LVOT regions.
-    const VERSION: u32 = 6;
+    // 7: device size chosen from qc's annulus (devices library); deck.json `device`.
+    const VERSION: u32 = 7;
     // `heart` for the model digest of its record (already upstream through ca_mesh and qc).
     const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc", "heart"];
     const READS: Reads = Reads {
@@ -75,8 +76,27 @@ impl Stage for Deck {
         let bundle = tavr_template::bundle::Bundle::load(ctx.require_bundle()?)
             .map_err(StageError::invalid_input)?;
         let prov = provenance(&ctx.study.id, ctx.cohort, Some(model_digest(ctx)?));
-        tavr_deck::deck_stage(&mesh, &bundle, ctx.params, &prov, out_dir)
-            .map_err(StageError::invalid_input)?;
+        // The device size is chosen from qc's annulus diameter (`qc.json` `annulus`).
+        let qc_path = ctx.upstream("qc")?.join(tavr_qc::QC_JSON);
+        let qc: serde_json::Value = std::fs::read(&qc_path)
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .ok_or_else(|| StageError::internal(format!("unreadable `{}`", qc_path.display())))?;
+        let annulus = qc
+            .pointer("/annulus/diameter_mm")
+            .and_then(serde_json::Value::as_f64)
+            .ok_or_else(|| {
+                StageError::internal(format!("`{}` has no annulus diameter", qc_path.display()))
+            })?;
+        tavr_deck::deck::deck_stage_sized(
+            &mesh,
+            &bundle,
+            ctx.params,
+            &prov,
+            Some(annulus),
+            out_dir,
+        )
+        .map_err(StageError::invalid_input)?;
         Ok(())
     }
 }

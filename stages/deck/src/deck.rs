@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use tavr_mesh::Mesh;
 use tavr_template::bundle::Bundle;
 
+use crate::devices::{self, ChosenDevice, DeviceChoice};
 use crate::error::DeckError;
 use crate::geom::{RootFrame, V3};
 use crate::study::{self, CA_ELSET};
@@ -32,12 +33,22 @@ pub struct DeckParams {
     /// Lowest point of the crimped stent below the annulus plane: 5 mm (Pak et al. 2024 §V-F,
     /// after their ref. [52]).
     pub depth_below_annulus_mm: f64,
+    /// The device: a family of `fea_templates/devices/` and optionally a fixed size; by
+    /// default the size of [`devices::DEFAULT_FAMILY`] whose annulus range holds the study's
+    /// annulus ([`devices::choose`]). Left out of the serialised params when default.
+    #[serde(skip_serializing_if = "is_default_device")]
+    pub device: DeviceChoice,
+}
+
+fn is_default_device(d: &DeviceChoice) -> bool {
+    *d == DeviceChoice::default()
 }
 
 impl Default for DeckParams {
     fn default() -> DeckParams {
         DeckParams {
             depth_below_annulus_mm: 5.0,
+            device: DeviceChoice::default(),
         }
     }
 }
@@ -111,10 +122,6 @@ fn escape_comment(text: &str, max: usize) -> String {
     out
 }
 
-/// Device sizing per the maker's chart: the 26 mm CoreValve is for annuli of 20–23 mm
-/// (Medtronic CoreValve IFU sizing table; Pak et al. 2024 ref. [52] chose patients by it).
-pub const SIZING_26MM: [f64; 2] = [20.0, 23.0];
-
 /// `deck.json`: placement figures and counts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DeckSummary {
@@ -132,9 +139,12 @@ pub struct DeckSummary {
     pub stent_length_mm: f64,
     /// Inextensible-strut estimate of the crimped frame length.
     pub stent_crimped_length_mm: f64,
-    /// Whether the annulus is within the 26 mm device's sizing range.
+    /// Whether the annulus is within the chosen size's range (`device.in_range`).
     pub sizing_in_range: bool,
+    /// The chosen size's annulus range (`device.annulus_range_mm`).
     pub sizing_range_mm: [f64; 2],
+    /// The device the deck was made with and why.
+    pub device: ChosenDevice,
     /// Radial-only ring axes (two points each).
     pub ring_axes: Vec<(String, [V3; 2])>,
     pub n_nodes: usize,
@@ -161,7 +171,23 @@ pub fn build_deck(
     p: &DeckParams,
     prov: &Provenance,
 ) -> Result<(String, DeckSummary), DeckError> {
-    build_deck_with(mesh, bundle, tpl, p, prov, |_| ()).map(|(text, summary, ())| (text, summary))
+    build_deck_with(mesh, bundle, tpl, p, prov, None, |_| ())
+        .map(|(text, summary, ())| (text, summary))
+}
+
+/// [`build_deck`] with the annulus diameter the size is chosen from given (the `qc` stage's,
+/// `qc.json` `annulus.diameter_mm`); `None` measures it on the mesh the same way (circle
+/// through the three hinges).
+pub fn build_deck_sized(
+    mesh: &Mesh,
+    bundle: &Bundle,
+    tpl: &TemplateDeck,
+    p: &DeckParams,
+    prov: &Provenance,
+    annulus_mm: Option<f64>,
+) -> Result<(String, DeckSummary), DeckError> {
+    build_deck_with(mesh, bundle, tpl, p, prov, annulus_mm, |_| ())
+        .map(|(text, summary, ())| (text, summary))
 }
 
 /// [`build_deck`], running `side` on the finished text in its own thread while the text is
@@ -173,6 +199,7 @@ fn build_deck_with<R: Send>(
     tpl: &TemplateDeck,
     p: &DeckParams,
     prov: &Provenance,
+    annulus_mm: Option<f64>,
     side: impl FnOnce(&str) -> R + Send,
 ) -> Result<(String, DeckSummary, R), DeckError> {
     prov.check()?;
@@ -197,16 +224,35 @@ fn build_deck_with<R: Send>(
     crate::ccx::check_ids(bundle, &split, td::RESERVED_FROM)?;
     let frame: RootFrame = study::root_frame(&split, bundle)?;
     let tp = &tpl.manifest.params;
-    let dev = tp.device()?;
+    let template_dev = tp.device()?;
+    // The device: the chosen size of the family, which shares the template frame's
+    // connectivity (checked), so only its coordinates and crimp travel differ.
+    let chosen = devices::choose(&p.device, annulus_mm.unwrap_or(frame.annulus_diameter_mm))?;
+    let family = devices::family(&chosen.family)?;
+    let mut dp = tp.clone();
+    dp.stent = family.stent(&tp.stent, chosen.size_mm);
+    let dev = dp.device()?;
     let t = &bundle.mesh;
-    if dev.stent.part.nodes.len() != tpl.manifest.n_stent_nodes
+    if dev.stent.part.hexes != template_dev.stent.part.hexes
+        || dev.stent.part.nodes.len() != tpl.manifest.n_stent_nodes
         || dev.crimper.nodes.len() != tpl.manifest.n_crimper_nodes
     {
         return Err(DeckError::Template {
             path: tpl.path.clone(),
-            reason: "device node counts differ from the manifest".into(),
+            reason: format!(
+                "the {} mm frame's mesh differs from the template deck's frame",
+                chosen.size_mm
+            ),
         });
     }
+    let crimp_line = format!(
+        "CRIMPER_NODES, 1, 1, {}",
+        crate::text::num("crimper crimp", dp.crimper_crimp_mm())?
+    );
+    let pull_line = format!(
+        "CRIMPER_NODES, 3, 3, {}",
+        crate::text::num("crimper pull", dp.crimper_pull_mm(dev.stent.length_mm))?
+    );
 
     // New coordinates in the template deck's node order (heart in template order, stent,
     // crimper: template_deck.rs), looked up by position; an id out of that order falls back to a
@@ -267,7 +313,10 @@ fn build_deck_with<R: Send>(
             i += 1;
             continue;
         }
+        let crimper_travel = kw == "BOUNDARY"
+            && (l.starts_with("CRIMPER_NODES, 1, 1, ") || l.starts_with("CRIMPER_NODES, 3, 3, "));
         let changed = l.starts_with("** @TAVR-DECK")
+            || crimper_travel
             || (!l.starts_with("**") && matches!(kw.as_str(), "HEADING" | "NODE" | "TRANSFORM"));
         if !changed {
             i += 1;
@@ -338,6 +387,14 @@ fn build_deck_with<R: Send>(
                 | td::MARK_CA_CONTACT => {}
                 other => return Err(tl(i + 1, format!("unknown marker `{other}`"))),
             }
+            i += 1;
+        } else if crimper_travel {
+            // The chosen size's crimp travel and pull (the template's are its 26 mm frame's).
+            w.data(if l.starts_with("CRIMPER_NODES, 1") {
+                &crimp_line
+            } else {
+                &pull_line
+            });
             i += 1;
         } else {
             match kw.as_str() {
@@ -458,9 +515,10 @@ fn build_deck_with<R: Send>(
         stent_offset_mm: p.depth_below_annulus_mm,
         stent_lowest_point_below_annulus_mm: -lowest,
         stent_length_mm: dev.stent.length_mm,
-        stent_crimped_length_mm: tp.stent.crimped_length(tp.steps.crimp_outer_diameter_mm),
-        sizing_in_range: (SIZING_26MM[0]..=SIZING_26MM[1]).contains(&frame.annulus_diameter_mm),
-        sizing_range_mm: SIZING_26MM,
+        stent_crimped_length_mm: dp.stent.crimped_length(dp.steps.crimp_outer_diameter_mm),
+        sizing_in_range: chosen.in_range,
+        sizing_range_mm: chosen.annulus_range_mm,
+        device: chosen,
         ring_axes: crate::ccx::RADIAL_RINGS
             .iter()
             .map(|r| (r.to_string(), [axes[*r].0, axes[*r].1]))
@@ -646,6 +704,19 @@ pub fn deck_stage(
     prov: &Provenance,
     out_dir: &Path,
 ) -> Result<DeckSummary, DeckError> {
+    deck_stage_sized(mesh, bundle, p, prov, None, out_dir)
+}
+
+/// [`deck_stage`] with the annulus diameter the device size is chosen from (the `qc` stage's;
+/// `None`: measured on the mesh, the same circle through the hinges).
+pub fn deck_stage_sized(
+    mesh: &Mesh,
+    bundle: &Bundle,
+    p: &DeckParams,
+    prov: &Provenance,
+    annulus_mm: Option<f64>,
+    out_dir: &Path,
+) -> Result<DeckSummary, DeckError> {
     let t0 = std::time::Instant::now();
     let tpl = td::load(bundle)?;
     if std::env::var_os("TAVR_DECK_PROFILE").is_some() {
@@ -657,7 +728,7 @@ pub fn deck_stage(
     // `tavr.inp` is written and fsynced while it is checked, and published only if the checks
     // pass (an uncommitted temporary file is removed when dropped).
     let deck = out_dir.join("tavr.inp");
-    let (_, summary, pending) = build_deck_with(mesh, bundle, &tpl, p, prov, |text| {
+    let (_, summary, pending) = build_deck_with(mesh, bundle, &tpl, p, prov, annulus_mm, |text| {
         tavr_mesh::fsutil::write_pending(&deck, text.as_bytes())
     })?;
     let wr = |path: std::path::PathBuf, bytes: &[u8]| {

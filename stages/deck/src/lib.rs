@@ -6,6 +6,7 @@
 //! - [`deck`]: the `deck` stage: swaps a study's node coordinates into the template deck
 //!   (only `*NODE` data lines change, robustness-rules.md §2.3 rule 8), appends the
 //!   calcification nodes and C3D4 tets, places the stent and the cylindrical boundary systems.
+//! - [`devices`]: the device library (`fea_templates/devices/`) and the size choice.
 //! - [`ccx`]: the `fea_check` stage: a linear static CalculiX deck of the same heart +
 //!   calcification mesh, run with a timeout and judged from its outputs.
 //! - [`text`]: the deck writer and the rule checks every emitted deck passes.
@@ -15,6 +16,7 @@
 
 pub mod ccx;
 pub mod deck;
+pub mod devices;
 pub mod error;
 pub mod geom;
 pub mod keywords;

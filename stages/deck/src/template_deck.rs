@@ -26,7 +26,9 @@
 //! The template is a complete, valid deck for the template heart. The deck stage
 //! ([`crate::deck`]) rewrites only (a) `*NODE` data lines (heart, stent and crimper
 //! coordinates, ids kept; robustness-rules.md §2.3 rule 8), (b) `*TRANSFORM` data lines (axis
-//! points, numbers only), (c) the `*HEADING` text line, and (d) the `** @TAVR-DECK …` marker
+//! points, numbers only), (c) the `*HEADING` text line, (e) the crimper's travel in its two
+//! `*BOUNDARY` data lines `CRIMPER_NODES, 1, 1, …` and `CRIMPER_NODES, 3, 3, …` (numbers only:
+//! the chosen device size's, [`crate::devices`]), and (d) the `** @TAVR-DECK …` marker
 //! comments, where it inserts the calcification nodes, C3D4 tets, surfaces, section and its
 //! contact inclusion and exclusions. Every
 //! keyword line of a study deck is therefore a keyword line of this reviewed template or one of

@@ -173,9 +173,17 @@ fn template_mesh_gives_the_template_deck_back() {
     // for the heading text, the provenance comments after it and the dropped markers.
     let b = util::coarse();
     let tpl = template_deck::load(&b).expect("template deck");
+    // The template's 23 mm annulus lies on the 26/29 mm boundary of the sizing chart: name
+    // the template deck's own 26 mm size.
+    let p = DeckParams {
+        device: tavr_deck::devices::DeviceChoice {
+            family: None,
+            size_mm: Some(26.0),
+        },
+        ..DeckParams::default()
+    };
     let (text, _) =
-        tavr_deck::deck::build_deck(&b.mesh, &b, &tpl, &DeckParams::default(), &util::prov("s1"))
-            .expect("deck");
+        tavr_deck::deck::build_deck(&b.mesh, &b, &tpl, &p, &util::prov("s1")).expect("deck");
     let keep = |t: &str| -> Vec<String> {
         t.lines()
             .filter(|l| {
@@ -383,4 +391,133 @@ fn crimper_and_contact_of_a_study_deck() {
     let text = deck_text(false);
     assert!(text.contains("\nCA_S, TISSUE_S\n"));
     assert!(!text.contains("*CONTACT EXCLUSIONS"));
+}
+
+/// The device library: sizes 23/26/29/34 mm of the self-expanding family with the Evolut R /
+/// PRO sizing chart's ranges; the smallest size whose range holds the annulus is chosen, the
+/// cohort's size wins, and every size has the template frame's connectivity.
+#[test]
+fn device_sizes_are_chosen_from_the_annulus() {
+    use tavr_deck::devices::{DeviceChoice, choose, family};
+    let auto = DeviceChoice::default();
+    for (annulus, size, in_range) in [
+        (17.0, 23.0, false),
+        (18.0, 23.0, true),
+        (20.0, 23.0, true),
+        (20.5, 26.0, true),
+        (23.0, 26.0, true),
+        (24.9, 29.0, true),
+        (27.0, 34.0, true),
+        (30.0, 34.0, true),
+        (31.5, 34.0, false),
+    ] {
+        let c = choose(&auto, annulus).expect("choice");
+        assert_eq!(
+            (c.size_mm, c.in_range),
+            (size, in_range),
+            "annulus {annulus}"
+        );
+        assert_eq!(c.chosen_by, "annulus");
+    }
+    let fixed = DeviceChoice {
+        family: None,
+        size_mm: Some(29.0),
+    };
+    let c = choose(&fixed, 21.0).expect("choice");
+    assert_eq!(
+        (c.size_mm, c.in_range, c.chosen_by.as_str()),
+        (29.0, false, "cohort")
+    );
+    assert!(
+        choose(
+            &DeviceChoice {
+                family: None,
+                size_mm: Some(27.0)
+            },
+            21.0
+        )
+        .is_err()
+    );
+    assert!(
+        choose(
+            &DeviceChoice {
+                family: Some("balloon".into()),
+                size_mm: None
+            },
+            21.0
+        )
+        .is_err()
+    );
+    let fam = family("self-expanding-diamond").expect("family");
+    let base = tavr_deck::TemplateDeckParams::default().stent;
+    let t = base.build().expect("26 mm");
+    for s in &fam.sizes {
+        let f = fam.stent(&base, s.size_mm).build().expect("size");
+        assert_eq!(f.part.hexes, t.part.hexes, "{} mm connectivity", s.size_mm);
+        let r = f
+            .part
+            .nodes
+            .iter()
+            .map(|x| x[0].hypot(x[1]))
+            .fold(0.0, f64::max);
+        assert!((r - s.size_mm / 2.0).abs() < 1e-9);
+    }
+}
+
+/// A study deck carries the chosen size: placed frame of that diameter, crimp travel to the
+/// same crimped diameter, and deck.json's `device` with a range that holds the annulus.
+#[test]
+fn study_decks_use_the_size_their_annulus_needs() {
+    let b = util::coarse();
+    let tpl = template_deck::load(&b).expect("template deck");
+    let mut sizes = std::collections::BTreeSet::new();
+    for i in 0..6 {
+        let (m, _) = util::patient(i);
+        for annulus in [None, Some(27.5)] {
+            let (text, s) = tavr_deck::deck::build_deck_sized(
+                &m,
+                &b,
+                &tpl,
+                &DeckParams::default(),
+                &util::prov("s1"),
+                annulus,
+            )
+            .expect("deck");
+            let d = &s.device;
+            let a = annulus.unwrap_or(s.annulus_diameter_mm);
+            assert_eq!(d.annulus_diameter_mm, a);
+            if (18.0..=30.0).contains(&a) {
+                assert!(s.sizing_in_range && d.in_range, "study {i}: {d:?}");
+                assert!(d.annulus_range_mm[0] <= a && a <= d.annulus_range_mm[1]);
+            }
+            sizes.insert(d.size_mm as u32);
+            // Frame radius of the chosen size, measured on the deck around the root axis.
+            let (solids, _) = tavr_deck::text::without_surface_elements(&text);
+            let deck = tavr_mesh::inp::parse_inp(&solids).expect("reads").mesh;
+            let r = deck
+                .node_ids
+                .iter()
+                .zip(&deck.nodes)
+                .filter(|(id, _)| **id > STENT_ID0 && **id < CRIMPER_ID0)
+                .map(|(_, x)| {
+                    let v = tavr_deck::geom::sub(*x, s.annulus_centre);
+                    let h = tavr_deck::geom::dot(v, s.axis);
+                    tavr_deck::geom::norm(tavr_deck::geom::sub(
+                        v,
+                        tavr_deck::geom::scale(s.axis, h),
+                    ))
+                })
+                .fold(0.0, f64::max);
+            assert!((r - d.size_mm / 2.0).abs() < 1e-6, "frame radius {r}");
+            // Crimp travel: from the crimper's start radius to the 3 mm crimped radius.
+            let want = 3.0 - (d.size_mm / 2.0 + 0.5);
+            let line = text
+                .lines()
+                .find(|l| l.starts_with("CRIMPER_NODES, 1, 1, "))
+                .expect("crimp line");
+            let got: f64 = line.rsplit(',').next().unwrap().trim().parse().unwrap();
+            assert!((got - want).abs() < 1e-9, "{line}");
+        }
+    }
+    assert!(sizes.len() >= 2, "sizes used: {sizes:?}");
 }

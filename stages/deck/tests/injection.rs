@@ -166,6 +166,7 @@ fn bad_numbers_and_ids_are_rejected_before_writing() {
         &b,
         &DeckParams {
             depth_below_annulus_mm: f64::NAN,
+            ..Default::default()
         },
         dir.path(),
     );

@@ -293,9 +293,14 @@ pub fn collect(s: &StudyInput, opts: &ChamferOptions) -> StudyFacts {
                         .get("sizing_range_mm")
                         .map(Value::to_string)
                         .unwrap_or_default();
+                    // deck.json names the chosen size (`device`; older records: 26 mm).
+                    let size = v
+                        .pointer("/device/size_mm")
+                        .and_then(Value::as_f64)
+                        .unwrap_or(26.0);
                     warn(
                         flags,
-                        format!("annulus outside the 26 mm stent's sizing range {r} mm"),
+                        format!("annulus outside the {size} mm device's sizing range {r} mm"),
                     );
                 }
             }

@@ -1,0 +1,199 @@
+//! The device library (`fea_templates/devices/*.yaml`, compiled into the crate so a device
+//! change is a source change and re-runs the deck stage) and the choice of a size for a study.
+//!
+//! A family is one frame design in several nominal sizes, each chosen for a range of annulus
+//! diameters (the maker's sizing chart; cited in each YAML file). Every size of a family has
+//! the same frame mesh connectivity (the frame is the parametric [`crate::stent`] frame with
+//! the nominal outer diameter), so one template deck serves the whole family and the deck stage
+//! only places the chosen size's nodes (and the crimper's) and sets its crimp travel.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::DeckError;
+use crate::stent::StentParams;
+
+/// The families shipped in `fea_templates/devices/` (file name, text).
+pub const LIBRARY: &[(&str, &str)] = &[(
+    "self-expanding-diamond.yaml",
+    include_str!("../../../fea_templates/devices/self-expanding-diamond.yaml"),
+)];
+
+/// The family a deck uses unless the cohort names another.
+pub const DEFAULT_FAMILY: &str = "self-expanding-diamond";
+
+/// One size of a family.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Size {
+    /// Nominal (stress-free) outer diameter of the frame (mm).
+    pub size_mm: f64,
+    /// Annulus diameters the size is for, inclusive (mm).
+    pub annulus_mm: [f64; 2],
+}
+
+/// A device family (`fea_templates/devices/<family>.yaml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Family {
+    pub family: String,
+    /// What the annulus ranges are in (e.g. the perimeter-derived diameter).
+    pub sizing_measure: String,
+    /// Ascending sizes with ascending, non-overlapping ranges (touching ends allowed).
+    pub sizes: Vec<Size>,
+}
+
+/// The device a cohort asks for (`stages: deck: device:`); all fields optional.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeviceChoice {
+    /// Family name (default [`DEFAULT_FAMILY`]).
+    pub family: Option<String>,
+    /// A fixed size (mm) of the family; without it the size is chosen from the annulus.
+    pub size_mm: Option<f64>,
+}
+
+/// The device a deck was made with, and why (recorded in `deck.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChosenDevice {
+    pub family: String,
+    pub size_mm: f64,
+    pub annulus_range_mm: [f64; 2],
+    /// The annulus diameter the choice was made from (mm) and what it is.
+    pub annulus_diameter_mm: f64,
+    pub sizing_measure: String,
+    /// Whether the annulus is within the chosen size's range.
+    pub in_range: bool,
+    /// `"cohort"` (the cohort named the size) or `"annulus"` (chosen from it).
+    pub chosen_by: String,
+    /// One sentence: why this size.
+    pub reason: String,
+}
+
+impl Family {
+    /// Checks the family is usable: sizes ascending, ranges ascending and ordered.
+    fn check(&self, file: &str) -> Result<(), DeckError> {
+        let bad = |reason: String| DeckError::Param {
+            field: "device",
+            reason: format!("{file}: {reason}"),
+        };
+        if self.sizes.is_empty() {
+            return Err(bad("no sizes".into()));
+        }
+        for (k, s) in self.sizes.iter().enumerate() {
+            let [lo, hi] = s.annulus_mm;
+            if !(s.size_mm.is_finite() && s.size_mm > 0.0 && lo.is_finite() && lo < hi) {
+                return Err(bad(format!("size {k} is not a size with a range")));
+            }
+            if k > 0 {
+                let p = &self.sizes[k - 1];
+                if p.size_mm >= s.size_mm || p.annulus_mm[1] > lo {
+                    return Err(bad(format!("size {k} does not follow size {}", k - 1)));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The frame parameters of a size: the family's frame with the size's outer diameter.
+    pub fn stent(&self, base: &StentParams, size_mm: f64) -> StentParams {
+        StentParams {
+            outer_diameter_mm: size_mm,
+            ..base.clone()
+        }
+    }
+}
+
+/// Loads a family of the library by name.
+pub fn family(name: &str) -> Result<Family, DeckError> {
+    let (file, text) = LIBRARY
+        .iter()
+        .find(|(f, _)| f.strip_suffix(".yaml") == Some(name))
+        .ok_or_else(|| DeckError::Param {
+            field: "device",
+            reason: format!(
+                "no device family `{name}` (the library has: {})",
+                LIBRARY
+                    .iter()
+                    .map(|(f, _)| f.trim_end_matches(".yaml"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        })?;
+    let fam: Family = serde_yaml_ng::from_str(text).map_err(|e| DeckError::Param {
+        field: "device",
+        reason: format!("{file}: {e}"),
+    })?;
+    fam.check(file)?;
+    Ok(fam)
+}
+
+/// Chooses the size for an annulus of `annulus_mm` (or takes the cohort's): the smallest size
+/// whose range contains the annulus (where two ranges touch, the smaller size); outside every
+/// range, the nearest size, with `in_range: false`.
+pub fn choose(choice: &DeviceChoice, annulus_mm: f64) -> Result<ChosenDevice, DeckError> {
+    let fam = family(choice.family.as_deref().unwrap_or(DEFAULT_FAMILY))?;
+    if !annulus_mm.is_finite() {
+        return Err(DeckError::Param {
+            field: "annulus_diameter_mm",
+            reason: format!("{annulus_mm} is not a diameter"),
+        });
+    }
+    let inside = |s: &Size| (s.annulus_mm[0]..=s.annulus_mm[1]).contains(&annulus_mm);
+    let (size, chosen_by, reason) = match choice.size_mm {
+        Some(want) => {
+            let s = fam
+                .sizes
+                .iter()
+                .find(|s| (s.size_mm - want).abs() < 1e-9)
+                .ok_or_else(|| DeckError::Param {
+                    field: "device",
+                    reason: format!("family `{}` has no {want} mm size", fam.family),
+                })?;
+            (
+                s,
+                "cohort",
+                format!("the cohort asks for the {want} mm size"),
+            )
+        }
+        None => match fam.sizes.iter().find(|s| inside(s)) {
+            Some(s) => (
+                s,
+                "annulus",
+                format!(
+                    "annulus {annulus_mm:.2} mm is within the {} mm size's {}-{} mm",
+                    s.size_mm, s.annulus_mm[0], s.annulus_mm[1]
+                ),
+            ),
+            None => {
+                let dist = |s: &Size| {
+                    (s.annulus_mm[0] - annulus_mm)
+                        .max(annulus_mm - s.annulus_mm[1])
+                        .max(0.0)
+                };
+                let s = fam
+                    .sizes
+                    .iter()
+                    .min_by(|a, b| dist(a).total_cmp(&dist(b)))
+                    .unwrap_or(&fam.sizes[0]);
+                (
+                    s,
+                    "annulus",
+                    format!(
+                        "annulus {annulus_mm:.2} mm is outside every size's range; nearest: {} mm ({}-{} mm)",
+                        s.size_mm, s.annulus_mm[0], s.annulus_mm[1]
+                    ),
+                )
+            }
+        },
+    };
+    Ok(ChosenDevice {
+        family: fam.family.clone(),
+        size_mm: size.size_mm,
+        annulus_range_mm: size.annulus_mm,
+        annulus_diameter_mm: annulus_mm,
+        sizing_measure: fam.sizing_measure.clone(),
+        in_range: inside(size),
+        chosen_by: chosen_by.into(),
+        reason,
+    })
+}
