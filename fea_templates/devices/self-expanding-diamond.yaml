@@ -5,7 +5,8 @@
 # perimeter-derived annulus diameters of 18-20, 20-23, 23-26 and 26-30 mm). The frame itself is
 # not the Evolut frame (whose geometry is not public): a straight tube of diamond cells of the
 # nominal outer diameter, same cell pattern at every size, so every size has the same mesh
-# connectivity and one template deck serves them all.
+# connectivity and one template deck serves them all. A change here needs the deck stage
+# VERSION bumped and tavr-deck's devices::LIBRARY_DIGEST updated (the cache key does not read it).
 family: self-expanding-diamond
 # What the ranges are in: the annulus diameter derived from its perimeter (perimeter / pi).
 sizing_measure: perimeter-derived annulus diameter

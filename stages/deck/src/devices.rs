@@ -18,6 +18,23 @@ pub const LIBRARY: &[(&str, &str)] = &[(
     include_str!("../../../fea_templates/devices/self-expanding-diamond.yaml"),
 )];
 
+/// blake3 of the library's files (names and texts, in order). The deck stage's cache key does
+/// not read the library: change this together with the deck stage's `VERSION`
+/// (pipeline/src/stages/deck.rs) when a device file changes.
+pub const LIBRARY_DIGEST: &str = "7c1af981923d0fa2cfc2d774b0d35da447700b1313880c74a70c1564bb759d0f";
+
+/// Digest of [`LIBRARY`] as [`LIBRARY_DIGEST`] records it.
+pub fn library_digest() -> String {
+    let mut h = blake3::Hasher::new();
+    for (name, text) in LIBRARY {
+        h.update(name.as_bytes());
+        h.update(&[0]);
+        h.update(text.as_bytes());
+        h.update(&[0]);
+    }
+    h.finalize().to_hex().to_string()
+}
+
 /// The family a deck uses unless the cohort names another.
 pub const DEFAULT_FAMILY: &str = "self-expanding-diamond";
 

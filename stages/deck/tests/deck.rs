@@ -521,3 +521,15 @@ fn study_decks_use_the_size_their_annulus_needs() {
     }
     assert!(sizes.len() >= 2, "sizes used: {sizes:?}");
 }
+
+/// The deck stage's cache key does not read the device library: its digest is pinned, so a
+/// change to `fea_templates/devices/` fails here until the digest and the deck stage VERSION
+/// (pipeline/src/stages/deck.rs) are updated together.
+#[test]
+fn device_library_is_pinned() {
+    assert_eq!(
+        tavr_deck::devices::library_digest(),
+        tavr_deck::devices::LIBRARY_DIGEST,
+        "device library changed: update LIBRARY_DIGEST and bump the deck stage VERSION"
+    );
+}
