@@ -623,16 +623,18 @@ pub fn check(text: &str, product: Product) -> Result<Report, Vec<Violation>> {
                 )));
             }
         }
-        if k.name == "ELEMENT" {
-            if let Some((_, Some(t))) = b.params.iter().find(|(n, _)| n == "TYPE") {
-                match ELEMENT_TYPES
-                    .iter()
-                    .find(|(e, _)| e.eq_ignore_ascii_case(t))
-                {
-                    Some((_, pr)) if fits(*pr, product) => {}
-                    Some(_) => bad.push(v(format!("element type {t} is not in {product:?}"))),
-                    None => bad.push(v(format!("element type {t} is not in the table"))),
-                }
+        let element_type = (k.name == "ELEMENT")
+            .then(|| b.params.iter().find(|(n, _)| n == "TYPE"))
+            .flatten()
+            .and_then(|(_, t)| t.as_deref());
+        if let Some(t) = element_type {
+            match ELEMENT_TYPES
+                .iter()
+                .find(|(e, _)| e.eq_ignore_ascii_case(t))
+            {
+                Some((_, pr)) if fits(*pr, product) => {}
+                Some(_) => bad.push(v(format!("element type {t} is not in {product:?}"))),
+                None => bad.push(v(format!("element type {t} is not in the table"))),
             }
         }
         if let Err(what) = check_layout(&b.name, &b.params, &b.data) {
@@ -689,14 +691,13 @@ pub fn check_layout(
                 }
             }
         }
-        "DENSITY" => {
+        "DENSITY"
             if lines.is_empty()
                 || lines
                     .iter()
-                    .any(|f| !(1..=2).contains(&f.len()) || !reals(f))
-            {
-                return Err("data lines are not density[, T]".into());
-            }
+                    .any(|f| !(1..=2).contains(&f.len()) || !reals(f)) =>
+        {
+            return Err("data lines are not density[, T]".into());
         }
         "DEPVAR" => {
             let Some(first) = lines.first() else {
@@ -741,18 +742,14 @@ pub fn check_layout(
                 }
             }
         }
-        "SURFACE SECTION" => {
-            if !lines.is_empty() {
-                return Err(format!(
-                    "{} data line(s); none are read for 3-D surface elements",
-                    lines.len()
-                ));
-            }
+        "SURFACE SECTION" if !lines.is_empty() => {
+            return Err(format!(
+                "{} data line(s); none are read for 3-D surface elements",
+                lines.len()
+            ));
         }
-        "SOLID SECTION" => {
-            if lines.len() > 1 {
-                return Err(format!("{} data lines (at most 1)", lines.len()));
-            }
+        "SOLID SECTION" if lines.len() > 1 => {
+            return Err(format!("{} data lines (at most 1)", lines.len()));
         }
         _ => {}
     }

@@ -1,11 +1,13 @@
 //! Abaqus TAVR input decks and a CalculiX check that each deck's mesh solves (issue 9).
 //!
 //! - [`template_deck`]: the reviewed template deck of a bundle (`fea_templates/<b>/tavr/`):
-//!   heart element sets with materials, a parametric self-expanding stent ([`stent`]), a crimping
-//!   sheath, the crimp and release steps of Pak et al. 2024 §V-F, general contact, outputs.
+//!   heart element sets with materials, a parametric self-expanding stent ([`stent`]), a
+//!   surface-element crimper, the crimp and release steps of Pak et al. 2024 §V-F, general
+//!   contact, outputs (stages/deck/README.md).
 //! - [`deck`]: the `deck` stage: swaps a study's node coordinates into the template deck
 //!   (only `*NODE` data lines change, robustness-rules.md §2.3 rule 8), appends the
-//!   calcification nodes and C3D4 tets, places the stent and the cylindrical boundary systems.
+//!   calcification nodes and C3D4 tets, places the chosen device size and the cylindrical
+//!   boundary systems.
 //! - [`devices`]: the device library (`fea_templates/devices/`) and the size choice.
 //! - [`ccx`]: the `fea_check` stage: a linear static CalculiX deck of the same heart +
 //!   calcification mesh, run with a timeout and judged from its outputs.

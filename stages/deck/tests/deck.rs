@@ -515,7 +515,11 @@ fn study_decks_use_the_size_their_annulus_needs() {
                 .lines()
                 .find(|l| l.starts_with("CRIMPER_NODES, 1, 1, "))
                 .expect("crimp line");
-            let got: f64 = line.rsplit(',').next().unwrap().trim().parse().unwrap();
+            let got: f64 = line
+                .rsplit(',')
+                .next()
+                .and_then(|x| x.trim().parse().ok())
+                .expect("crimp travel");
             assert!((got - want).abs() < 1e-9, "{line}");
         }
     }

@@ -145,8 +145,8 @@ fn template_deck_requests_the_batch_outputs() {
             let n = e.nodes();
             let mut c = [0.0; 3];
             for &i in n {
-                for a in 0..3 {
-                    c[a] += b.mesh.nodes[i as usize][a] / n.len() as f64;
+                for (ca, xa) in c.iter_mut().zip(b.mesh.nodes[i as usize]) {
+                    *ca += xa / n.len() as f64;
                 }
             }
             let h = frame.height(c);
