@@ -83,7 +83,7 @@ pub const NITINOL_DENSITY: f64 = 6.45e-9;
 /// Superelastic Nitinol constants (Auricchio–Taylor model) in the order of the constants of
 /// Abaqus' built-in superelastic user material (`*MATERIAL, NAME=ABQ_SUPER_ELASTIC…`,
 /// `*USER MATERIAL, CONSTANTS=15 + NA`; Dassault Systèmes, "UMAT for Superelasticity and
-/// Plasticity of Shape Memory Alloys", and Abaqus Analysis User's Guide, "Superelasticity"):
+/// Plasticity of Shape Memory Alloys"):
 /// E_A, ν_A, E_M, ν_M, ε_L, (δσ/δT)_L, σ_tL^S, σ_tL^E (first data line), T0, (δσ/δT)_U, σ_tU^S,
 /// σ_tU^E, σ_cL^S, ε_V^L (second data line, followed there by NA, [`NITINOL_ANNEALINGS`]).
 /// ε_V^L = ε_L selects the associated flow rule.
