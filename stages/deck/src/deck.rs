@@ -2,9 +2,11 @@
 //!
 //! The template text is copied line by line; only these lines change (template_deck.rs, "What
 //! the deck stage changes"): `*NODE` data lines get the study's heart coordinates and the
-//! placed stent and sheath (same ids), `*TRANSFORM` data lines get the study's axes, the heading
+//! placed stent and crimper (same ids), `*TRANSFORM` data lines get the study's axes, the heading
 //! text line names the study and is followed by `**` provenance comments ([`Provenance`]), and the `@TAVR-DECK` markers become the calcification nodes,
-//! `*ELEMENT, TYPE=C3D4, ELSET=CA`, its surface line and section. The result is checked against
+//! `*ELEMENT, TYPE=C3D4, ELSET=CA`, its surface lines (in `TISSUE_S` and its own `CA_S`), its
+//! section, and in the `RELEASE` step its contact inclusion against the tissue with the
+//! exclusions of every tissue component it shares nodes with. The result is checked against
 //! the deck rules with the keyword count of the template plus the inserted keywords, and read
 //! back with tavr-mesh's strict reader.
 
@@ -17,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use tavr_mesh::Mesh;
 use tavr_template::bundle::Bundle;
 
+use crate::devices::{self, ChosenDevice, DeviceChoice};
 use crate::error::DeckError;
 use crate::geom::{RootFrame, V3};
 use crate::study::{self, CA_ELSET};
@@ -30,12 +33,22 @@ pub struct DeckParams {
     /// Lowest point of the crimped stent below the annulus plane: 5 mm (Pak et al. 2024 §V-F,
     /// after their ref. [52]).
     pub depth_below_annulus_mm: f64,
+    /// The device: a family of `fea_templates/devices/` and optionally a fixed size; by
+    /// default the size of [`devices::DEFAULT_FAMILY`] whose annulus range holds the study's
+    /// annulus ([`devices::choose`]). Left out of the serialised params when default.
+    #[serde(skip_serializing_if = "is_default_device")]
+    pub device: DeviceChoice,
+}
+
+fn is_default_device(d: &DeviceChoice) -> bool {
+    *d == DeviceChoice::default()
 }
 
 impl Default for DeckParams {
     fn default() -> DeckParams {
         DeckParams {
             depth_below_annulus_mm: 5.0,
+            device: DeviceChoice::default(),
         }
     }
 }
@@ -109,10 +122,6 @@ fn escape_comment(text: &str, max: usize) -> String {
     out
 }
 
-/// Device sizing per the maker's chart: the 26 mm CoreValve is for annuli of 20–23 mm
-/// (Medtronic CoreValve IFU sizing table; Pak et al. 2024 ref. [52] chose patients by it).
-pub const SIZING_26MM: [f64; 2] = [20.0, 23.0];
-
 /// `deck.json`: placement figures and counts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DeckSummary {
@@ -130,9 +139,12 @@ pub struct DeckSummary {
     pub stent_length_mm: f64,
     /// Inextensible-strut estimate of the crimped frame length.
     pub stent_crimped_length_mm: f64,
-    /// Whether the annulus is within the 26 mm device's sizing range.
+    /// Whether the annulus is within the chosen size's range (`device.in_range`).
     pub sizing_in_range: bool,
+    /// The chosen size's annulus range (`device.annulus_range_mm`).
     pub sizing_range_mm: [f64; 2],
+    /// The device the deck was made with and why.
+    pub device: ChosenDevice,
     /// Radial-only ring axes (two points each).
     pub ring_axes: Vec<(String, [V3; 2])>,
     pub n_nodes: usize,
@@ -159,7 +171,23 @@ pub fn build_deck(
     p: &DeckParams,
     prov: &Provenance,
 ) -> Result<(String, DeckSummary), DeckError> {
-    build_deck_with(mesh, bundle, tpl, p, prov, |_| ()).map(|(text, summary, ())| (text, summary))
+    build_deck_with(mesh, bundle, tpl, p, prov, None, |_| ())
+        .map(|(text, summary, ())| (text, summary))
+}
+
+/// [`build_deck`] with the annulus diameter the size is chosen from given (the `qc` stage's,
+/// `qc.json` `annulus.diameter_mm`); `None` measures it on the mesh the same way (circle
+/// through the three hinges).
+pub fn build_deck_sized(
+    mesh: &Mesh,
+    bundle: &Bundle,
+    tpl: &TemplateDeck,
+    p: &DeckParams,
+    prov: &Provenance,
+    annulus_mm: Option<f64>,
+) -> Result<(String, DeckSummary), DeckError> {
+    build_deck_with(mesh, bundle, tpl, p, prov, annulus_mm, |_| ())
+        .map(|(text, summary, ())| (text, summary))
 }
 
 /// [`build_deck`], running `side` on the finished text in its own thread while the text is
@@ -171,6 +199,7 @@ fn build_deck_with<R: Send>(
     tpl: &TemplateDeck,
     p: &DeckParams,
     prov: &Provenance,
+    annulus_mm: Option<f64>,
     side: impl FnOnce(&str) -> R + Send,
 ) -> Result<(String, DeckSummary, R), DeckError> {
     prov.check()?;
@@ -195,31 +224,50 @@ fn build_deck_with<R: Send>(
     crate::ccx::check_ids(bundle, &split, td::RESERVED_FROM)?;
     let frame: RootFrame = study::root_frame(&split, bundle)?;
     let tp = &tpl.manifest.params;
-    let dev = tp.device()?;
+    let template_dev = tp.device()?;
+    // The device: the chosen size of the family, which shares the template frame's
+    // connectivity (checked), so only its coordinates and crimp travel differ.
+    let chosen = devices::choose(&p.device, annulus_mm.unwrap_or(frame.annulus_diameter_mm))?;
+    let family = devices::family(&chosen.family)?;
+    let mut dp = tp.clone();
+    dp.stent = family.stent(&tp.stent, chosen.size_mm);
+    let dev = dp.device()?;
     let t = &bundle.mesh;
-    if dev.stent.part.nodes.len() != tpl.manifest.n_stent_nodes
-        || dev.sheath.nodes.len() != tpl.manifest.n_sheath_nodes
+    if dev.stent.part.hexes != template_dev.stent.part.hexes
+        || dev.stent.part.nodes.len() != tpl.manifest.n_stent_nodes
+        || dev.crimper.nodes.len() != tpl.manifest.n_crimper_nodes
     {
         return Err(DeckError::Template {
             path: tpl.path.clone(),
-            reason: "device node counts differ from the manifest".into(),
+            reason: format!(
+                "the {} mm frame's mesh differs from the template deck's frame",
+                chosen.size_mm
+            ),
         });
     }
+    let crimp_line = format!(
+        "CRIMPER_NODES, 1, 1, {}",
+        crate::text::num("crimper crimp", dp.crimper_crimp_mm())?
+    );
+    let pull_line = format!(
+        "CRIMPER_NODES, 3, 3, {}",
+        crate::text::num("crimper pull", dp.crimper_pull_mm(dev.stent.length_mm))?
+    );
 
     // New coordinates in the template deck's node order (heart in template order, stent,
-    // sheath: template_deck.rs), looked up by position; an id out of that order falls back to a
+    // crimper: template_deck.rs), looked up by position; an id out of that order falls back to a
     // map built on first use.
-    let n_coord = t.nodes.len() + dev.stent.part.nodes.len() + dev.sheath.nodes.len();
+    let n_coord = t.nodes.len() + dev.stent.part.nodes.len() + dev.crimper.nodes.len();
     let mut ids: Vec<u64> = Vec::with_capacity(n_coord);
     let mut xs: Vec<V3> = Vec::with_capacity(n_coord);
     ids.extend_from_slice(&t.node_ids);
     xs.extend_from_slice(&split.heart_nodes);
-    let stent_x = td::place(&frame, &dev.stent.part, p.depth_below_annulus_mm);
+    let stent_x = td::place(&frame, &dev.stent.part.nodes, p.depth_below_annulus_mm);
     ids.extend((0..stent_x.len() as u64).map(|k| td::STENT_ID0 + 1 + k));
     xs.extend_from_slice(&stent_x);
-    let sheath_x = td::place(&frame, &dev.sheath, p.depth_below_annulus_mm);
-    ids.extend((0..sheath_x.len() as u64).map(|k| td::SHEATH_ID0 + 1 + k));
-    xs.extend_from_slice(&sheath_x);
+    let crimper_x = td::place(&frame, &dev.crimper.nodes, p.depth_below_annulus_mm);
+    ids.extend((0..crimper_x.len() as u64).map(|k| td::CRIMPER_ID0 + 1 + k));
+    xs.extend_from_slice(&crimper_x);
     let coord = Coords {
         ids: &ids,
         xs: &xs,
@@ -265,7 +313,10 @@ fn build_deck_with<R: Send>(
             i += 1;
             continue;
         }
+        let crimper_travel = kw == "BOUNDARY"
+            && (l.starts_with("CRIMPER_NODES, 1, 1, ") || l.starts_with("CRIMPER_NODES, 3, 3, "));
         let changed = l.starts_with("** @TAVR-DECK")
+            || crimper_travel
             || (!l.starts_with("**") && matches!(kw.as_str(), "HEADING" | "NODE" | "TRANSFORM"));
         if !changed {
             i += 1;
@@ -297,7 +348,29 @@ fn build_deck_with<R: Send>(
                         w.element_line(*id, n.iter().copied());
                     }
                 }
-                td::MARK_CA_SURFACE if has_ca => w.data(&format!("{CA_ELSET},")),
+                td::MARK_CA_SURFACE if has_ca => {
+                    w.data(&format!("{CA_ELSET},"));
+                    w.keyword(&format!("*SURFACE, NAME={}, TYPE=ELEMENT", td::CA_SURFACE));
+                    w.data(&format!("{CA_ELSET},"));
+                    inserted_keywords += 1;
+                }
+                td::MARK_CA_CONTACT if has_ca => {
+                    // Calcium against all tissue, except the components it is stitched to:
+                    // their shared nodes would be in contact with themselves from the start.
+                    w.data(&format!("{}, TISSUE_S", td::CA_SURFACE));
+                    let shared = shared_components(bundle, ca);
+                    if !shared.is_empty() {
+                        w.keyword("*CONTACT EXCLUSIONS");
+                        inserted_keywords += 1;
+                        for c in shared {
+                            w.data(&format!(
+                                "{}, {}",
+                                td::CA_SURFACE,
+                                td::component_surface(&t.components[c].name)
+                            ));
+                        }
+                    }
+                }
                 td::MARK_CA_SECTION if has_ca => {
                     w.keyword(&format!(
                         "*SOLID SECTION, ELSET={CA_ELSET}, MATERIAL=CALCIUM"
@@ -310,9 +383,18 @@ fn build_deck_with<R: Send>(
                 td::MARK_CA_NODES
                 | td::MARK_CA_ELEMENTS
                 | td::MARK_CA_SURFACE
-                | td::MARK_CA_SECTION => {}
+                | td::MARK_CA_SECTION
+                | td::MARK_CA_CONTACT => {}
                 other => return Err(tl(i + 1, format!("unknown marker `{other}`"))),
             }
+            i += 1;
+        } else if crimper_travel {
+            // The chosen size's crimp travel and pull (the template's are its 26 mm frame's).
+            w.data(if l.starts_with("CRIMPER_NODES, 1") {
+                &crimp_line
+            } else {
+                &pull_line
+            });
             i += 1;
         } else {
             match kw.as_str() {
@@ -345,10 +427,13 @@ fn build_deck_with<R: Send>(
     if !w.out.ends_with('\n') {
         w.out.push('\n');
     }
-    if markers != 4 {
+    if markers != td::MARKERS.len() {
         return Err(DeckError::Template {
             path: tpl.path.clone(),
-            reason: format!("{markers} @TAVR-DECK markers (expected 4)"),
+            reason: format!(
+                "{markers} @TAVR-DECK markers (expected {})",
+                td::MARKERS.len()
+            ),
         });
     }
     if swapped != n_coord {
@@ -369,7 +454,10 @@ fn build_deck_with<R: Send>(
             || check_deck(text, tpl.manifest.n_keyword_lines + inserted_keywords),
             || {
                 rayon::join(
-                    || tavr_mesh::inp::parse_inp(text),
+                    || {
+                        let (solids, n_surface) = crate::text::without_surface_elements(text);
+                        tavr_mesh::inp::parse_inp(&solids).map(|d| (d, n_surface))
+                    },
                     || blake3::hash(text.as_bytes()),
                 )
             },
@@ -378,18 +466,22 @@ fn build_deck_with<R: Send>(
     });
     let side = side.unwrap_or_else(|panic| std::panic::resume_unwind(panic));
     rules?;
-    let parsed = parsed?.mesh;
+    let (parsed, n_surface) = parsed?;
+    let parsed = parsed.mesh;
     let n_nodes = n_coord + ca.nodes.len();
     let n_elements = t.elements.len()
         + tpl.manifest.n_stent_elements
-        + tpl.manifest.n_sheath_elements
+        + tpl.manifest.n_crimper_elements
         + ca.tets.len();
-    if parsed.nodes.len() != n_nodes || parsed.elements.len() != n_elements {
+    if parsed.nodes.len() != n_nodes
+        || parsed.elements.len() + n_surface != n_elements
+        || n_surface != tpl.manifest.n_crimper_elements
+    {
         return Err(DeckError::SelfCheck {
             reason: format!(
                 "read back {} nodes / {} elements, wrote {n_nodes} / {n_elements}",
                 parsed.nodes.len(),
-                parsed.elements.len()
+                parsed.elements.len() + n_surface
             ),
         });
     }
@@ -410,7 +502,7 @@ fn build_deck_with<R: Send>(
                 });
             }
         }
-        if *id > td::STENT_ID0 && *id < td::SHEATH_ID0 {
+        if *id > td::STENT_ID0 && *id < td::CRIMPER_ID0 {
             lowest = lowest.min(frame.height(*x));
         }
     }
@@ -423,9 +515,10 @@ fn build_deck_with<R: Send>(
         stent_offset_mm: p.depth_below_annulus_mm,
         stent_lowest_point_below_annulus_mm: -lowest,
         stent_length_mm: dev.stent.length_mm,
-        stent_crimped_length_mm: tp.stent.crimped_length(tp.steps.crimp_outer_diameter_mm),
-        sizing_in_range: (SIZING_26MM[0]..=SIZING_26MM[1]).contains(&frame.annulus_diameter_mm),
-        sizing_range_mm: SIZING_26MM,
+        stent_crimped_length_mm: dp.stent.crimped_length(dp.steps.crimp_outer_diameter_mm),
+        sizing_in_range: chosen.in_range,
+        sizing_range_mm: chosen.annulus_range_mm,
+        device: chosen,
         ring_axes: crate::ccx::RADIAL_RINGS
             .iter()
             .map(|r| (r.to_string(), [axes[*r].0, axes[*r].1]))
@@ -442,6 +535,34 @@ fn build_deck_with<R: Send>(
         provenance: prov.clone(),
     };
     Ok((w.out, summary, side))
+}
+
+/// Template components (indices, ascending) that share at least one node with the
+/// calcification (the stitched pieces: `ca_mesh` inserts heart surface nodes into them).
+pub fn shared_components(bundle: &Bundle, ca: &study::CaPart) -> Vec<usize> {
+    let t = &bundle.mesh;
+    let index: FxHashMap<u64, u32> = t
+        .node_ids
+        .iter()
+        .enumerate()
+        .map(|(i, &id)| (id, i as u32))
+        .collect();
+    let mut shared = vec![false; t.nodes.len()];
+    for (_, nodes) in &ca.tets {
+        for id in nodes {
+            if let Some(&i) = index.get(id) {
+                shared[i as usize] = true;
+            }
+        }
+    }
+    let mut hit = vec![false; t.components.len()];
+    for (k, e) in t.elements.iter().enumerate() {
+        let c = t.element_component[k] as usize;
+        if !hit[c] && e.nodes().iter().any(|&n| shared[n as usize]) {
+            hit[c] = true;
+        }
+    }
+    (0..hit.len()).filter(|&c| hit[c]).collect()
 }
 
 /// The provenance comment lines written after the heading text (`**` lines, which Abaqus and
@@ -583,6 +704,19 @@ pub fn deck_stage(
     prov: &Provenance,
     out_dir: &Path,
 ) -> Result<DeckSummary, DeckError> {
+    deck_stage_sized(mesh, bundle, p, prov, None, out_dir)
+}
+
+/// [`deck_stage`] with the annulus diameter the device size is chosen from (the `qc` stage's;
+/// `None`: measured on the mesh, the same circle through the hinges).
+pub fn deck_stage_sized(
+    mesh: &Mesh,
+    bundle: &Bundle,
+    p: &DeckParams,
+    prov: &Provenance,
+    annulus_mm: Option<f64>,
+    out_dir: &Path,
+) -> Result<DeckSummary, DeckError> {
     let t0 = std::time::Instant::now();
     let tpl = td::load(bundle)?;
     if std::env::var_os("TAVR_DECK_PROFILE").is_some() {
@@ -594,7 +728,7 @@ pub fn deck_stage(
     // `tavr.inp` is written and fsynced while it is checked, and published only if the checks
     // pass (an uncommitted temporary file is removed when dropped).
     let deck = out_dir.join("tavr.inp");
-    let (_, summary, pending) = build_deck_with(mesh, bundle, &tpl, p, prov, |text| {
+    let (_, summary, pending) = build_deck_with(mesh, bundle, &tpl, p, prov, annulus_mm, |text| {
         tavr_mesh::fsutil::write_pending(&deck, text.as_bytes())
     })?;
     let wr = |path: std::path::PathBuf, bytes: &[u8]| {
