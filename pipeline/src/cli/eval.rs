@@ -56,8 +56,17 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<u8> {
     let mut prep_for: Option<(usize, Prepared)> = None;
     for s in &cohort.studies {
         let id = &s.info.id;
-        let Some(truth_path) = &s.truth else {
-            skipped.push(format!("{id}: no truth mesh"));
+        let Some(truth_path) = s.truth.as_ref().and_then(|t| t.mesh()) else {
+            // Landmark and thickness errors need the template's node correspondence, which
+            // label maps do not have.
+            skipped.push(format!(
+                "{id}: no truth mesh{}",
+                if s.truth.is_some() {
+                    " (label-map truth trains, but eval needs a mesh)"
+                } else {
+                    ""
+                }
+            ));
             continue;
         };
         let hdir = work.join("studies").join(id).join("heart");

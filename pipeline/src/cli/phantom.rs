@@ -37,6 +37,11 @@ pub struct PhantomArgs {
     /// Template bundle to name in the written cohort.yaml (e.g. fea_templates/default-coarse).
     #[arg(long)]
     pub template: Option<PathBuf>,
+    /// Also write each study's truth as a label map, `<study>/truth/labels.nii.gz` (int16 on the
+    /// CT grid: LV 1, AORTA 2, LEAFLET1–3 3–5; opens in 3D Slicer as a segmentation), and
+    /// `cohort-labels.yaml`, whose `truth:` are those label maps (training from label maps).
+    #[arg(long)]
+    pub labels: bool,
     /// Model folder to name in the written cohort.yaml (e.g. fea_templates/default/model); the
     /// crop stage is set to the model's input grid (`input.json`).
     #[arg(long)]
@@ -70,12 +75,13 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
         ),
         None => None,
     };
-    let ids = tavr_phantom::generate_cohort_with(
+    let ids = tavr_phantom::generate_cohort_opts(
         &args.out,
         args.count,
         &params,
         args.appearance,
         template.as_deref(),
+        args.labels,
         &progress,
     )
     .with_context(|| {
@@ -87,6 +93,9 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
     bar.finish_and_clear();
     if let Some(m) = &args.model {
         add_model(&args.out.join("cohort.yaml"), m)?;
+        if args.labels {
+            add_model(&args.out.join("cohort-labels.yaml"), m)?;
+        }
     }
     println!(
         "wrote {} studies and {} in {:.1} s",

@@ -157,7 +157,12 @@ pub fn write(
         .map(|s| tavr_report::StudyInput {
             id: s.info.id.clone(),
             ct: s.info.ct.clone(),
-            truth: s.truth.clone(),
+            // The report's Chamfer distance needs a truth mesh (label-map truth is for training).
+            truth: s
+                .truth
+                .as_ref()
+                .and_then(|t| t.mesh())
+                .map(|p| p.to_path_buf()),
             stages: plan
                 .jobs
                 .iter()

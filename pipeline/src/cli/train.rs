@@ -1,7 +1,9 @@
 //! `pipeline train`: train the heart net on a labelled cohort (issue 7; `tavr-train`).
 //!
-//! Labels are each study's `truth:` mesh (template connectivity: our phantoms' truth meshes,
-//! or a user's meshes fitted to the template). The model folder gets `config.json`,
+//! Labels are each study's `truth:`: a mesh with the template's connectivity (our phantoms'
+//! truth meshes, or a user's meshes fitted to the template), or label maps — one multi-label
+//! NIfTI or one mask per component, e.g. as drawn in 3D Slicer — whose surfaces come from
+//! marching cubes in world mm (`tavr_train::labels`; COHORT.md, "Ground truth"). The model folder gets `config.json`,
 //! `weights.bpk` (best validation CD), `train.json`, `log.csv`, `val.csv`, `MODEL.md` and
 //! `checkpoint/` (and `snapshots/`, the weights of every checkpoint from `--keep-weights-from`
 //! on); `--resume` continues a killed run exactly.
@@ -20,7 +22,7 @@ use crate::stages::registry;
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Cohort file whose studies have `truth:` meshes.
+    /// Cohort file whose studies have `truth:` (a truth mesh, or label maps: COHORT.md).
     #[arg(long)]
     pub data: PathBuf,
     /// Template bundle the model deforms (e.g. fea_templates/default-coarse).
@@ -125,7 +127,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
     for s in &cohort.studies {
         let Some(truth) = &s.truth else {
             return Err(ExpectedError::Invalid(format!(
-                "{}: study `{}` has no `truth:` mesh; training needs one per study",
+                "{}: study `{}` has no `truth:`; training needs one per study (a truth mesh or label maps, COHORT.md)",
                 args.data.display(),
                 s.info.id
             ))

@@ -13,6 +13,7 @@ use serde::de::{DeserializeSeed, Error as _, MapAccess, Visitor};
 use serde::{Deserialize, Deserializer};
 
 use crate::stages::{Registry, StudyInfo};
+use tavr_train::labels::Truth;
 
 /// A loaded, validated cohort. Every path is absolute.
 #[derive(Clone, Debug)]
@@ -42,8 +43,10 @@ pub struct Study {
     pub info: StudyInfo,
     /// Stage id → per-study option overrides (merged over the cohort's).
     pub overrides: BTreeMap<String, serde_json::Value>,
-    /// Ground-truth mesh (`.vtu`), for the report's Chamfer distance; in no cache key.
-    pub truth: Option<PathBuf>,
+    /// Ground truth (a mesh with the template's connectivity, or label maps): training data for
+    /// `pipeline train`; a truth mesh also gives the report's Chamfer distance and `pipeline
+    /// eval`'s metrics. In no cache key.
+    pub truth: Option<tavr_train::labels::Truth>,
 }
 
 /// `resources:`.
@@ -129,9 +132,104 @@ struct RawStudy {
     #[serde(default)]
     series: Option<SeriesChoice>,
     #[serde(default)]
-    truth: Option<PathBuf>,
+    truth: Option<RawTruth>,
     #[serde(default, deserialize_with = "de_stage_options")]
     stages: BTreeMap<String, serde_json::Value>,
+}
+
+/// `truth:` as written: a path (a truth mesh), or a map with one of `mesh: PATH`, `labels: PATH`
+/// with `map: {COMPONENT: VALUE, …}` (and optionally `ignore: [VALUE, …]`), or
+/// `masks: {COMPONENT: PATH, …}` (COHORT.md, "Ground truth").
+#[derive(Debug, PartialEq)]
+enum RawTruth {
+    Mesh(PathBuf),
+    Labels {
+        labels: PathBuf,
+        map: BTreeMap<String, i64>,
+        ignore: Vec<i64>,
+    },
+    Masks(BTreeMap<String, PathBuf>),
+}
+
+impl<'de> Deserialize<'de> for RawTruth {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<RawTruth, D::Error> {
+        d.deserialize_any(TruthVisitor)
+    }
+}
+
+struct TruthVisitor;
+
+const TRUTH_FIELDS: &str = "`mesh`, `labels`, `map`, `ignore`, `masks`";
+
+impl<'de> Visitor<'de> for TruthVisitor {
+    type Value = RawTruth;
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(
+            "a truth mesh path, or a map with `mesh`, `labels` (with `map`) or `masks` (COHORT.md)",
+        )
+    }
+    fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<RawTruth, E> {
+        Ok(RawTruth::Mesh(PathBuf::from(v)))
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut m: A) -> Result<RawTruth, A::Error> {
+        let (mut mesh, mut labels, mut map, mut ignore, mut masks) = (None, None, None, None, None);
+        while let Some(key) = m.next_key::<String>()? {
+            let twice = || A::Error::custom(format!("`truth.{key}` is given twice"));
+            match key.as_str() {
+                "mesh" if mesh.is_some() => return Err(twice()),
+                "mesh" => mesh = Some(m.next_value::<PathBuf>()?),
+                "labels" if labels.is_some() => return Err(twice()),
+                "labels" => labels = Some(m.next_value::<PathBuf>()?),
+                "map" if map.is_some() => return Err(twice()),
+                "map" => map = Some(m.next_value::<BTreeMap<String, i64>>()?),
+                "ignore" if ignore.is_some() => return Err(twice()),
+                "ignore" => ignore = Some(m.next_value::<Vec<i64>>()?),
+                "masks" if masks.is_some() => return Err(twice()),
+                "masks" => masks = Some(m.next_value::<BTreeMap<String, PathBuf>>()?),
+                other => {
+                    return Err(A::Error::custom(format!(
+                        "truth: unknown field `{other}`, expected one of {TRUTH_FIELDS}"
+                    )));
+                }
+            }
+        }
+        let kinds = [mesh.is_some(), labels.is_some(), masks.is_some()];
+        if kinds.iter().filter(|k| **k).count() != 1 {
+            return Err(A::Error::custom(
+                "`truth` takes exactly one of `mesh: FILE.vtu`, `labels: FILE.nii.gz` (with `map`) \
+                 or `masks: {COMPONENT: FILE.nii.gz, …}`",
+            ));
+        }
+        if labels.is_none() && (map.is_some() || ignore.is_some()) {
+            return Err(A::Error::custom(
+                "`truth.map` and `truth.ignore` belong to a multi-label map (`truth.labels`)",
+            ));
+        }
+        if let Some(p) = mesh {
+            return Ok(RawTruth::Mesh(p));
+        }
+        if let Some(masks) = masks {
+            if masks.is_empty() {
+                return Err(A::Error::custom(
+                    "`truth.masks` is empty (hint: one NIfTI mask per template component, e.g. \
+                     `{LV: lv.nii.gz, AORTA: aorta.nii.gz, LEAFLET1: l1.nii.gz, …}`)",
+                ));
+            }
+            return Ok(RawTruth::Masks(masks));
+        }
+        let labels = labels.expect("one kind");
+        let Some(map) = map.filter(|m| !m.is_empty()) else {
+            return Err(A::Error::custom(
+                "`truth.labels` needs a non-empty `map` giving each template component's label \
+                 value, e.g. `map: {LV: 1, AORTA: 2, LEAFLET1: 3, LEAFLET2: 4, LEAFLET3: 5}`",
+            ));
+        };
+        Ok(RawTruth::Labels {
+            labels,
+            map,
+            ignore: ignore.unwrap_or_default(),
+        })
+    }
 }
 
 /// `series:` as written: YAML reads `series: 3` as a number and a UID as text.
@@ -251,7 +349,21 @@ fn resolve(raw: RawCohort, file: &Path, registry: &Registry) -> Result<Cohort, C
                 series,
             },
             overrides: s.stages,
-            truth: s.truth.as_deref().map(at),
+            truth: s.truth.map(|t| match t {
+                RawTruth::Mesh(p) => Truth::Mesh(at(&p)),
+                RawTruth::Labels {
+                    labels,
+                    map,
+                    ignore,
+                } => Truth::Labels {
+                    path: at(&labels),
+                    map,
+                    ignore,
+                },
+                RawTruth::Masks(m) => {
+                    Truth::Masks(m.into_iter().map(|(c, p)| (c, at(&p))).collect())
+                }
+            }),
         });
     }
     let template = raw.template.as_deref().map(at);
@@ -609,8 +721,8 @@ studies:
         assert_eq!(c.studies[1].info.ct, Path::new("/abs/s002.nii"));
         assert_eq!(c.studies[1].info.frame, Some(2));
         assert_eq!(
-            c.studies[0].truth.as_deref(),
-            Some(Path::new("/data/c/s001/truth/mesh.vtu"))
+            c.studies[0].truth,
+            Some(Truth::Mesh("/data/c/s001/truth/mesh.vtu".into()))
         );
         assert_eq!(c.studies[1].truth, None);
         assert_eq!(c.resources.jobs, Some(3));
@@ -866,6 +978,57 @@ studies:
                     .bind(&c.options_for(study, stage.id()), Some(&study.info))
                     .expect("binds");
             }
+        }
+    }
+
+    #[test]
+    fn truth_is_a_mesh_a_label_map_or_masks() {
+        let text = |truth: &str| {
+            format!(
+                "cohort: d\nwork_dir: w\nstudies:\n  - id: a\n    ct: a.nii\n    truth: {truth}\n"
+            )
+        };
+        let c = parse_str(&text("{ mesh: t/mesh.vtu }")).expect("mesh");
+        assert_eq!(
+            c.studies[0].truth,
+            Some(Truth::Mesh("/data/c/t/mesh.vtu".into()))
+        );
+        let c = parse_str(&text(
+            "{ labels: seg/a.nii.gz, map: { LV: 1, AORTA: 2, LEAFLET1: 3 }, ignore: [7] }",
+        ))
+        .expect("labels");
+        let Some(Truth::Labels { path, map, ignore }) = &c.studies[0].truth else {
+            panic!("{:?}", c.studies[0].truth)
+        };
+        assert_eq!(path, Path::new("/data/c/seg/a.nii.gz"));
+        assert_eq!(map["AORTA"], 2);
+        assert_eq!(ignore, &[7]);
+        let c =
+            parse_str(&text("{ masks: { LV: m/lv.nii.gz, AORTA: /abs/ao.nii } }")).expect("masks");
+        let Some(Truth::Masks(m)) = &c.studies[0].truth else {
+            panic!("{:?}", c.studies[0].truth)
+        };
+        assert_eq!(m["LV"], Path::new("/data/c/m/lv.nii.gz"));
+        assert_eq!(m["AORTA"], Path::new("/abs/ao.nii"));
+        for (bad, want) in [
+            ("{ label: a.nii }", "unknown field `label`"),
+            ("{ labels: a.nii }", "needs a non-empty `map`"),
+            ("{ labels: a.nii, map: {} }", "needs a non-empty `map`"),
+            (
+                "{ labels: a.nii, map: { LV: 1 }, masks: { LV: b.nii } }",
+                "exactly one of",
+            ),
+            (
+                "{ masks: { LV: b.nii }, map: { LV: 1 } }",
+                "belong to a multi-label map",
+            ),
+            ("{ masks: {} }", "`truth.masks` is empty"),
+            ("{ labels: a.nii, map: { LV: one } }", "invalid"),
+        ] {
+            let e = parse_str(&text(bad)).expect_err(bad);
+            let msg = e.to_string();
+            assert!(msg.contains(want), "{bad}: {msg}");
+            assert!(msg.contains("cohort.yaml:6:"), "{bad}: no line in {msg}");
         }
     }
 

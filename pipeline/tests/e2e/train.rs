@@ -300,3 +300,104 @@ fn train_resume_and_eval_on_phantoms() {
         );
     }
 }
+
+/// `pipeline phantom --labels` writes label maps and a cohort naming them; `pipeline train`
+/// trains from them; a wrong label map is refused naming the study, the file and the field.
+#[test]
+fn train_from_label_maps() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let root = tmp.path();
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse");
+    let data = root.join("train");
+    let (code, _, err) = run(&[
+        "phantom",
+        "--out",
+        s(&data),
+        "--count",
+        "2",
+        "--seed",
+        "13",
+        "--labels",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let labels = data.join("phantom-000/truth/labels.nii.gz");
+    let vol =
+        tavr_volume::read_volume(&labels, &tavr_volume::ReadOptions::default()).expect("label map");
+    let ct = tavr_volume::read_volume(
+        data.join("phantom-000/ct.nii.gz"),
+        &tavr_volume::ReadOptions::default(),
+    )
+    .expect("ct");
+    assert_eq!((vol.dims, vol.affine), (ct.dims, ct.affine));
+    let mut seen = std::collections::BTreeSet::new();
+    for v in &vol.data {
+        seen.insert(*v as i64);
+    }
+    assert_eq!(seen.into_iter().collect::<Vec<_>>(), [0, 1, 2, 3, 4, 5]);
+    let cohort = data.join("cohort-labels.yaml");
+    let text = std::fs::read_to_string(&cohort).expect("cohort-labels.yaml");
+    assert!(
+        text.contains("truth: { labels: phantom-001/truth/labels.nii.gz, map: { LV: 1, AORTA: 2"),
+        "{text}"
+    );
+    let train = |cohort: &Path, out: &Path| {
+        run(&[
+            "train",
+            "--data",
+            s(cohort),
+            "--bundle",
+            s(&bundle),
+            "--out",
+            s(out),
+            "--base-filters",
+            "2",
+            "--steps",
+            "2",
+            "--validate-every",
+            "2",
+            "--max-points",
+            "300",
+            "--val-fraction",
+            "0.5",
+        ])
+    };
+    let model = root.join("model");
+    let (code, out, err) = train(&cohort, &model);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("trained 2 of 2 steps"), "{out}");
+    let record = json(&model.join("train.json"));
+    assert!(
+        record["best_val_cd_mm"]
+            .as_f64()
+            .is_some_and(f64::is_finite),
+        "{record}"
+    );
+
+    // A map that gives the aortic wall's label to nothing: the error names the study, the file
+    // and the field, and exits 96 (invalid input).
+    let bad = root.join("bad.yaml");
+    std::fs::write(
+        &bad,
+        text.replace("AORTA: 2, LEAFLET1: 3", "AORTA: 7, LEAFLET1: 3")
+            .replace(
+                "work_dir: work",
+                &format!("work_dir: {}", s(&root.join("w"))),
+            ),
+    )
+    .expect("write");
+    let bad = {
+        // Relative paths resolve against the cohort file: keep it beside the studies.
+        let p = data.join("bad.yaml");
+        std::fs::rename(&bad, &p).expect("move");
+        p
+    };
+    let (code, _, err) = train(&bad, &root.join("model-bad"));
+    assert_eq!(code, 96, "{err}");
+    assert!(
+        err.contains("study `phantom-00")
+            && err.contains("labels.nii.gz")
+            && err.contains("holds label 2")
+            && err.contains("`map`"),
+        "{err}"
+    );
+}

@@ -33,6 +33,7 @@
 
 pub mod appearance;
 pub mod field;
+pub mod labels;
 pub mod preview;
 pub mod render;
 pub mod scene;
@@ -477,19 +478,44 @@ pub fn generate_cohort_with(
     template: Option<&Path>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Vec<String>, PhantomError> {
+    generate_cohort_opts(out, count, params, look, template, false, progress)
+}
+
+/// [`generate_cohort_with`]; with `labels` also each study's `truth/labels.nii.gz`
+/// ([`labels::write_labels`]) and `out/cohort-labels.yaml`, whose truths are those label maps.
+pub fn generate_cohort_opts(
+    out: &Path,
+    count: usize,
+    params: &PhantomParams,
+    look: Appearance,
+    template: Option<&Path>,
+    with_labels: bool,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<Vec<String>, PhantomError> {
     std::fs::create_dir_all(out).map_err(|e| werr(out)(Box::new(e)))?;
     let mut ids = Vec::with_capacity(count);
     for index in 0..count {
         // Studies one after another: each render already uses every core.
         let s = generate_study_with(index, params, look)?;
         write_study(&out.join(&s.id), &s)?;
+        if with_labels {
+            labels::write_labels(&out.join(&s.id), &s)?;
+        }
         progress(&s.id);
         ids.push(s.id);
     }
-    let yaml = cohort_yaml(&ids, template);
-    let path = out.join("cohort.yaml");
-    tavr_volume::write::write_atomic(&path, &mut |w| w.write_all(yaml.as_bytes()))
-        .map_err(|e| werr(&path)(Box::new(e)))?;
+    let write = |name: &str, yaml: String| {
+        let path = out.join(name);
+        tavr_volume::write::write_atomic(&path, &mut |w| w.write_all(yaml.as_bytes()))
+            .map_err(|e| werr(&path)(Box::new(e)))
+    };
+    write("cohort.yaml", cohort_yaml(&ids, template))?;
+    if with_labels {
+        write(
+            "cohort-labels.yaml",
+            labels::labels_cohort_yaml(&ids, template),
+        )?;
+    }
     Ok(ids)
 }
 

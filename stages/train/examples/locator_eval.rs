@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use tavr_train::data::{LabelledStudy, bbox_centre, build_atlas};
+use tavr_train::labels::Truth;
 use tavr_volume::{AutoCentreParams, ReadOptions, auto_centre};
 
 fn studies(dir: &Path) -> Vec<LabelledStudy> {
@@ -25,7 +26,7 @@ fn studies(dir: &Path) -> Vec<LabelledStudy> {
                 .to_string_lossy()
                 .into_owned(),
             ct: p.join("ct.nii.gz"),
-            truth: p.join("truth/mesh.vtu"),
+            truth: Truth::Mesh(p.join("truth/mesh.vtu")),
         })
         .collect()
 }
@@ -39,7 +40,11 @@ fn main() {
     let (train, eval) = (studies(Path::new(&args[0])), studies(Path::new(&args[1])));
     let p = AutoCentreParams::default();
     let t0 = Instant::now();
-    let atlas = build_atlas(&train, &p).expect("atlas");
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fea_templates/default-coarse");
+    let template = tavr_template::bundle::Bundle::load(&bundle)
+        .expect("shipped coarse bundle")
+        .mesh;
+    let atlas = build_atlas(&train, &template, &p).expect("atlas");
     println!(
         "atlas from {} studies in {:.1} s",
         train.len(),
@@ -50,7 +55,7 @@ fn main() {
     }
     let (mut e_pool, mut e_atlas) = (Vec::new(), Vec::new());
     for s in &eval {
-        let truth = tavr_mesh::vtu::read_vtu(&s.truth).expect("truth");
+        let truth = tavr_mesh::vtu::read_vtu(s.truth.path()).expect("truth");
         let c = bbox_centre(&truth.nodes);
         let vol = tavr_volume::read_volume(&s.ct, &ReadOptions::default()).expect("ct");
         let (pool, _) = auto_centre(&vol, &p).expect("pool");

@@ -17,16 +17,17 @@ use tavr_volume::{CropGeometry, CropParams, ReadOptions};
 
 use crate::TrainError;
 use crate::geometry::{
-    chamfer_surface, point_count, rng_for, sample_points, sample_surface, surface_area,
+    TruthSurface, point_count, rng_for, sample_points, sample_surface, surface_area, surface_of,
 };
+use crate::labels::{ComponentSurfaces, Truth};
 
-/// One labelled study: its CT and its truth mesh (template connectivity; `pipeline phantom`
-/// writes `truth/mesh.vtu`). A user's own labels in another form are converted by the CLI.
+/// One labelled study: its CT and its truth, a mesh with the template's connectivity
+/// (`pipeline phantom` writes `truth/mesh.vtu`) or label maps ([`crate::labels`]).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct LabelledStudy {
     pub id: String,
     pub ct: PathBuf,
-    pub truth: PathBuf,
+    pub truth: Truth,
 }
 
 /// How truth point clouds are drawn (paper §IV-C: ≈ 15 points/mm², same count for truth and
@@ -59,7 +60,11 @@ pub struct Sample {
     pub input: Vec<f32>,
     /// Truth points per component, crop mm.
     pub truth: Vec<Vec<[f32; 3]>>,
-    /// Truth mesh nodes in crop mm (for metrics that use correspondence: landmarks, thickness).
+    /// Which surfaces `truth` lies on (a truth mesh's Chamfer surfaces, or a label map's whole
+    /// component boundaries).
+    pub surface: TruthSurface,
+    /// Truth mesh nodes in crop mm (for metrics that use correspondence: landmarks,
+    /// thickness); empty for label-map truth, which has no node correspondence.
     pub truth_nodes: Vec<[f64; 3]>,
     /// Extra voxels on every side: `input` is `(n + 2·margin)³` and each training step takes an
     /// `n³` window at a random offset ([`Sample::window`]). 0 for validation and evaluation.
@@ -95,16 +100,26 @@ impl Sample {
 pub enum CropCentre {
     /// The `crop` stage's automatic locator (what inference's first pass sees).
     Locator,
-    /// The truth mesh's bounding-box centre plus `offset_vox` voxels, with `margin` extra
+    /// The truth's bounding-box centre (a truth mesh's nodes, or a label map's surfaces) plus
+    /// `offset_vox` voxels, with `margin` extra
     /// voxels on every side (see [`Sample::margin`]).
     Truth { margin: usize, offset_vox: [i64; 3] },
 }
 
 /// Per-component point counts from the template's Chamfer surfaces.
 pub fn component_counts(template: &Mesh, p: &SamplingParams) -> Vec<usize> {
+    component_counts_on(template, p, TruthSurface::Chamfer)
+}
+
+/// Per-component point counts from the template's surfaces of kind `surface`.
+pub fn component_counts_on(
+    template: &Mesh,
+    p: &SamplingParams,
+    surface: TruthSurface,
+) -> Vec<usize> {
     (0..template.components.len())
         .map(|c| {
-            let tris = chamfer_surface(template, c as u16);
+            let tris = surface_of(template, c as u16, surface);
             point_count(
                 surface_area(&template.nodes, &tris),
                 p.points_per_mm2,
@@ -115,12 +130,113 @@ pub fn component_counts(template: &Mesh, p: &SamplingParams) -> Vec<usize> {
         .collect()
 }
 
+/// Truth point counts per component for both kinds of truth ([`component_counts_on`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PointCounts {
+    pub chamfer: Vec<usize>,
+    pub boundary: Vec<usize>,
+}
+
+impl PointCounts {
+    pub fn new(template: &Mesh, p: &SamplingParams) -> PointCounts {
+        PointCounts {
+            chamfer: component_counts_on(template, p, TruthSurface::Chamfer),
+            boundary: component_counts_on(template, p, TruthSurface::Boundary),
+        }
+    }
+}
+
+/// A study's truth as read: a mesh (template connectivity) or label-map surfaces (world mm).
+pub enum ReadTruth {
+    Mesh(Mesh),
+    Labels(ComponentSurfaces),
+}
+
+impl ReadTruth {
+    /// Which surfaces its points lie on.
+    pub fn surface(&self) -> TruthSurface {
+        match self {
+            ReadTruth::Mesh(_) => TruthSurface::Chamfer,
+            ReadTruth::Labels(_) => TruthSurface::Boundary,
+        }
+    }
+
+    /// The bounding-box centre (where the training labels put the template frame's origin).
+    pub fn centre(&self) -> [f64; 3] {
+        match self {
+            ReadTruth::Mesh(m) => bbox_centre(&m.nodes),
+            ReadTruth::Labels(s) => crate::labels::surfaces_centre(s),
+        }
+    }
+
+    /// Moves the truth by `-corner` (world mm → crop mm).
+    fn shift(&mut self, corner: [f64; 3]) {
+        let f = |x: [f64; 3]| [0, 1, 2].map(|a| x[a] - corner[a]);
+        match self {
+            ReadTruth::Mesh(m) => m.map_nodes(f),
+            ReadTruth::Labels(s) => s
+                .iter_mut()
+                .for_each(|t| t.vertices.iter_mut().for_each(|v| *v = f(*v))),
+        }
+    }
+
+    /// Point clouds per component (area-uniform, the same seed gives the same points).
+    pub fn points(&self, counts: &PointCounts, seed: u64) -> Vec<Vec<[f32; 3]>> {
+        match self {
+            ReadTruth::Mesh(m) => truth_points(m, &counts.chamfer, seed),
+            ReadTruth::Labels(s) => {
+                let mut rng = rng_for(seed, 0x7275_7468); // "ruth"
+                s.iter()
+                    .zip(&counts.boundary)
+                    .map(|(t, &n)| {
+                        let smp = sample_surface(&t.vertices, &t.triangles, n, &mut rng);
+                        sample_points(&t.vertices, &t.triangles, &smp)
+                    })
+                    .collect()
+            }
+        }
+    }
+}
+
+/// Reads a study's truth: the mesh (checked against the template's connectivity) or the label
+/// maps' surfaces. Errors name the study and the file.
+pub fn read_truth(study: &LabelledStudy, template: &Mesh) -> Result<ReadTruth, TrainError> {
+    let bad = |what: &str, path: &Path, e: String| TrainError::Data {
+        study: study.id.clone(),
+        path: path.to_path_buf(),
+        reason: format!("{what}: {e}"),
+    };
+    let Truth::Mesh(path) = &study.truth else {
+        return crate::labels::label_surfaces(&study.truth, template)
+            .map(ReadTruth::Labels)
+            .map_err(|e| bad("truth", &e.path, e.reason));
+    };
+    let truth = tavr_mesh::vtu::read_vtu_with(path, Some(&template.components))
+        .map_err(|e| bad("reading the truth mesh", path, e.to_string()))?
+        .mesh;
+    if truth.nodes.len() != template.nodes.len() || truth.elements.len() != template.elements.len()
+    {
+        return Err(bad(
+            "truth mesh",
+            path,
+            format!(
+                "has {} nodes / {} elements, the template {} / {} (a truth mesh must have the template's connectivity; label maps need not: see `truth: {{labels: …}}` in COHORT.md)",
+                truth.nodes.len(),
+                truth.elements.len(),
+                template.nodes.len(),
+                template.elements.len()
+            ),
+        ));
+    }
+    Ok(ReadTruth::Mesh(truth))
+}
+
 /// Reads, crops and samples one study. `seed` fixes the truth samples.
 pub fn prepare(
     study: &LabelledStudy,
     template: &Mesh,
     crop: &CropParams,
-    counts: &[usize],
+    counts: &PointCounts,
     seed: u64,
     centre: CropCentre,
 ) -> Result<Sample, TrainError> {
@@ -129,27 +245,11 @@ pub fn prepare(
         path: path.to_path_buf(),
         reason: format!("{what}: {e}"),
     };
-    let truth = tavr_mesh::vtu::read_vtu_with(&study.truth, Some(&template.components))
-        .map_err(|e| bad("reading the truth mesh", &study.truth, e.to_string()))?
-        .mesh;
-    if truth.nodes.len() != template.nodes.len() || truth.elements.len() != template.elements.len()
-    {
-        return Err(bad(
-            "truth mesh",
-            &study.truth,
-            format!(
-                "has {} nodes / {} elements, the template {} / {} (labels must have the template's connectivity)",
-                truth.nodes.len(),
-                truth.elements.len(),
-                template.nodes.len(),
-                template.elements.len()
-            ),
-        ));
-    }
+    let mut truth = read_truth(study, template)?;
     let (crop, margin) = match centre {
         CropCentre::Locator => (crop.clone(), 0),
         CropCentre::Truth { margin, offset_vox } => {
-            let c = bbox_centre(&truth.nodes);
+            let c = truth.centre();
             let centre = [0, 1, 2].map(|a| c[a] + offset_vox[a] as f64 * crop.spacing_mm);
             (
                 CropParams {
@@ -166,17 +266,20 @@ pub fn prepare(
     let c = tavr_volume::crop(&vol, &crop)
         .map_err(|e| bad("cropping the CT", &study.ct, e.to_string()))?;
     drop(vol);
-    let corner = c.geometry.corner();
-    let mut truth = truth;
-    truth.map_nodes(|x| [0, 1, 2].map(|a| x[a] - corner[a]));
-    let pts = truth_points(&truth, counts, seed);
+    truth.shift(c.geometry.corner());
+    let pts = truth.points(counts, seed);
+    let surface = truth.surface();
     let input = c.to_c_order();
     Ok(Sample {
         id: study.id.clone(),
         geometry: c.geometry,
         input,
         truth: pts,
-        truth_nodes: truth.nodes,
+        surface,
+        truth_nodes: match truth {
+            ReadTruth::Mesh(m) => m.nodes,
+            ReadTruth::Labels(_) => Vec::new(),
+        },
         margin,
     })
 }
@@ -195,7 +298,7 @@ pub fn truth_points(truth: &Mesh, counts: &[usize], seed: u64) -> Vec<Vec<[f32; 
     let mut rng = rng_for(seed, 0x7275_7468); // "ruth"
     (0..truth.components.len())
         .map(|c| {
-            let tris = chamfer_surface(truth, c as u16);
+            let tris = crate::geometry::chamfer_surface(truth, c as u16);
             let s = sample_surface(&truth.nodes, &tris, counts[c], &mut rng);
             sample_points(&truth.nodes, &tris, &s)
         })
@@ -214,7 +317,7 @@ pub fn prepare_all(
     centre: &(dyn Fn(usize) -> CropCentre + Sync),
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<Sample>, TrainError> {
-    let counts = component_counts(template, sampling);
+    let counts = PointCounts::new(template, sampling);
     studies
         .par_iter()
         .enumerate()
@@ -244,6 +347,7 @@ pub const ATLAS_SIDE: usize = 41;
 /// [`tavr_volume::locator`]. Reads the studies two at a time.
 pub fn build_atlas(
     studies: &[LabelledStudy],
+    template: &Mesh,
     p: &tavr_volume::AutoCentreParams,
 ) -> Result<tavr_volume::locator::BloodAtlas, TrainError> {
     use rayon::prelude::*;
@@ -253,12 +357,11 @@ pub fn build_atlas(
             path: path.to_path_buf(),
             reason: format!("{what}: {e}"),
         };
-        let truth = tavr_mesh::vtu::read_vtu(&study.truth)
-            .map_err(|e| bad("reading the truth mesh", &study.truth, e.to_string()))?;
+        let centre = read_truth(study, template)?.centre();
         let vol = tavr_volume::read_volume(&study.ct, &ReadOptions::default())
             .map_err(|e| bad("reading the CT", &study.ct, e.to_string()))?;
         let mut b = tavr_volume::locator::AtlasBuilder::new(ATLAS_SPACING_MM, ATLAS_SIDE);
-        b.add(&vol, bbox_centre(&truth.nodes), p)
+        b.add(&vol, centre, p)
             .map_err(|e| bad("atlas", &study.ct, e.to_string()))?;
         Ok(b)
     };
@@ -301,6 +404,7 @@ mod tests {
             },
             input,
             truth: vec![vec![[10.0, 5.0, 2.5]]],
+            surface: TruthSurface::Chamfer,
             truth_nodes: Vec::new(),
             margin,
         };

@@ -16,8 +16,10 @@ use tavr_mesh::{ComponentKind, Mesh};
 use tavr_volume::CropParams;
 
 use crate::TrainError;
-use crate::data::{Sample, component_counts, truth_points};
-use crate::geometry::{TetSet, chamfer_surface, rng_for, sample_points, sample_surface};
+use crate::data::{Sample, component_counts, component_counts_on, truth_points};
+use crate::geometry::{
+    TetSet, TruthSurface, boundary_surface, chamfer_surface, rng_for, sample_points, sample_surface,
+};
 use crate::loss::LossConsts;
 use crate::train::TrainParams;
 
@@ -46,6 +48,10 @@ pub struct Prepared {
     pub surfaces: Vec<Vec<[u32; 3]>>,
     /// Fixed samples of the predicted surfaces (area-uniform on the template).
     pub samples: Vec<Vec<(u32, [f32; 3])>>,
+    /// Every component's whole boundary and fixed samples on it, for label-map truth
+    /// ([`TruthSurface::Boundary`]); a bulk component's are its `surfaces`/`samples`.
+    pub boundary: Vec<Vec<[u32; 3]>>,
+    pub boundary_samples: Vec<Vec<(u32, [f32; 3])>>,
     pub tets: TetSet,
     /// The 9 landmark nodes: commissures, hinges, tips (1–3 each), as `landmark_names`.
     pub landmarks: Vec<u32>,
@@ -77,7 +83,21 @@ impl Prepared {
             .iter()
             .zip(&counts)
             .map(|(t, &k)| sample_surface(&template.nodes, t, k, &mut rng))
-            .collect();
+            .collect::<Vec<_>>();
+        // A stream of its own, drawn after the Chamfer samples, so those stay what they were.
+        let bcounts = component_counts_on(&template, &params.sampling, TruthSurface::Boundary);
+        let mut brng = rng_for(params.seed, 0x626e_6479); // "bndy"
+        let (boundary, boundary_samples): (Vec<_>, Vec<_>) = (0..template.components.len())
+            .map(|c| {
+                if template.components[c].kind == ComponentKind::Bulk {
+                    (surfaces[c].clone(), samples[c].clone())
+                } else {
+                    let t = boundary_surface(&template, c as u16);
+                    let smp = sample_surface(&template.nodes, &t, bcounts[c], &mut brng);
+                    (t, smp)
+                }
+            })
+            .unzip();
         let tets = TetSet::new(&template);
         let l = &bundle.landmark_indices;
         // Names and nodes from one list, so they cannot fall out of step.
@@ -99,6 +119,8 @@ impl Prepared {
             spacing: s,
             surfaces,
             samples,
+            boundary,
+            boundary_samples,
             tets,
             landmarks,
             landmark_names,
@@ -116,14 +138,26 @@ impl Prepared {
         }
     }
 
-    pub fn loss_consts(&self, dev: &Device) -> LossConsts {
-        LossConsts::new(
+    /// The loss constants; `boundary` adds the samples of the thin parts' whole boundaries
+    /// (needed when some sample has label-map truth, [`LossConsts::loss_on`]).
+    pub fn loss_consts(&self, dev: &Device, boundary: bool) -> LossConsts {
+        let b = boundary.then_some((self.boundary.as_slice(), self.boundary_samples.as_slice()));
+        LossConsts::with_boundary(
             &self.surfaces,
             &self.samples,
+            b,
             &self.tets,
             &self.params.loss,
             dev,
         )
+    }
+
+    /// The predicted surfaces and samples that truth of kind `s` is compared with.
+    pub fn surfaces_on(&self, s: TruthSurface) -> (&[Vec<[u32; 3]>], &[Vec<(u32, [f32; 3])>]) {
+        match s {
+            TruthSurface::Chamfer => (&self.surfaces, &self.samples),
+            TruthSurface::Boundary => (&self.boundary, &self.boundary_samples),
+        }
     }
 
     /// Template vertices in crop voxels.
@@ -176,7 +210,7 @@ impl Prepared {
     pub fn predict_cd(&self, net: &HeartNet, s: &Sample, steps: u32) -> Result<f64, TrainError> {
         let nodes = self.predict_nodes(net, &s.input, steps)?;
         Ok(self
-            .surface_metrics(&nodes, &s.truth)
+            .surface_metrics_on(&nodes, &s.truth, s.surface)
             .iter()
             .map(|m| m.cd_mm)
             .sum::<f64>()
@@ -190,9 +224,20 @@ impl Prepared {
         nodes: &[[f64; 3]],
         truth: &[Vec<[f32; 3]>],
     ) -> Vec<SurfaceMetric> {
-        self.surfaces
+        self.surface_metrics_on(nodes, truth, TruthSurface::Chamfer)
+    }
+
+    /// [`Prepared::surface_metrics`] against truth on surfaces of kind `surface`.
+    pub fn surface_metrics_on(
+        &self,
+        nodes: &[[f64; 3]],
+        truth: &[Vec<[f32; 3]>],
+        surface: TruthSurface,
+    ) -> Vec<SurfaceMetric> {
+        let (surfaces, samples) = self.surfaces_on(surface);
+        surfaces
             .iter()
-            .zip(&self.samples)
+            .zip(samples)
             .zip(truth)
             .map(|((tris, smp), t)| {
                 let p = sample_points(nodes, tris, smp);

@@ -9,6 +9,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 use tavr_mesh::{ComponentKind, Mesh};
 
 /// Which surface of a component the Chamfer term compares (paper §IV-C): the outer surface of
@@ -17,6 +18,34 @@ pub fn chamfer_surface(mesh: &Mesh, comp: u16) -> Vec<[u32; 3]> {
     match mesh.components[comp as usize].kind {
         ComponentKind::Bulk => mesh.outer_surface(Some(comp)),
         ComponentKind::Thin => mesh.base_surface(comp),
+    }
+}
+
+/// Which surfaces of a component a truth point cloud lies on, and so which predicted surfaces
+/// the Chamfer term compares it with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TruthSurface {
+    /// [`chamfer_surface`]: outer surface of bulk parts, base face of thin parts (truth meshes,
+    /// the paper's choice).
+    #[default]
+    Chamfer,
+    /// The whole boundary of every component ([`boundary_surface`]): label-map truth, whose
+    /// masks are solids (see [`crate::labels`]).
+    Boundary,
+}
+
+/// The whole boundary of a component (both faces and the rims of a thin part; for a bulk part
+/// the same surface as [`chamfer_surface`]).
+pub fn boundary_surface(mesh: &Mesh, comp: u16) -> Vec<[u32; 3]> {
+    mesh.outer_surface(Some(comp))
+}
+
+/// The surface of `comp` that truth of kind `s` lies on.
+pub fn surface_of(mesh: &Mesh, comp: u16, s: TruthSurface) -> Vec<[u32; 3]> {
+    match s {
+        TruthSurface::Chamfer => chamfer_surface(mesh, comp),
+        TruthSurface::Boundary => boundary_surface(mesh, comp),
     }
 }
 

@@ -1,7 +1,8 @@
 //! DeepCarve training and evaluation (issue 7; paper §IV-C, deepcarve-method.md §12).
 //!
 //! - [`data`]: labelled studies → crops (exactly as the crop stage makes them) and truth point
-//!   clouds per component.
+//!   clouds per component, from a truth mesh or from label maps ([`labels`], by marching cubes:
+//!   [`isosurface`]).
 //! - [`geometry`]: Chamfer surfaces, area-uniform sampling, the tets of the hex split.
 //! - [`loss`]: Chamfer + ARAP + ASqrt with `λ = [5, 1, 10]`.
 //! - [`augment`]: the reference's random B-spline deformation (σ 12, order 3, chance 0.9).
@@ -15,6 +16,8 @@ pub mod augment;
 pub mod data;
 pub mod eval;
 pub mod geometry;
+pub mod isosurface;
+pub mod labels;
 pub mod loss;
 pub mod plot;
 pub mod train;

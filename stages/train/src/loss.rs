@@ -18,7 +18,7 @@ use nalgebra::Matrix3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::TetSet;
+use crate::geometry::{TetSet, TruthSurface};
 
 /// Loss weights.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -80,6 +80,9 @@ pub struct LossConsts {
     bary: [Tensor<2>; 3],
     /// Sample range per component in the concatenation.
     pub ranges: Vec<std::ops::Range<usize>>,
+    /// Sample range per component of the whole-boundary samples (label-map truth,
+    /// [`TruthSurface::Boundary`]); empty when the constants were made without them.
+    pub boundary_ranges: Vec<std::ops::Range<usize>>,
     tet: [Tensor<1, Int>; 4],
     /// `Dm⁻¹[k][j]` as `[T, 1]` columns, index `k·3 + j`.
     minv: Vec<Tensor<2>>,
@@ -101,10 +104,24 @@ impl LossConsts {
         weights: &LossWeights,
         dev: &Device,
     ) -> LossConsts {
+        Self::with_boundary(surfaces, samples, None, tets, weights, dev)
+    }
+
+    /// [`LossConsts::new`] plus, when given, samples on every component's whole boundary
+    /// (`boundary.0[c]`, `boundary.1[c]`) for [`LossConsts::loss_on`] with
+    /// [`TruthSurface::Boundary`]. A boundary sample set identical to the Chamfer one (bulk
+    /// parts) reuses its points.
+    pub fn with_boundary(
+        surfaces: &[Vec<[u32; 3]>],
+        samples: &[Vec<(u32, [f32; 3])>],
+        boundary: Option<(&[Vec<[u32; 3]>], &[Vec<(u32, [f32; 3])>])>,
+        tets: &TetSet,
+        weights: &LossWeights,
+        dev: &Device,
+    ) -> LossConsts {
         let mut idx = [Vec::new(), Vec::new(), Vec::new()];
         let mut bary = [Vec::new(), Vec::new(), Vec::new()];
-        let mut ranges = Vec::new();
-        for (tris, s) in surfaces.iter().zip(samples) {
+        let mut push = |tris: &[[u32; 3]], s: &[(u32, [f32; 3])]| {
             let start = idx[0].len();
             for &(t, b) in s {
                 let tri = tris[t as usize];
@@ -113,8 +130,28 @@ impl LossConsts {
                     bary[k].push(b[k] as f64);
                 }
             }
-            ranges.push(start..idx[0].len());
-        }
+            start..idx[0].len()
+        };
+        let ranges: Vec<_> = surfaces
+            .iter()
+            .zip(samples)
+            .map(|(tris, s)| push(tris, s))
+            .collect();
+        let boundary_ranges = match boundary {
+            None => Vec::new(),
+            Some((bs, bsm)) => bs
+                .iter()
+                .zip(bsm)
+                .enumerate()
+                .map(|(c, (tris, s))| {
+                    if *tris == surfaces[c] && *s == samples[c] {
+                        ranges[c].clone()
+                    } else {
+                        push(tris, s)
+                    }
+                })
+                .collect(),
+        };
         let n_bulk = tets.thin.iter().filter(|t| !**t).count();
         let n_thin = tets.thin.len() - n_bulk;
         let l = weights.lambda;
@@ -146,6 +183,7 @@ impl LossConsts {
                 col(b2.into_iter(), dev),
             ],
             ranges,
+            boundary_ranges,
             tet: [0, 1, 2, 3].map(|k| int1(tets.tets.iter().map(|x| x[k] as i64).collect(), dev)),
             minv: (0..9)
                 .map(|kj| col(tets.dm_inv.iter().map(|m| m[kj]), dev))
@@ -244,21 +282,46 @@ impl LossConsts {
         (a * self.w_arap.clone()).sum() + (s * self.w_asqrt.clone()).sum()
     }
 
-    /// The loss for predicted vertices `v` (`[Nv, 3]`, crop mm) against `truth[c]` (crop mm).
+    /// The loss for predicted vertices `v` (`[Nv, 3]`, crop mm) against `truth[c]` (crop mm)
+    /// on the Chamfer surfaces (truth meshes).
     pub fn loss(&self, v: Tensor<2>, truth: &[Vec<[f32; 3]>]) -> (Tensor<1>, LossTerms) {
+        self.loss_on(v, truth, TruthSurface::Chamfer)
+    }
+
+    /// The loss against truth lying on surfaces of kind `surface`: each component's truth
+    /// points are compared with the predicted samples of the same kind of surface. Panics for
+    /// [`TruthSurface::Boundary`] on constants made without boundary samples (a programming
+    /// error: [`crate::eval::Prepared::loss_consts`] adds them when a sample needs them).
+    pub fn loss_on(
+        &self,
+        v: Tensor<2>,
+        truth: &[Vec<[f32; 3]>],
+        surface: TruthSurface,
+    ) -> (Tensor<1>, LossTerms) {
+        let ranges = match surface {
+            TruthSurface::Chamfer => &self.ranges,
+            TruthSurface::Boundary => {
+                assert_eq!(
+                    self.boundary_ranges.len(),
+                    self.ranges.len(),
+                    "loss constants made without boundary samples"
+                );
+                &self.boundary_ranges
+            }
+        };
         let dev = v.device();
         let p = self.surface_points(&v);
         let ph = host2(p.clone());
         let pts: Vec<[f32; 3]> = ph.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
 
         // Chamfer: nearest neighbours on the host, distances as tensor ops.
-        let ncomp = self.ranges.len().max(1) as f64;
+        let ncomp = ranges.len().max(1) as f64;
         let mut tgt = vec![0f32; pts.len() * 3];
         let mut w_pt = vec![0f32; pts.len()];
         let mut back_idx: Vec<i64> = Vec::new();
         let mut back_pts: Vec<f32> = Vec::new();
         let mut back_w: Vec<f32> = Vec::new();
-        for (c, r) in self.ranges.iter().enumerate() {
+        for (c, r) in ranges.iter().enumerate() {
             let t = &truth[c];
             if r.is_empty() || t.is_empty() {
                 continue;

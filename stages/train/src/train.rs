@@ -275,7 +275,8 @@ pub fn average_weights(cfg: &NetConfig, files: &[PathBuf]) -> Result<Vec<u8>, Tr
     weights_bytes(&net)
 }
 
-fn load_weights(net: &mut HeartNet, path: &Path) -> Result<(), TrainError> {
+/// Loads the weight file `path` (`.bpk`) into `net`.
+pub fn load_weights(net: &mut HeartNet, path: &Path) -> Result<(), TrainError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(bytes)));
     // burn lists every mismatched tensor; the first one says enough.
@@ -469,7 +470,7 @@ pub fn train(
         tavr_mesh::fsutil::atomic_write(&atlas_path, &bytes).map_err(io(&atlas_path))?;
     }
     if !atlas_path.exists() {
-        let atlas = crate::data::build_atlas(&tr, &crop.auto_centre)?;
+        let atlas = crate::data::build_atlas(&tr, &prep.template, &crop.auto_centre)?;
         atlas
             .write(&atlas_path)
             .map_err(|e| TrainError::Model(format!("{}: {e}", atlas_path.display())))?;
@@ -620,7 +621,11 @@ pub fn train_samples(
     let n = params.input_size;
     let s = params.spacing_mm();
     let grid = BsplineGrid::reference(n);
-    let consts = prep.loss_consts(&dev);
+    let boundary = samples
+        .iter()
+        .chain(val_samples)
+        .any(|s| s.surface == crate::geometry::TruthSurface::Boundary);
+    let consts = prep.loss_consts(&dev, boundary);
     let verts = prep.verts_tensor(&dev);
     on_event(Event::Started {
         next_step: state.next_step,
@@ -656,7 +661,7 @@ pub fn train_samples(
         let x = Tensor::<5>::from_data(TensorData::new(input, [1, 1, n, n, n]), &dev);
         let logits = net.forward_with(x, true, false);
         let v = crate::eval::head(logits, &grid, params.scaling_steps, verts.clone(), s);
-        let (loss, terms) = consts.loss(v, &truth);
+        let (loss, terms) = consts.loss_on(v, &truth, sample.surface);
         if !terms.total.is_finite() {
             return Err(TrainError::Diverged {
                 step: k,

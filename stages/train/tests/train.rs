@@ -326,6 +326,7 @@ fn synthetic(prep: &Prepared, k: usize, margin: usize) -> Sample {
         },
         input,
         truth,
+        surface: tavr_train::geometry::TruthSurface::Chamfer,
         truth_nodes: nodes,
         margin,
     }
