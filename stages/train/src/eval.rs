@@ -18,7 +18,8 @@ use tavr_volume::CropParams;
 use crate::TrainError;
 use crate::data::{Sample, component_counts, component_counts_on, truth_points};
 use crate::geometry::{
-    TetSet, TruthSurface, boundary_surface, chamfer_surface, rng_for, sample_points, sample_surface,
+    Samples, TetSet, Tris, TruthSurface, boundary_surface, chamfer_surface, rng_for, sample_points,
+    sample_surface,
 };
 use crate::loss::LossConsts;
 use crate::train::TrainParams;
@@ -153,7 +154,7 @@ impl Prepared {
     }
 
     /// The predicted surfaces and samples that truth of kind `s` is compared with.
-    pub fn surfaces_on(&self, s: TruthSurface) -> (&[Vec<[u32; 3]>], &[Vec<(u32, [f32; 3])>]) {
+    pub fn surfaces_on(&self, s: TruthSurface) -> (&[Tris], &[Samples]) {
         match s {
             TruthSurface::Chamfer => (&self.surfaces, &self.samples),
             TruthSurface::Boundary => (&self.boundary, &self.boundary_samples),

@@ -21,6 +21,12 @@ pub fn chamfer_surface(mesh: &Mesh, comp: u16) -> Vec<[u32; 3]> {
     }
 }
 
+/// Triangles of one component's surface (node index triples).
+pub type Tris = Vec<[u32; 3]>;
+
+/// Fixed samples on one component's surface: (triangle index, barycentric weights).
+pub type Samples = Vec<(u32, [f32; 3])>;
+
 /// Which surfaces of a component a truth point cloud lies on, and so which predicted surfaces
 /// the Chamfer term compares it with.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -105,8 +105,8 @@ fn case_triangles(case: usize) -> Vec<[u8; 3]> {
     };
     let mut seen = [false; 12];
     let mut tris = Vec::new();
-    for start in 0..12 {
-        if seen[start] || nb[start].is_empty() {
+    for start in (0..12).filter(|&e| !nb[e].is_empty()) {
+        if seen[start] {
             continue;
         }
         let mut ring = vec![start];

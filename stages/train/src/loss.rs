@@ -18,7 +18,7 @@ use nalgebra::Matrix3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{TetSet, TruthSurface};
+use crate::geometry::{Samples, TetSet, Tris, TruthSurface};
 
 /// Loss weights.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -114,7 +114,7 @@ impl LossConsts {
     pub fn with_boundary(
         surfaces: &[Vec<[u32; 3]>],
         samples: &[Vec<(u32, [f32; 3])>],
-        boundary: Option<(&[Vec<[u32; 3]>], &[Vec<(u32, [f32; 3])>])>,
+        boundary: Option<(&[Tris], &[Samples])>,
         tets: &TetSet,
         weights: &LossWeights,
         dev: &Device,

@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use tavr_train::data::{CropCentre, LabelledStudy, PointCounts, SamplingParams};
+use tavr_train::data::{CropCentre, LabelledStudy, PointCounts};
 use tavr_train::geometry::{TruthSurface, rng_for, sample_points, sample_surface, surface_of};
 use tavr_train::labels::{Truth, label_surfaces};
 use tavr_volume::affine::Affine;
@@ -353,10 +353,12 @@ fn training_on_label_maps_reaches_the_cd_of_training_on_meshes() {
     let cfg = tavr_infer::model::ModelFiles::from_dir(&shipped)
         .expect("shipped model")
         .config;
-    let params = tavr_train::train::TrainParams {
+    // The shipped model's last fine-tuning's loss weights and point cap (MODEL.md), at a rate
+    // that moves it within 40 steps.
+    let mut params = tavr_train::train::TrainParams {
         input_size: 64,
         steps,
-        lr: 3e-4,
+        lr: 1e-4,
         seed: 7,
         checkpoint_every: steps,
         validate_every: steps,
@@ -364,6 +366,8 @@ fn training_on_label_maps_reaches_the_cd_of_training_on_meshes() {
         net: cfg,
         ..Default::default()
     };
+    params.loss.lambda = [0.625, 0.25, 6.25];
+    params.sampling.max_points = 4000;
     let prep = tavr_train::eval::Prepared::new(&b, &params).expect("prepared");
     // Held-out studies, truth meshes, crops on the truth centre: the same inputs for every net.
     let counts = PointCounts::new(&prep.template, &params.sampling);

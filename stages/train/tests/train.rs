@@ -205,6 +205,52 @@ fn chamfer_gradient_matches_finite_differences() {
     );
 }
 
+/// Label-map truth lies on each component's whole boundary: compared with the predicted
+/// boundaries it is met exactly by a mesh on it, and compared with the base face alone it is
+/// not; a bulk component's boundary samples are its Chamfer samples.
+#[test]
+fn boundary_truth_is_compared_with_the_whole_boundary() {
+    use tavr_train::geometry::{
+        Samples, Tris, TruthSurface, chamfer_surface, rng_for, sample_surface, surface_of,
+    };
+    let m = small_mesh();
+    let mut rng = rng_for(3, 4);
+    let mut sets = |s: TruthSurface| -> (Vec<Tris>, Vec<Samples>) {
+        (0..2u16)
+            .map(|c| {
+                let t = surface_of(&m, c, s);
+                let smp = sample_surface(&m.nodes, &t, 40, &mut rng);
+                (t, smp)
+            })
+            .unzip()
+    };
+    let (cs, csm) = sets(TruthSurface::Chamfer);
+    let (bs, mut bsm) = sets(TruthSurface::Boundary);
+    assert_eq!(cs[0], chamfer_surface(&m, 0));
+    assert!(
+        bs[0].len() > cs[0].len(),
+        "the wall's boundary has both faces and rims"
+    );
+    bsm[1] = csm[1].clone();
+    let tets = TetSet::new(&m);
+    let w = LossWeights {
+        lambda: [0.0, 0.0, 0.0],
+        chamfer: 1.0,
+    };
+    let consts = LossConsts::with_boundary(&cs, &csm, Some((&bs, &bsm)), &tets, &w, &dev());
+    assert_eq!(consts.boundary_ranges[1], consts.ranges[1]);
+    assert_ne!(consts.boundary_ranges[0], consts.ranges[0]);
+    let truth: Vec<Vec<[f32; 3]>> = (0..2)
+        .map(|c| sample_points(&m.nodes, &bs[c], &bsm[c]))
+        .collect();
+    let x: Vec<f32> = m.nodes.iter().flat_map(|p| p.map(|v| v as f32)).collect();
+    let v = || t2(&x, m.nodes.len(), 3, &dev());
+    let (_, on_boundary) = consts.loss_on(v(), &truth, TruthSurface::Boundary);
+    assert!(on_boundary.chamfer < 1e-10, "{on_boundary:?}");
+    let (_, on_base) = consts.loss_on(v(), &truth, TruthSurface::Chamfer);
+    assert!(on_base.chamfer > 0.05, "{on_base:?}");
+}
+
 #[test]
 fn bspline_layer_gradient_matches_finite_differences() {
     // The control-point resampling and the B-spline velocity are linear maps; check the
