@@ -318,7 +318,7 @@ fn final_weights(out: &Path) -> PathBuf {
 /// from random weights a run short enough for a test does not get below the rigidly placed
 /// template, so it could not tell good truth from bad.
 #[test]
-#[ignore = "about 10 min on 2 cores (11 phantoms, two 40-step 64³ fine-tunings); run with \
+#[ignore = "10–25 min on 2 shared cores (11 phantoms, two 40-step 64³ fine-tunings); run with \
             `cargo test --workspace --release --test labels -- --ignored --nocapture`"]
 fn training_on_label_maps_reaches_the_cd_of_training_on_meshes() {
     let tmp = tempfile::tempdir().expect("tmp");
