@@ -1,7 +1,7 @@
 //! The CalculiX check: a linear static deck of the study's heart + calcification mesh with the
 //! TAVR boundary conditions (distal aorta and LV base free to move radially only), a lumen
 //! pressure, a `ccx` run in its own directory with a timeout, and a verdict read from the
-//! outputs (external-tools.md §1.7).
+//! outputs (the rules at [`fea_check_stage`]).
 //!
 //! The check exists to catch meshes that look fine but do not solve: inverted elements
 //! (non-positive Jacobian, §1.9), calcification that is not stitched to the tissue (a floating
@@ -29,18 +29,19 @@ use crate::text::{DeckWriter, check_deck, num};
 pub enum HexType {
     /// Full integration (locks in bending of the one-layer leaflets).
     C3D8,
-    /// Incompatible modes: bending-accurate with one layer through a thin wall; measured
-    /// accepted by ccx 2.20 (external-tools.md §1.4).
+    /// Incompatible modes: bending-accurate with one layer through a thin wall; in ccx 2.20's
+    /// element list (CalculiX 2.20 User's Manual §6.2) and accepted when we ran it.
     C3D8I,
 }
 
 /// Linear solver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Solver {
-    /// Direct; the Debian default (no PARDISO/PaStiX in Debian's ccx, external-tools.md §1.1).
+    /// Direct; the Debian default (Debian's `calculix-ccx` 2.20 package is built with SPOOLES and
+    /// ARPACK only, no PARDISO or PaStiX).
     Spooles,
     /// `SOLVER=ITERATIVE CHOLESKY`: 2.8× faster and 13× less memory at 150k nodes, 0.7 % off in
-    /// max |u| (external-tools.md §1.8).
+    /// max |u| (our measurement: ccx 2.20, linear static tube, 2 threads).
     IterativeCholesky,
 }
 
@@ -53,10 +54,10 @@ pub struct FeaCheckParams {
     pub hex_type: HexType,
     pub solver: Solver,
     pub materials: TissueMaterials,
-    /// Wall-clock limit of the ccx run (s). SPOOLES needs ≈ 133 s at 100k nodes on 2 CPUs
-    /// (external-tools.md §1.8); 900 s leaves room for the fine template on a loaded node.
+    /// Wall-clock limit of the ccx run (s). SPOOLES needs ≈ 133 s at 100k nodes on 2 CPUs (our
+    /// measurement, ccx 2.20); 900 s leaves room for the fine template on a loaded node.
     pub timeout_s: u64,
-    /// `OMP_NUM_THREADS` for ccx (external-tools.md §1.8 measured with 2).
+    /// `OMP_NUM_THREADS` for ccx (the timings above were measured with 2).
     pub threads: usize,
     /// ccx executable.
     pub ccx: String,
@@ -161,7 +162,7 @@ fn ccx_type(kind: ElementKind, hex: HexType) -> Result<&'static str, DeckError> 
             HexType::C3D8 => "C3D8",
             HexType::C3D8I => "C3D8I",
         },
-        // ccx: "C3D5 is an unknown element type" (external-tools.md §1.4).
+        // ccx 2.20: "C3D5 is an unknown element type" (not in CalculiX 2.20 User's Manual §6.2).
         ElementKind::Pyramid5 => {
             return Err(DeckError::MeshMismatch {
                 reason: "pyramids (C3D5) cannot be solved by CalculiX".into(),
@@ -172,8 +173,8 @@ fn ccx_type(kind: ElementKind, hex: HexType) -> Result<&'static str, DeckError> 
 
 /// Writes the heart and calcification mesh blocks shared by both decks: one `*NODE` block
 /// (template ids with study coordinates, then calcification nodes, then `extra_nodes`, then the
-/// optional `node_marker` comment: meshio keeps only the last `*NODE` block it reads, external-tools.md
-/// §7, so all nodes go in one), one `*ELEMENT` block per template component and kind, the
+/// optional `node_marker` comment: meshio keeps only the last `*NODE` block it reads, meshio
+/// issue #1528, so all nodes go in one), one `*ELEMENT` block per template component and kind, the
 /// calcification tets, the template node sets.
 pub(crate) fn write_mesh_blocks(
     w: &mut DeckWriter,
@@ -453,8 +454,8 @@ pub struct CcxRun {
     pub stdout: String,
 }
 
-/// Runs `ccx -i <job>` in `dir` (its own cwd: ccx appends `spooles.out` to the cwd,
-/// external-tools.md §1.1), stdout and stderr to `<job>.log`, killed after the timeout.
+/// Runs `ccx -i <job>` in `dir` (its own cwd: ccx 2.20 with SPOOLES appends to `spooles.out` in
+/// the working directory), stdout and stderr to `<job>.log`, killed after the timeout.
 pub fn run_ccx(dir: &Path, job: &str, p: &FeaCheckParams) -> Result<CcxRun, DeckError> {
     let log_path = dir.join(format!("{job}.log"));
     let log = std::fs::File::create(&log_path).map_err(|source| DeckError::Write {
@@ -558,8 +559,11 @@ fn von_mises(s: &[f64]) -> f64 {
 }
 
 /// The FEA-check stage: writes `fea.inp`, runs ccx in `out_dir/ccx/`, writes `summary.json`
-/// (last, atomically). A run that does not pass every rule of external-tools.md §1.7 (plus the
-/// floating-piece and displacement checks) is [`DeckError::NotConverged`] with the reasons;
+/// (last, atomically). A run passes only when ccx exits 0, prints `Job finished` and no `*ERROR`,
+/// prints neither `Card image cannot be interpreted` nor `parameter not recognized` (ccx skips
+/// such cards and still exits 0), `fea.frd` ends with `9999` and the last `fea.sta` row reached
+/// the step period. A run that fails any of these (or the floating-piece and displacement
+/// checks) is [`DeckError::NotConverged`] with the reasons;
 /// `summary.json` is written either way.
 pub fn fea_check_stage(
     mesh: &Mesh,

@@ -5,7 +5,7 @@
 //!   surface-element crimper, the crimp and release steps of Pak et al. 2024 §V-F, general
 //!   contact, outputs (stages/deck/README.md).
 //! - [`deck`]: the `deck` stage: swaps a study's node coordinates into the template deck
-//!   (only `*NODE` data lines change, robustness-rules.md §2.3 rule 8), appends the
+//!   (only `*NODE` data lines change; ids are kept, never renumbered), appends the
 //!   calcification nodes and C3D4 tets, places the chosen device size and the cylindrical
 //!   boundary systems.
 //! - [`devices`]: the device library (`fea_templates/devices/`) and the size choice.

@@ -11,7 +11,8 @@ use crate::error::DeckError;
 use crate::geom::{RootFrame, V3};
 
 /// Element-set name given to all calcification elements in our decks. User or upstream
-/// component names never reach a deck (robustness-rules.md §2.3 rule 2).
+/// component names never reach a deck: decks carry only generated names, so no label can
+/// inject deck syntax or identify a patient.
 pub const CA_ELSET: &str = "CA";
 
 /// Calcification elements of a study.

@@ -25,7 +25,7 @@
 //! # What the deck stage changes
 //! The template is a complete, valid deck for the template heart. The deck stage
 //! ([`crate::deck`]) rewrites only (a) `*NODE` data lines (heart, stent and crimper
-//! coordinates, ids kept; robustness-rules.md §2.3 rule 8), (b) `*TRANSFORM` data lines (axis
+//! coordinates, ids kept, never renumbered), (b) `*TRANSFORM` data lines (axis
 //! points, numbers only), (c) the `*HEADING` text line, (e) the crimper's travel in its two
 //! `*BOUNDARY` data lines `CRIMPER_NODES, 1, 1, …` and `CRIMPER_NODES, 3, 3, …` (numbers only:
 //! the chosen device size's, [`crate::devices`]), and (d) the `** @TAVR-DECK …` marker
@@ -35,7 +35,8 @@
 //! the fixed calcification keyword lines.
 //!
 //! Flat deck (no `*PART`/`*INSTANCE`), names from the generator only, no `*INCLUDE` or
-//! `*PARAMETER` (robustness-rules.md §2.3–2.4). The deck cannot be run here (no Abaqus
+//! `*PARAMETER` (`*INCLUDE` opens any path and Abaqus evaluates `*PARAMETER` values as Python:
+//! Abaqus Keywords Reference, *INCLUDE and *PARAMETER). The deck cannot be run here (no Abaqus
 //! licence); before first production use run `abaqus datacheck` on one study deck.
 
 use std::path::{Path, PathBuf};

@@ -1,6 +1,7 @@
 //! Deck text: a writer that only emits keyword lines from code-owned literals, data lines of
-//! checked numbers and validated names, and a checker for the finished text
-//! (robustness-rules.md §2.3–2.4).
+//! checked numbers and validated names, and a checker for the finished text (a comma, line
+//! break or `*` in a name would otherwise inject parameters or whole keyword lines: Abaqus
+//! Analysis User's Guide, "Input syntax rules").
 //!
 //! Keyword lines are counted as they are written; [`check_deck`] counts the lines of the finished
 //! text that a solver would read as keywords and fails if the two counts differ, so no `*` line
@@ -14,8 +15,8 @@ use tavr_mesh::inp_text::{push_element_line, push_id_lines, push_node_line};
 use crate::error::DeckError;
 
 /// Keywords the generators may emit (upper case, blanks removed, without `*`). Anything else
-/// in a finished deck is a bug. `INCLUDE` and `PARAMETER` are deliberately absent
-/// (robustness-rules.md §2.3 rule 3).
+/// in a finished deck is a bug. `INCLUDE` and `PARAMETER` are deliberately absent: the first
+/// opens any file, the second evaluates Python (Abaqus Keywords Reference, *INCLUDE, *PARAMETER).
 pub const ALLOWED_KEYWORDS: &[&str] = &[
     "HEADING",
     "NODE",
@@ -58,7 +59,8 @@ pub const ALLOWED_KEYWORDS: &[&str] = &[
     "SECTIONCONTROLS",
 ];
 
-/// Tokens that must never appear outside comments (robustness-rules.md §2.2–2.3).
+/// Tokens that must never appear outside comments: file inclusion, parametric input and the
+/// `<name>` parameter substitution of Abaqus (Abaqus Keywords Reference, *INCLUDE, *PARAMETER).
 const FORBIDDEN: &[&str] = &["INCLUDE", "INPUT=", "PARAMETER", "<", ">"];
 
 /// Numbers, ids and data lines come from tavr-mesh's shared deck formatter: every number at

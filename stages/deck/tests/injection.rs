@@ -1,4 +1,5 @@
-//! Deck-injection tests (robustness-rules.md §2.2, §2.5 D1/D3/D5/D6): hostile names, ids and
+//! Deck-injection tests (`,` `*` `**` CR/LF `<` `>` and non-ASCII in names, over-long names,
+//! case collisions, extreme floats, bad ids; Abaqus input syntax rules): hostile names, ids and
 //! numbers are rejected or never reach the deck; no keyword line appears that the generator did
 //! not write.
 

@@ -17,7 +17,8 @@ use serde::{Deserialize, Serialize};
 pub enum ElementKind {
     /// 4-node tetrahedron (Abaqus C3D4, VTK 10).
     Tet4,
-    /// 5-node pyramid (Abaqus C3D5, VTK 14). CalculiX rejects C3D5 (external-tools.md §1.4).
+    /// 5-node pyramid (Abaqus C3D5, VTK 14). CalculiX 2.20 rejects C3D5 ("unknown element type":
+    /// it is not in ccx's element list, CalculiX 2.20 User's Manual §6.2; seen with ccx 2.20 here).
     Pyramid5,
     /// 6-node wedge (Abaqus C3D6, VTK 13).
     Wedge6,
@@ -131,8 +132,9 @@ impl ElementKind {
     /// Tets (local node indices) that split this element, with matching diagonals on shared
     /// faces when neighbours use the same local orientation.
     ///
-    /// The hex split is the 6-tet split around the body diagonal 0–6
-    /// (deepcarve-method.md §9.4): every tet has positive volume when the hex does.
+    /// The hex split is the 6-tet split around the body diagonal 0–6 (our choice: the DeepCarve
+    /// reference implementation has no hex split, its training template already holds tets):
+    /// every tet has positive volume when the hex does.
     pub const fn tet_split(self) -> &'static [[usize; 4]] {
         match self {
             ElementKind::Tet4 => &[[0, 1, 2, 3]],

@@ -2,7 +2,8 @@
 //! rename it over the destination, then fsync the directory.
 //!
 //! Readers (and a crashed or killed writer) therefore never see a half-written mesh or deck: the
-//! destination is either the old file or the complete new one (robustness-rules.md §3.2).
+//! destination is either the old file or the complete new one. The directory fsync is what makes
+//! the rename itself durable (POSIX `rename(2)` and `fsync(2)`; see lwn.net/Articles/457667).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Write};

@@ -7,11 +7,13 @@
 //! [`Mesh::element_ids`]. Component kinds (thin/bulk) travel in comment lines
 //! (`** component <NAME> thin`), which solvers ignore and [`parse_inp`] reads back.
 //!
-//! The writer enforces robustness-rules.md §2.3 before writing: set names ASCII, starting with a
-//! letter, `[A-Za-z0-9_]` only (robustness-rules.md §2.3: `-` is not allowed either), at most 80 characters and unique after upper-casing across
-//! components, element sets and node sets; ids in 1..=999,999,999 and unique; finite
-//! coordinates; at most 16 entries per data line; every line ASCII and at most 256 characters.
-//! It then re-parses its own output and compares it with the mesh (§2.3 rule 7).
+//! Before writing, the writer enforces the limits of the Abaqus input syntax (Abaqus Analysis
+//! User's Guide, "Input syntax rules": 7-bit ASCII, lines of at most 256 characters, names of at
+//! most 80 characters starting with a letter, at most 16 entries per data line; ids positive and at
+//! most 999,999,999) plus our own stricter rules: set names `[A-Za-z0-9_]` only (`-` is not
+//! allowed either) and unique after upper-casing (CalculiX upper-cases names, so `lv` and `LV`
+//! would merge) across components, element sets and node sets; ids unique; finite coordinates.
+//! It then re-parses its own output and compares it with the mesh.
 //!
 //! # Number format
 //! Node lines are `id,x,y,z` with each coordinate at most 20 characters, from the shared
@@ -2071,7 +2073,7 @@ E1, Tets,
         proptest! {
             #![proptest_config(ProptestConfig { cases: 256, .. ProptestConfig::default() })]
 
-            /// robustness-rules.md D2: random meshes and names → deck → strict parser → equal.
+            /// Round trip: random meshes and names → deck → strict parser → equal mesh.
             #[test]
             fn random_meshes_round_trip(m in random_mesh()) {
                 let text = to_inp_string(&m, Some("proptest")).map_err(|e| TestCaseError::fail(e.to_string()))?;

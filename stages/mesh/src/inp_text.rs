@@ -103,7 +103,8 @@ pub fn push_element_line(out: &mut String, id: u64, nodes: impl IntoIterator<Ite
 }
 
 /// Appends an id list, at most [`crate::inp::SET_ENTRIES_PER_LINE`] (16) entries per line,
-/// each line ended by a newline (robustness-rules.md §2.3 rule 5).
+/// each line ended by a newline (Abaqus input syntax: at most 16 entries per data line; a
+/// trailing comma continues the list on the next line).
 pub fn push_id_lines(out: &mut String, ids: impl IntoIterator<Item = u64>) {
     let mut k = 0;
     for id in ids {

@@ -1,7 +1,7 @@
 //! Element quality metrics, reproducing Verdict (the library behind VTK's `vtkMeshQuality`).
 //!
-//! Every metric follows the Verdict source (sandialabs/verdict, as summarised in
-//! `shared/reference/robustness-rules.md` §5.2), including its sentinels, so numbers here can be
+//! Every metric follows the Verdict source (github.com/sandialabs/verdict 1.4.5: `verdict.h`,
+//! `V_TetMetric.cpp`, `V_HexMetric.cpp`), including its sentinels, so numbers here can be
 //! compared one-to-one with VTK / PyVista output (a golden test does exactly that, see
 //! `tests/fixtures/quality/`):
 //!
