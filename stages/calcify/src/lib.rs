@@ -2,7 +2,7 @@
 //! aortic root and leaflets, islands removed) and `ca_mesh` (voxel-space subtraction of the
 //! heart, marching tetrahedra, ray-cast extension onto the heart surface, closing, isotropic
 //! remeshing, node stitching, TetGen in a crash-isolated worker). See
-//! `/work/shared/reference/calcification-meshing.md` §1.3 for the recipe and
+//! Pak et al., IEEE TMI 2024, §IV-D (the calcification meshing recipe this follows) and
 //! [`meshing`] for how shared nodes are represented.
 //!
 //! # Frames

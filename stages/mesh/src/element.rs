@@ -18,7 +18,7 @@ pub enum ElementKind {
     /// 4-node tetrahedron (Abaqus C3D4, VTK 10).
     Tet4,
     /// 5-node pyramid (Abaqus C3D5, VTK 14). CalculiX 2.20 rejects C3D5 ("unknown element type":
-    /// it is not in ccx's element list, CalculiX 2.20 User's Manual §6.2; seen with ccx 2.20 here).
+    /// it is not among the element types of the CalculiX 2.20 User's Manual, §6.2).
     Pyramid5,
     /// 6-node wedge (Abaqus C3D6, VTK 13).
     Wedge6,

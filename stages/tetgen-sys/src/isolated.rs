@@ -79,8 +79,8 @@ impl WorkerCommand {
     }
 }
 
-/// Meshes `input` with TetGen in a worker process, after the pre-checks of
-/// robustness-rules.md §5.7 (closed, manifold, consistently oriented, not flat).
+/// Meshes `input` with TetGen in a worker process, after the surface pre-checks (closed,
+/// manifold, consistently oriented, not flat).
 ///
 /// `study` only labels errors. `switches` is TetGen's switch string without `-` (for example
 /// `pq1.2a0.05YQ`); see [`crate::switches`] for what is allowed. The worker is killed after

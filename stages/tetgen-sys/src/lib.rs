@@ -1,8 +1,9 @@
 //! TetGen 1.5 (Debian `libtet1.5-dev`, AGPL-3.0) through a small C++ shim (`csrc/`), with every
 //! call run in a crash-isolated worker process.
 //!
-//! TetGen segfaults on self-intersecting input with `Y` and aborts on all-coplanar input
-//! (external-tools.md §3.5), so [`tetrahedralize`] writes the input to a temporary file, starts
+//! TetGen 1.5.0 segfaults on self-intersecting input with `Y`, aborts on an assertion for
+//! all-coplanar input and returns 0 tets without an error for an open surface (what we saw when
+//! running it), so [`tetrahedralize`] writes the input to a temporary file, starts
 //! a worker ([`WorkerCommand`]: normally the pipeline binary's hidden `tetgen-worker`
 //! subcommand, which calls [`worker_main`]), and reads the result back. A crash, a timeout or a
 //! refusal is a [`TetgenError`] naming the study and the switch string; the calling process

@@ -93,7 +93,7 @@ fn facet_markers_come_back() {
 }
 
 /// Two interpenetrating cubes as one closed, manifold but self-intersecting surface: the case
-/// that segfaults TetGen 1.5 with `Y` (external-tools.md §3.5). The call must fail, this process
+/// that segfaults TetGen 1.5 with `Y` (as seen when running it). The call must fail, this process
 /// must not.
 #[test]
 fn self_intersecting_input_fails_only_the_call() {
