@@ -3,7 +3,8 @@
 //! The checkpoint is the reference's `checkpoint_best.pt` (`{"model": state_dict, …}`); the
 //! architecture comes from `--config` (the model folder's `config.json`, a
 //! `tavr_infer::NetConfig`) or `--base`. All 26 weight tensors must map; nothing is left over.
-//! The conversion runs once, outside the pipeline (STYLE.md §3.7).
+//! The conversion is a one-off step, not a pipeline stage: its output is a model folder's
+//! `weights.bpk` (the heart stage also accepts the checkpoint itself as `weights.pt`).
 
 use std::path::PathBuf;
 

@@ -1,5 +1,6 @@
-//! The only file that names a burn backend (STYLE.md §3.7). burn 0.22 chooses the backend at
-//! run time through `Device`; cargo features decide which constructors exist.
+//! The only file that names a burn backend (our rule: one place to change when burn's API does).
+//! burn 0.22 chooses the backend at run time through `Device`; cargo features decide which
+//! constructors exist.
 
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};

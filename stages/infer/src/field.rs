@@ -10,7 +10,7 @@
 //! A field is `[3, N, N, N]` in C order (`index = ((c·N + d)·N + h)·N + w`), the network's
 //! `[C, D, H, W]` layout. Control points are `[3, M, M, M]` with `M = BsplineGrid::cp`.
 //!
-//! # Units and channels (deepcarve-method.md §5)
+//! # Units and channels (the reference implementation's `Diffeomorphic`, `airlab_transforms.py`)
 //! Displacements are in **normalised units**: 1 unit = `(N − 1)/2` voxels (63.5 at 128³).
 //! Channel 0 is the displacement along W (array axis 2), channel 1 along H (axis 1), channel 2
 //! along D (axis 0): the `grid_sample` (x, y, z) convention of the reference.
@@ -18,9 +18,10 @@
 //! # Conventions reproduced on purpose
 //! - Control point `j` samples the logits at voxel `(N − 1)·j/(M − 1)` (align-corners grid) but
 //!   its B-spline basis is centred on voxel `σ·j − start` (`3j − 2` at 128³, `3j − 3` at 64³;
-//!   §4.2). The trained weights depend on this mismatch.
+//!   `conv_transpose3d` in `airlab_transforms.py`). The trained weights depend on this mismatch.
 //! - Sampling is trilinear with zero padding: every corner outside `[0, N − 1]` counts as 0
-//!   with unchanged weights (`Tri0`, §5).
+//!   with unchanged weights (`Tri0`: PyTorch `grid_sample`, `padding_mode="zeros"`,
+//!   `align_corners=True`).
 
 use rayon::prelude::*;
 
@@ -124,13 +125,14 @@ impl BsplineGrid {
         w
     }
 
-    /// Control points from logits: `[3, N³]` → `[3, M³]` (§3).
+    /// Control points from logits: `[3, N³]` → `[3, M³]` (align-corners trilinear resampling).
     pub fn control_points(&self, logits: &[f32]) -> Vec<f32> {
         let r = self.resample_matrix();
         separable(logits, self.n, self.cp, &r)
     }
 
-    /// Dense velocity from control points: `[3, M³]` → `[3, N³]` (§4.2).
+    /// Dense velocity from control points: `[3, M³]` → `[3, N³]` (the reference's grouped
+    /// `conv_transpose3d` with the B-spline kernel, stride σ, then the crop to `N`).
     pub fn velocity(&self, cp: &[f32]) -> Vec<f32> {
         let w = self.basis_matrix();
         separable(cp, self.cp, self.n, &w)
@@ -288,8 +290,8 @@ fn from_interleaved(f: &[[f32; 3]]) -> Vec<f32> {
     out
 }
 
-/// Scaling and squaring (§5): `u ← v / 2^steps`, then `steps` times `u ← u + Tri0(u, id + u)`,
-/// in normalised units. Input and output `[3, N³]`.
+/// Scaling and squaring (`Diffeomorphic`): `u ← v / 2^steps`, then `steps` times
+/// `u ← u + Tri0(u, id + u)`, in normalised units. Input and output `[3, N³]`.
 pub fn scaling_and_squaring(velocity: &[f32], n: usize, steps: u32) -> Vec<f32> {
     let n3 = n * n * n;
     assert_eq!(velocity.len(), 3 * n3, "velocity has the wrong size");
@@ -320,11 +322,11 @@ pub fn scaling_and_squaring(velocity: &[f32], n: usize, steps: u32) -> Vec<f32> 
     from_interleaved(&u)
 }
 
-/// Samples the final displacement at crop-voxel positions and returns the displacement in
-/// **voxels per array axis** (§6.1): `d[a] = (N − 1)/2 · Tri0(u_{2−a}, v)`.
+/// Samples the final displacement at crop-voxel positions and returns the displacement in **voxels
+/// per array axis** (`interpolate_rescale_field_torch`): `d[a] = (N − 1)/2 · Tri0(u_{2−a}, v)`.
 ///
 /// `verts[i] = (v0, v1, v2)` are continuous voxel indices along array axes 0, 1, 2 (D, H, W);
-/// positions are handled in f64 (the reference uses float32; see §14 item 10).
+/// positions are handled in f64 (the reference computes them in float32).
 pub fn displacement_at(field: &[f32], n: usize, verts: &[[f64; 3]]) -> Vec<[f64; 3]> {
     let n3 = n * n * n;
     assert_eq!(field.len(), 3 * n3, "field has the wrong size");
@@ -400,7 +402,8 @@ mod tests {
 
     #[test]
     fn grid_geometry_matches_reference_table() {
-        // deepcarve-method.md §4.3: (N, σ) → cp, pad, kept start.
+        // (N, σ) → cp, pad, kept start, worked out from the reference's B-spline transform
+        // (`_KernelTransformation._initialize`, `airlab_transforms.py`).
         for (n, s, cp, pad, start) in [
             (128, 3, 45, 4, 2),
             (64, 3, 24, 4, 3),

@@ -1,8 +1,12 @@
 //! Heart-mesh inference: the DeepCarve heart net (Pak et al., IEEE TMI 2024) in burn 0.22.1,
 //! its B-spline / scaling-and-squaring displacement head, and the template warp.
 //!
-//! Every number follows shared/reference/deepcarve-method.md §§2–6, so the reference's
-//! published checkpoints run unchanged (after [`import_torch`]).
+//! Every number follows the DeepCarve reference implementation
+//! (github.com/danpak94/Deep-Cardiac-Volumetric-Mesh, commit f012a05: the net in
+//! `dcvm/models/unet3d_mtm_only_displacements.py`, B-spline and scaling and squaring in
+//! `dcvm/transforms/airlab_transforms.py`, the vertex warp in
+//! `dcvm/transforms/verts_transforms.py`), so the reference's published checkpoints run unchanged
+//! (after [`import_torch`]).
 //!
 //! # Stage API (what the orchestrator calls)
 //! ```text

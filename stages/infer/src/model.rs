@@ -1,17 +1,19 @@
 //! Model artifacts: loading weights (burnpack `.bpk` or a reference PyTorch checkpoint),
 //! PyTorch import, and running the net plus the geometric head on plain arrays.
 //!
-//! # Artifact folder (STYLE.md §3.7)
+//! # Artifact folder
 //! `<dir>/config.json` ([`NetConfig`]), `<dir>/weights.bpk`, `<dir>/MODEL.md` (provenance).
 //! No trained weights ship yet (issue 7 trains them); until then tests build seeded random
 //! weights in the test, and [`Weights::Seeded`] names such an untrained model explicitly.
 //!
 //! # PyTorch checkpoints
-//! The reference saves `{"model": state_dict, …}` (§1.3). Its keys carry the `nn.Sequential`
-//! index of the convolution inside a block (`norm_lrelu_conv_c2.2.weight`); one remapping,
-//! `^(.+)\.\d+\.weight$ → $1.weight`, gives our field names. burn-store's contiguous index
-//! renumbering is turned off (it would rewrite `.2.` to `.0.`). The InstanceNorm key caveat of
-//! burn-store (external-tools.md §4.5) does not arise: the reference norms have no tensors.
+//! The reference saves `{"model": state_dict, …}` (`load_model`, `dcvm/io/torch_exp_io.py`). Its
+//! keys carry the `nn.Sequential` index of the convolution inside a block
+//! (`norm_lrelu_conv_c2.2.weight`); one remapping, `^(.+)\.\d+\.weight$ → $1.weight`, gives our
+//! field names. burn-store's contiguous index renumbering is turned off (it would rewrite `.2.` to
+//! `.0.`). burn-store's PyTorch adapter renames `weight`/`bias` to `gamma`/`beta` for BatchNorm,
+//! LayerNorm, GroupNorm and RmsNorm but not InstanceNorm (burn-store 0.22 `adapter.rs`); that does
+//! not matter here: the reference's InstanceNorms are non-affine and have no tensors.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -34,8 +36,8 @@ pub enum Weights {
     Burnpack { path: PathBuf },
     /// A reference PyTorch checkpoint (state dict under `model`), imported on load.
     Torch { path: PathBuf },
-    /// Freshly initialised, **untrained** weights from a seed (reference init, §2.3). For tests
-    /// and benchmarks only; the displacement is ≈ 0.
+    /// Freshly initialised, **untrained** weights from a seed (the reference's initialisation, see
+    /// [`crate::net`]). For tests and benchmarks only; the displacement is ≈ 0.
     Seeded { seed: u64 },
 }
 

@@ -1,4 +1,5 @@
-//! The DeepCarve U-Net (`unet3d_mtm_only_displacements`, deepcarve-method.md §2) in burn.
+//! The DeepCarve U-Net (`dcvm/models/unet3d_mtm_only_displacements.py` of the reference
+//! implementation, github.com/danpak94/Deep-Cardiac-Volumetric-Mesh) in burn.
 //!
 //! Five levels, base width `b` (16 in the reference), every convolution without bias and zero
 //! padded, InstanceNorm without affine parameters (eps 1e−5, biased variance), LeakyReLU 0.01,
@@ -117,8 +118,9 @@ impl NetConfig {
 
     /// Builds the net with the reference initialisation on `device`: PyTorch's default
     /// (Kaiming-uniform, a = √5, i.e. U(±1/√fan_in)) everywhere, then `conv3d_l4 = 0`,
-    /// `ds2_1x1_conv3d = 0`, `ds3_1x1_conv3d ~ U(−1e−3, 1e−3)`, so the initial displacement is
-    /// ≈ 0 (§2.3). Seed the device (`device.seed(s)`) first for reproducible weights.
+    /// `ds2_1x1_conv3d = 0`, `ds3_1x1_conv3d ~ U(−1e−3, 1e−3)`, so the initial displacement is ≈ 0
+    /// (as the reference's `Net.__init__`). Seed the device (`device.seed(s)`) first for
+    /// reproducible weights.
     pub fn init(&self, device: &Device) -> HeartNet {
         let b = self.base;
         let c3 = |i: usize, o: usize| conv(i, o, 3, 1, None, device);

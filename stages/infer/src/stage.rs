@@ -1,4 +1,6 @@
-//! The `heart` stage: crop in, deformed template out (deepcarve-method.md §7.4 steps 5–10).
+//! The `heart` stage: crop in, deformed template out (net → control points → velocity → scaling
+//! and squaring → vertex warp → world mm, the inference order of the DeepCarve reference
+//! implementation's 3D Slicer module, `SlicerDeepCardiac/RoiPred`).
 //!
 //! ```text
 //! heart_stage(crop_dir, Option<CtSource>, &Bundle, &ModelFiles, &HeartParams, out_dir) -> Result<HeartSummary, InferError>
@@ -8,11 +10,11 @@
 //! ```
 //!
 //! # Frames
-//! Template nodes are RAS mm relative to the crop centre (tavr_template::bundle). A node `x`
-//! sits at crop voxel `v = x / spacing + size/2` (array axis 0 ↔ R ↔ D, 1 ↔ A ↔ H, 2 ↔ S ↔ W),
-//! moves to `v′ = v + d(v)` with `d` the network's displacement in voxels (§6.1), and lands at
-//! world `corner + spacing · v′` where `corner = centre − size · spacing / 2` (the crop affine,
-//! §6.2).
+//! Template nodes are RAS mm relative to the crop centre (tavr_template::bundle). A node `x` sits
+//! at crop voxel `v = x / spacing + size/2` (array axis 0 ↔ R ↔ D, 1 ↔ A ↔ H, 2 ↔ S ↔ W), moves to
+//! `v′ = v + d(v)` with `d` the network's displacement in voxels (`move_verts_with_field`), and
+//! lands at world `corner + spacing · v′` where `corner = centre − size · spacing / 2` (the crop
+//! affine).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -41,12 +43,12 @@ pub struct HeartParams {
     pub backend: BackendKind,
     /// Scaling-and-squaring steps (reference: 10).
     pub scaling_steps: u32,
-    /// Re-centring passes after the first (deepcarve-method.md §7.2: run → re-centre on the
-    /// prediction's bounding-box centre → run again): each re-crops the CT around the previous
-    /// prediction. Needs the CT (the pipeline passes it). Default 0 (keep the `crop` stage's
-    /// crop): it helps a model trained on crops placed around the heart
-    /// (`pipeline train --centre-jitter-mm`), but a model trained on the automatic locator's
-    /// crops (the shipped one) has learnt the locator's bias and drifts by it on every pass.
+    /// Re-centring passes after the first (the loop the reference's Slicer module offers by hand:
+    /// run → re-centre on the prediction's bounding-box centre → run again): each re-crops the CT
+    /// around the previous prediction. Needs the CT (the pipeline passes it). Default 0 (keep the
+    /// `crop` stage's crop): it helps a model trained on crops placed around the heart
+    /// (`pipeline train --centre-jitter-mm`), but a model trained on the automatic locator's crops
+    /// (the shipped one) has learnt the locator's bias and drifts by it on every pass.
     pub recentre_passes: u32,
     /// Stop re-centring once the suggested move is shorter than this (mm).
     pub recentre_tol_mm: f64,
@@ -131,7 +133,7 @@ pub struct DisplacementStats {
     pub nodes_outside_after: usize,
 }
 
-/// Re-centring suggestion for the crop stage's second pass (§7.2).
+/// Re-centring suggestion for the crop stage's second pass (see [`HeartParams`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Recentre {
     /// Axis-aligned bounding box of the predicted mesh, world RAS mm.

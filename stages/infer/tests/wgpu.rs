@@ -3,7 +3,8 @@
 //! Runs when a Vulkan driver is installed (Mesa's lavapipe is enough:
 //! `apt-get install mesa-vulkan-drivers libvulkan1`) or `PIPELINE_GPU_TESTS=1`; otherwise it
 //! prints why and passes. `cargo test -p tavr-infer --release --features wgpu --test integration wgpu`.
-//! 128³ is not tested here: lavapipe caps storage buffers at 128 MiB (external-tools.md §4.7).
+//! 128³ is not tested here: lavapipe caps storage buffers at 128 MiB (`maxStorageBufferRange`
+//! as `vulkaninfo` reports it for Mesa 22.3), and a 32 × 128³ f32 activation is 256 MiB.
 
 use tavr_infer::{BackendKind, HeartModel, ModelFiles, NetConfig, Weights};
 

@@ -111,7 +111,8 @@ pub struct Manifest {
     pub frame: String,
     /// Crop the network expects.
     pub crop: CropSpec,
-    /// HU window mapped to [0, 1] before the network (deepcarve-method.md §7.1).
+    /// HU window mapped to [0, 1] before the network ([−158, 864] for DeepCarve: Pak et al.,
+    /// IEEE TMI 2024, §V-A).
     pub hu_window: [f64; 2],
     /// Mesh file, relative to the bundle folder.
     pub mesh: String,

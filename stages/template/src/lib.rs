@@ -1,7 +1,8 @@
 //! The heart template: the procedural default ([`procedural`]) and template bundles
 //! ([`bundle`]: manifest, mesh, landmarks, digests).
 //!
-//! A bundle is a folder; its digest enters every cache key that uses it (DESIGN.md §3).
+//! A bundle is a folder; its digest enters every cache key that uses it, so changing any file of
+//! a bundle re-runs every stage that used it.
 
 pub mod procedural;
 

@@ -8,8 +8,8 @@
 //! that the mesh's bounding-box centre is the origin, which is where the crop centre goes.
 //!
 //! # Dimensions
-//! Representative adult values (DESIGN.md §3; Pak et al. 2024 use a template made from one
-//! patient): annulus Ø 23 mm, sinus Ø ≈ 32 mm with three sinus bulges, STJ Ø 27 mm, ascending
+//! Representative adult values, chosen by this project (Pak et al. 2024 use a template made from
+//! one patient): annulus Ø 23 mm, sinus Ø ≈ 32 mm with three sinus bulges, STJ Ø 27 mm, ascending
 //! aorta 40 mm above the STJ, aortic wall 1.8 mm, leaflets 0.8 mm in a half-open position, LV
 //! myocardium 10 mm.
 //!

@@ -9,11 +9,12 @@
 //! world(i, j, k) = corner + spacing_mm · (i, j, k),   corner = centre − size · spacing_mm / 2
 //! ```
 //!
-//! i.e. crop array axis 0 ↔ +R, 1 ↔ +A, 2 ↔ +S, with no rotation whatever the source
-//! orientation (which is what makes crops of the same anatomy identical for RAS, LPS, permuted
-//! or oblique source files). Voxel 0 is centred on the ROI corner and voxel `size/2` on the
-//! centre, exactly as the reference DeepCarve crop (deepcarve-method.md §7.3, §6.2:
-//! `x_RAS = q + 1.25·v`, `q = centre − 80 mm`), so its templates and weights apply unchanged.
+//! i.e. crop array axis 0 ↔ +R, 1 ↔ +A, 2 ↔ +S, with no rotation whatever the source orientation
+//! (which is what makes crops of the same anatomy identical for RAS, LPS, permuted or oblique
+//! source files). Voxel 0 is centred on the ROI corner and voxel `size/2` on the centre, exactly as
+//! the reference DeepCarve crop (`run_crop_volume_single` in the reference implementation's Slicer
+//! module: `x_RAS = q + 1.25·v`, `q = centre − 80 mm`), so its templates and weights apply
+//! unchanged.
 //!
 //! # Sampling
 //! Source voxel centres are at integer indices (`align_corners = True` semantics). A
@@ -36,7 +37,7 @@ pub struct HuWindow {
 }
 
 impl HuWindow {
-    /// The heart network's window, [−158, 864] HU (deepcarve-method.md §7.1).
+    /// The heart network's window, [−158, 864] HU (Pak et al., IEEE TMI 2024, §V-A).
     pub const HEART: HuWindow = HuWindow {
         min_hu: -158.0,
         max_hu: 864.0,

@@ -8,7 +8,7 @@
 use std::path::PathBuf;
 
 /// Failure to read or validate a NIfTI file or a DICOM series. Each NIfTI variant is one
-/// validation rule (shared/reference/robustness-rules.md §1.5), each `Dicom*` variant one rule
+/// validation rule (listed in `header.rs`), each `Dicom*` variant one rule
 /// of [`crate::dicom`]; all of them mean "invalid input" except `Io`, `Panicked` and
 /// `DicomChanged`.
 #[derive(Debug, thiserror::Error)]

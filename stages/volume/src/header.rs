@@ -1,8 +1,9 @@
 //! NIfTI-1 and NIfTI-2 header parsing (both byte orders) and validation.
 //!
 //! The header is parsed from bytes we read ourselves, so nothing is allocated from a header
-//! value before it has been checked. `validate` applies the rules of
-//! shared/reference/robustness-rules.md §1.5 in a fixed order (the order decides which error a
+//! value before it has been checked. `validate` applies the rules below (the NIfTI-1 and
+//! NIfTI-2 header documentation, `nifti1.h` / `nifti2.h` of NIFTI-Imaging/nifti_clib, plus limits
+//! of our own) in a fixed order (the order decides which error a
 //! file with several defects gets; the corpus manifest relies on it):
 //!
 //! 1. `sizeof_hdr` (348 or 540, either byte order) → byte order and version;
@@ -43,7 +44,8 @@ impl Endian {
     }
 }
 
-/// Voxel data types the reader accepts (robustness-rules.md §1.5 rule 5).
+/// Voxel data types the reader accepts (our allow-list of the `nifti1.h` `DT_*` codes; `bitpix`
+/// must equal the type's size).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DataType {
@@ -644,7 +646,8 @@ pub(crate) fn validate(
     check_affine(path, field, &affine, opts)?;
     if affine.shear() > 1e-4 {
         // Resampling uses the full affine, so sheared (gantry-tilt) geometry is honoured exactly;
-        // ITK would drop the shear, which is why robustness-rules.md proposes rejecting it.
+        // ITK would drop the shear (an ITK image direction is orthonormal), which is why
+        // rejecting such files was considered; we warn instead.
         warnings.push(format!(
             "the {field} affine is not orthogonal (max |cos| between axes {:.4}); shear kept as is (gantry tilt?)",
             affine.shear()

@@ -84,8 +84,8 @@
 //! # Input hardening
 //! DICOM: see [`dicom`](mod@dicom) (file, series and geometry rules, each a `Dicom*`
 //! [`ReadError`] naming the file and tag; `tests/dicom.rs` generates the malformed corpus from
-//! the JPEG 2000 fixture). NIfTI: see [`read`](mod@read) and [`header`](mod@header): every rule of
-//! shared/reference/robustness-rules.md §1.5 has its own [`ReadError`] variant with a stable
+//! the JPEG 2000 fixture). NIfTI: see [`read`](mod@read) and [`header`](mod@header): every
+//! validation rule listed in [`header`](mod@header) has its own [`ReadError`] variant with a stable
 //! [`ReadError::kind`]; sizes are checked (overflow, a 2 GiB default cap, what the file can
 //! hold, including deflate's 1032:1 ceiling for gzip) before anything is allocated; panics are
 //! caught. The malformed corpus in `tests/fixtures/nifti/malformed/` exercises each rule.

@@ -1,11 +1,13 @@
 //! Hardened NIfTI reading: [`read_volume`] → [`Volume`] (HU as f32, voxel→RAS affine).
 //!
-//! The nifti crate is deliberately not used for reading: it sizes allocations from unchecked
-//! header fields, panics on a bitpix/datatype mismatch and decodes only the first gzip member
-//! (robustness-rules.md §1.3). Instead the header is parsed here from a bounded read, every size
-//! is computed with checked arithmetic and compared against the cap and against what the file
-//! can possibly hold *before* anything is allocated, and the voxel data is streamed through a
-//! `take` limit in fixed-size chunks.
+//! The nifti crate is deliberately not used for reading: it sizes allocations from unchecked header
+//! fields, panics on a bitpix/datatype mismatch and decodes only the first gzip member (nifti
+//! 0.16–0.18: `dim` read as `u16`, `try_reserve_exact` of the declared size, `expect` on an
+//! inconsistent raw size, `flate2::bufread::GzDecoder`; reproduced with crafted files when this
+//! reader was written). Instead the header is parsed here from a bounded read, every size is
+//! computed with checked arithmetic and compared against the cap and against what the file can
+//! possibly hold *before* anything is allocated, and the voxel data is streamed through a `take`
+//! limit in fixed-size chunks.
 //!
 //! # Memory
 //! Peak memory is the f32 output (4 bytes per voxel of the chosen frame) plus a 1 MiB chunk
@@ -480,7 +482,8 @@ fn drain_strict(r: &mut impl Read, n: u64) -> io::Result<u64> {
     Ok(done)
 }
 
-/// Deflate's hard ceiling is 258 bytes per 2 bits (1032:1, robustness-rules.md §1.4).
+/// Deflate's hard ceiling: a 258-byte match (RFC 1951 §3.2.5) costs at least 2 bits, so at most
+/// 1032:1 (zlib technical details, zlib.net/zlib_tech.html).
 const MAX_DEFLATE_RATIO: u64 = 1032;
 
 fn read_and_validate(

@@ -347,7 +347,8 @@ impl Crop {
 impl Crop {
     /// The data in C order with axis 0 slowest: element `[i][j][k]` (i ↔ R, j ↔ A, k ↔ S) at
     /// `i·size² + j·size + k`. This is the reference network input layout (a `[D, H, W]` tensor
-    /// with D = R, H = A, W = S; deepcarve-method.md §6.2, §7.3).
+    /// with D = R, H = A, W = S, as the DeepCarve reference implementation's Slicer crop,
+    /// `run_crop_volume_single`).
     pub fn to_c_order(&self) -> Vec<f32> {
         let n = self.geometry.size;
         let mut out = vec![0f32; self.data.len()];
