@@ -1,5 +1,5 @@
-//! `ca_mesh`: calcium tets stitched onto the heart surface (DeepCarve §IV-D recipe;
-//! calcification-meshing.md §1.3 steps 4–15).
+//! `ca_mesh`: calcium tets stitched onto the heart surface (the calcification meshing recipe of
+//! Pak et al., IEEE TMI 2024, §IV-D, from the collision removal to TetGen).
 //!
 //! 1. Work grid: the CT box around the calcium (+ `margin_mm`), refined `grid_refine` times.
 //! 2. Voxelise the heart (voxel centre inside an element), grow it by `heart_margin_mm` and

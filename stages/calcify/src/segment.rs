@@ -1,5 +1,5 @@
 //! `ca_segment`: HU threshold inside a band around the predicted aortic root and leaflets,
-//! islands below a size removed (DeepCarve §IV-D; calcification-meshing.md §1.3 steps 1–3). The
+//! islands below a size removed (the first steps of Pak et al., IEEE TMI 2024, §IV-D). The
 //! threshold adapts to the study: seeds above `max(590 HU, blood + 4σ)` measured in the
 //! predicted lumen, each island re-thresholded at its own level (see [`CaSegmentParams`]).
 

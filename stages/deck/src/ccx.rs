@@ -3,9 +3,10 @@
 //! pressure, a `ccx` run in its own directory with a timeout, and a verdict read from the
 //! outputs (the rules at [`fea_check_stage`]).
 //!
-//! The check exists to catch meshes that look fine but do not solve: inverted elements
-//! (non-positive Jacobian, §1.9), calcification that is not stitched to the tissue (a floating
-//! piece makes the stiffness matrix singular), or ids and sets that do not resolve.
+//! The check exists to catch meshes that look fine but do not solve: inverted elements (ccx 2.20
+//! reports `nonpositive jacobian determinant` and fails the run), calcification that is not
+//! stitched to the tissue (a floating piece makes the stiffness matrix singular), or ids and sets
+//! that do not resolve.
 
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};

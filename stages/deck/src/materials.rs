@@ -1,10 +1,9 @@
 //! Material constants (units: mm, N, s, tonne → MPa, tonne/mm³) and where each comes from.
 //!
-//! DeepCarve (Pak et al. 2024, §V-F) gives no tissue or calcium constants
-//! (calcification-meshing.md §4.2: "tissue / calcium materials: not given", U), only that the
-//! stent is superelastic Nitinol from Abaqus' built-in model. The values below are the
-//! literature values we chose; each carries its source. They are model inputs to be signed off
-//! by whoever runs the simulations, not results of this pipeline.
+//! DeepCarve (Pak et al. 2024, §V-F) gives no tissue or calcium constants, only that the stent is
+//! superelastic Nitinol from Abaqus' built-in model. The values below are the literature values we
+//! chose; each carries its source. They are model inputs to be signed off by whoever runs the
+//! simulations, not results of this pipeline.
 
 use serde::{Deserialize, Serialize};
 

@@ -1,6 +1,5 @@
 //! The reviewed template deck of a bundle (`fea_templates/<bundle>/tavr/`): an Abaqus/Explicit
-//! TAVR deployment deck for the template heart, after Pak et al. 2024 §V-F
-//! (calcification-meshing.md §4.2):
+//! TAVR deployment deck for the template heart, after Pak et al., IEEE TMI 2024, §V-F:
 //!
 //! 1. a self-expanding Nitinol frame ([`crate::stent`]), coaxial with the aortic root, its lowest
 //!    point 5 mm below the annulus plane (the plane through the three hinges);

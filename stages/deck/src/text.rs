@@ -60,7 +60,8 @@ pub const ALLOWED_KEYWORDS: &[&str] = &[
 ];
 
 /// Tokens that must never appear outside comments: file inclusion, parametric input and the
-/// `<name>` parameter substitution of Abaqus (Abaqus Keywords Reference, *INCLUDE, *PARAMETER).
+/// `<name>` parameter substitution of Abaqus (Abaqus Keywords Reference, *INCLUDE and *PARAMETER;
+/// Abaqus Analysis User's Guide, "Parametric input").
 const FORBIDDEN: &[&str] = &["INCLUDE", "INPUT=", "PARAMETER", "<", ">"];
 
 /// Numbers, ids and data lines come from tavr-mesh's shared deck formatter: every number at
@@ -68,7 +69,8 @@ const FORBIDDEN: &[&str] = &["INCLUDE", "INPUT=", "PARAMETER", "<", ">"];
 /// (tavr_mesh::inp_text).
 pub use tavr_mesh::inp_text::{MAX_ABS, MAX_NUMBER, push_coord, writable};
 
-/// Material or load constant: finite only, `{:.9e}` (≤ 17 characters; §2.3 rule 4).
+/// Material or load constant: finite only, `{:.9e}` (≤ 17 characters; Rust's `{}` would print
+/// 1e-300 with 302 characters, past Abaqus' 256-character line limit).
 pub fn num(field: &'static str, x: f64) -> Result<String, DeckError> {
     if !writable(x) {
         return Err(DeckError::NonFinite {
@@ -175,7 +177,7 @@ impl DeckWriter {
         push_element_line(&mut self.out, id, nodes);
     }
 
-    /// An id list, at most 16 entries per line (§2.3 rule 5).
+    /// An id list, at most 16 entries per line (Abaqus input syntax rules).
     pub fn list(&mut self, ids: impl IntoIterator<Item = u64>) {
         push_id_lines(&mut self.out, ids);
     }

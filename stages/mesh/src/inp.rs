@@ -9,11 +9,11 @@
 //!
 //! Before writing, the writer enforces the limits of the Abaqus input syntax (Abaqus Analysis
 //! User's Guide, "Input syntax rules": 7-bit ASCII, lines of at most 256 characters, names of at
-//! most 80 characters starting with a letter, at most 16 entries per data line; ids positive and at
-//! most 999,999,999) plus our own stricter rules: set names `[A-Za-z0-9_]` only (`-` is not
-//! allowed either) and unique after upper-casing (CalculiX upper-cases names, so `lv` and `LV`
-//! would merge) across components, element sets and node sets; ids unique; finite coordinates.
-//! It then re-parses its own output and compares it with the mesh.
+//! most 80 characters starting with a letter, at most 16 entries per data line; "Node definition"
+//! and "Element definition": ids positive, at most 999,999,999) plus our own stricter rules: set
+//! names `[A-Za-z0-9_]` only (`-` is not allowed either) and unique after upper-casing (CalculiX
+//! upper-cases names, so `lv` and `LV` would merge) across components, element sets and node sets;
+//! ids unique; finite coordinates. It then re-parses its own output and compares it with the mesh.
 //!
 //! # Number format
 //! Node lines are `id,x,y,z` with each coordinate at most 20 characters, from the shared

@@ -17,7 +17,7 @@
 //!
 //! Because of the sentinels, a "good" check must never be `sj >= threshold` alone: use
 //! [`is_bad_scaled_jacobian`], which treats `≤ 0`, NaN and anything `≥ 1e29` as bad, and gate
-//! the signed volume separately (§5.4).
+//! the signed volume separately (a collapsed tet or hex gets the 1e30 sentinel, not 0).
 //!
 //! # Node order
 //! All functions take coordinates in **Abaqus** node order ([`crate::element`]), which is also

@@ -646,7 +646,7 @@ pub(crate) fn validate(
     check_affine(path, field, &affine, opts)?;
     if affine.shear() > 1e-4 {
         // Resampling uses the full affine, so sheared (gantry-tilt) geometry is honoured exactly;
-        // ITK would drop the shear (an ITK image direction is orthonormal), which is why
+        // ITK would drop the shear (its image direction is a rigid rotation), which is why
         // rejecting such files was considered; we warn instead.
         warnings.push(format!(
             "the {field} affine is not orthogonal (max |cos| between axes {:.4}); shear kept as is (gantry tilt?)",
