@@ -1,7 +1,7 @@
 //! Element quality metrics, reproducing Verdict (the library behind VTK's `vtkMeshQuality`).
 //!
-//! Every metric follows the Verdict source (sandialabs/verdict, as summarised in
-//! `shared/reference/robustness-rules.md` §5.2), including its sentinels, so numbers here can be
+//! Every metric follows the Verdict source (github.com/sandialabs/verdict 1.4.5: `verdict.h`,
+//! `V_TetMetric.cpp`, `V_HexMetric.cpp`), including its sentinels, so numbers here can be
 //! compared one-to-one with VTK / PyVista output (a golden test does exactly that, see
 //! `tests/fixtures/quality/`):
 //!
@@ -17,7 +17,7 @@
 //!
 //! Because of the sentinels, a "good" check must never be `sj >= threshold` alone: use
 //! [`is_bad_scaled_jacobian`], which treats `≤ 0`, NaN and anything `≥ 1e29` as bad, and gate
-//! the signed volume separately (§5.4).
+//! the signed volume separately (a collapsed tet or hex gets the 1e30 sentinel, not 0).
 //!
 //! # Node order
 //! All functions take coordinates in **Abaqus** node order ([`crate::element`]), which is also
