@@ -3,7 +3,7 @@
 //!
 //! # Artifact folder
 //! `<dir>/config.json` ([`NetConfig`]), `<dir>/weights.bpk`, `<dir>/MODEL.md` (provenance).
-//! No trained weights ship yet (issue 7 trains them); until then tests build seeded random
+//! The trained default ships in `fea_templates/default-coarse/model`; tests build seeded random
 //! weights in the test, and [`Weights::Seeded`] names such an untrained model explicitly.
 //!
 //! # PyTorch checkpoints
