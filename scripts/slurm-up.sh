@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Brings up a private single-node Slurm 22.05 (munged + slurmctld + slurmd as plain background
 # processes; no systemd, nothing written to /etc) for the integration tests and for trying
-# `pipeline submit` on one machine. See shared reference external-tools.md §2.
+# `pipeline submit` on one machine (slurm.conf(5): one node, one partition, `Licenses=abaqus:100`
+# so jobs may ask for Abaqus licence tokens with `--licenses=abaqus:N`).
 #
 #   scripts/slurm-up.sh [BASE]     # BASE: private state dir (default: a new mktemp dir)
 #
@@ -99,6 +100,7 @@ PlugStackConfig=$base/etc/plugstack.conf
 ReturnToService=2
 MinJobAge=300
 MaxArraySize=1001
+Licenses=abaqus:100
 $node NodeAddr=127.0.0.1 State=UNKNOWN
 PartitionName=debug Nodes=$host Default=YES MaxTime=INFINITE State=UP
 EOF

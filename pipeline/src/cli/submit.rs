@@ -20,10 +20,15 @@ use crate::store::lock::WorkDirLock;
 pub struct SubmitArgs {
     /// The cohort file.
     pub cohort: PathBuf,
-    /// Slurm profile (`workflows/slurm/<name>.yaml`); default: Slurm's defaults, one GPU for
-    /// the GPU group.
+    /// Slurm profile (`workflows/slurm/<name>.yaml`); default: Slurm's defaults. Unless the
+    /// profile sets `groups.gpu.gpus`, the GPU group asks for a GPU only where `sinfo` shows
+    /// one and the cohort's heart backend uses it (and says why not otherwise).
     #[arg(long)]
     pub profile: Option<PathBuf>,
+    /// Studies per array task (every stage group packs the same way); default: as many as
+    /// fit the profile's `target_task_minutes` (20) at the estimated time per study.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub studies_per_task: Option<u64>,
     /// Write the scripts and `submit.sh` under runs/<id>/slurm/ but submit nothing.
     #[arg(long)]
     pub dry_run: bool,
@@ -55,10 +60,17 @@ pub fn run(args: &SubmitArgs, registry: &'static Registry) -> anyhow::Result<u8>
     let plan = plan::plan(&cohort, registry, &store, &digests, &PlanOptions::default())
         .map_err(ExpectedError::from)?;
     digests.save();
+    let groups = crate::exec::slurm::layout::stage_groups(registry);
+    if let Some(g) = groups.iter().find(|g| g.name == "gpu")
+        && profile.groups.get("gpu").and_then(|r| r.gpus).is_none()
+    {
+        choose_gpus(&mut profile, &cohort, &g.stages.join(", "));
+    }
     let opts = SubmitOptions {
         profile,
         dry_run: args.dry_run,
         with_abaqus: args.with_abaqus,
+        studies_per_task: args.studies_per_task.and_then(|n| usize::try_from(n).ok()),
     };
     let result = submit::submit(&cohort, registry, &store, &plan, &opts);
     drop(lock);
@@ -85,6 +97,7 @@ pub fn run(args: &SubmitArgs, registry: &'static Registry) -> anyhow::Result<u8>
         );
         return Ok(PipelineExitCode::OK);
     }
+    println!("packing: {}", jobs.packing);
     println!(
         "{} {} of {} studies; groups: {}",
         if jobs.dry_run {
@@ -103,7 +116,13 @@ pub fn run(args: &SubmitArgs, registry: &'static Registry) -> anyhow::Result<u8>
     for s in &jobs.steps {
         let id = s.job_id.map_or_else(|| "-".to_string(), |i| i.to_string());
         let what = match s.chunk {
-            Some(c) => format!("studies {}..{}", c.offset, c.offset + c.count),
+            Some(c) if c.per_task > 1 => format!(
+                "studies {}..{}, {}/task",
+                c.offset,
+                c.offset + c.n_studies(),
+                c.per_task
+            ),
+            Some(c) => format!("studies {}..{}", c.offset, c.offset + c.n_studies()),
             None => "report".into(),
         };
         let after = if s.after.len() > 3 {
@@ -132,6 +151,43 @@ pub fn run(args: &SubmitArgs, registry: &'static Registry) -> anyhow::Result<u8>
     Ok(PipelineExitCode::OK)
 }
 
+/// Sets the gpu group's `gpus` (and maybe `partition`) from the cluster's GRES and the
+/// cohort's heart backend ([`crate::exec::slurm::gres`]), saying what it decided on stderr.
+fn choose_gpus(profile: &mut Profile, cohort: &cohort::Cohort, stages: &str) {
+    use crate::exec::slurm::gres;
+    let backend_of = |v: Option<&serde_json::Value>| {
+        v.and_then(|h| h.get("backend"))
+            .and_then(|b| b.as_str())
+            .map(str::to_string)
+    };
+    let cohort_backend = backend_of(cohort.stages.get("heart"));
+    let uses_gpu = cohort_backend.as_deref() == Some("wgpu")
+        || cohort
+            .studies
+            .iter()
+            .any(|s| backend_of(s.overrides.get("heart")).as_deref() == Some("wgpu"));
+    let built = tavr_infer::BackendKind::Wgpu.is_built();
+    let sinfo = gres::query_sinfo();
+    let partition = profile
+        .groups
+        .get("gpu")
+        .and_then(|r| r.partition.clone())
+        .or_else(|| profile.partition.clone());
+    let d = gres::decide(
+        sinfo.as_deref().map_err(String::as_str),
+        partition.as_deref(),
+        uses_gpu,
+        built,
+        stages,
+    );
+    eprintln!("note: {}", d.note);
+    let g = profile.groups.entry("gpu".into()).or_default();
+    g.gpus = Some(d.gpus);
+    if d.partition.is_some() {
+        g.partition = d.partition;
+    }
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct ExecTaskArgs {
     /// The cohort file.
@@ -143,9 +199,13 @@ pub struct ExecTaskArgs {
     /// Stage group (`gpu`, `cpu`).
     #[arg(long)]
     pub group: String,
-    /// Index into `studies.txt` (chunk offset + SLURM_ARRAY_TASK_ID).
+    /// Index into `studies.txt` of the task's first study (chunk offset +
+    /// SLURM_ARRAY_TASK_ID × count).
     #[arg(long)]
     pub index: usize,
+    /// Studies of the task: `index .. index + count` (fewer at the end of the list).
+    #[arg(long, default_value_t = 1)]
+    pub count: usize,
 }
 
 pub fn exec_task(args: &ExecTaskArgs, registry: &'static Registry) -> anyhow::Result<u8> {
@@ -155,6 +215,7 @@ pub fn exec_task(args: &ExecTaskArgs, registry: &'static Registry) -> anyhow::Re
             studies: &args.studies,
             group: &args.group,
             index: args.index,
+            count: args.count,
         },
         registry,
     )

@@ -47,6 +47,8 @@ fn dry_run_of_2500_studies_respects_max_array_size() {
         "--json",
         "--throttle",
         "50",
+        "--studies-per-task",
+        "1",
     ]);
     assert_eq!(code, 0, "{err}");
     eprintln!(
@@ -69,6 +71,7 @@ fn dry_run_of_2500_studies_respects_max_array_size() {
         for a in &arrays {
             let count = a["chunk"]["count"].as_u64().expect("count") as usize;
             assert!(count <= 1001, "{a}");
+            assert_eq!(a["chunk"]["studies"].as_u64(), Some(count as u64), "{a}");
             assert_eq!(a["chunk"]["offset"].as_u64(), Some(next as u64));
             assert_eq!(a["array"], format!("0-{}%50", count - 1));
             assert!(a["job_id"].is_null());
@@ -438,4 +441,483 @@ fn real_slurm_submit_matches_local_run_and_cancel_resubmit_is_idempotent() {
     let (code, out, err) = cl.pipeline(&["status", cancel_cohort.to_str().expect("utf8")]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("slurm: "), "{out}");
+}
+
+fn twelve() -> Vec<String> {
+    (0..12).map(|i| format!("q{i:02}")).collect()
+}
+
+#[test]
+fn dry_run_packs_studies_per_task_and_says_why_the_gpu_group_runs_on_cpus() {
+    let names = twelve();
+    let studies: Vec<&str> = names.iter().map(String::as_str).collect();
+    let c = Cohort::new(&studies);
+    let none = |_: &str| String::new();
+    let cohort = c.cohort("c.yaml", &c.path("work"), &studies, &none, "jobs: 1");
+    let cohort = cohort.to_str().expect("utf8");
+
+    // Default packing: no earlier run to time, so the fallback estimate (60 s per study)
+    // against the 20 min target: all 12 in one task.
+    let (code, out, err) = run(&["submit", cohort, "--dry-run", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let jobs: serde_json::Value = serde_json::from_str(&out).expect("jobs json");
+    assert_eq!(jobs["studies_per_task"], 12, "{jobs}");
+    let packing = jobs["packing"].as_str().expect("packing");
+    assert!(
+        packing.contains("20 min target") && packing.contains("60 s per study"),
+        "{packing}"
+    );
+    // The cohort runs the heart net on flex: the gpu group asks for no GPU, and says why.
+    assert!(err.contains("runs on CPUs without --gres"), "{err}");
+    assert!(err.contains("`flex`"), "{err}");
+
+    // --studies-per-task 4: 3 tasks per group, the same in every group.
+    let (code, out, err) = run(&[
+        "submit",
+        cohort,
+        "--dry-run",
+        "--json",
+        "--studies-per-task",
+        "4",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let jobs: serde_json::Value = serde_json::from_str(&out).expect("jobs json");
+    assert_eq!(jobs["studies_per_task"], 4);
+    let steps = jobs["steps"].as_array().expect("steps");
+    for s in steps.iter().filter(|s| s["kind"] != "report") {
+        assert_eq!(s["array"], "0-2", "{s}");
+        assert_eq!(s["chunk"]["per_task"], 4, "{s}");
+        assert_eq!(s["chunk"]["studies"], 12, "{s}");
+    }
+    let run_id = jobs["run_id"].as_str().expect("run id");
+    let slurm = c.path("work/runs").join(run_id).join("slurm");
+    let gpu = std::fs::read_to_string(slurm.join("gpu.sbatch")).expect("gpu.sbatch");
+    assert!(!gpu.contains("--gres"), "{gpu}");
+    assert!(gpu.contains("--count \"$k\""), "{gpu}");
+    let sh = std::fs::read_to_string(slurm.join("submit.sh")).expect("submit.sh");
+    assert!(sh.contains("gpu.sbatch 0 4)"), "{sh}");
+}
+
+impl Cluster {
+    fn pipeline_env(&self, args: &[&str], env: &[(&str, &str)]) -> (i32, String, String) {
+        let mut c = bin();
+        c.env("SLURM_CONF", &self.conf).args(args);
+        for (k, v) in env {
+            c.env(k, v);
+        }
+        let out = c.output().expect("spawn pipeline");
+        (
+            out.status.code().unwrap_or(-1),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    }
+
+    /// Task index → `JobState` of an array (`scontrol show job -o`).
+    fn task_states(&self, id: &str) -> BTreeMap<u32, String> {
+        let out = self
+            .cmd("scontrol")
+            .args(["show", "job", "-o", id])
+            .output()
+            .expect("scontrol");
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| {
+                let field = |k: &str| {
+                    l.split_whitespace()
+                        .find_map(|w| w.strip_prefix(k).map(String::from))
+                };
+                Some((field("ArrayTaskId=")?.parse().ok()?, field("JobState=")?))
+            })
+            .collect()
+    }
+}
+
+fn step_id(jobs: &serde_json::Value, name: &str) -> String {
+    jobs["steps"]
+        .as_array()
+        .expect("steps")
+        .iter()
+        .find(|s| s["name"] == name)
+        .and_then(|s| s["job_id"].as_u64())
+        .unwrap_or_else(|| panic!("no submitted step {name}: {jobs}"))
+        .to_string()
+}
+
+#[test]
+#[ignore = "real_slurm: needs root and scripts/setup.sh's Slurm packages; scripts/test.sh runs it under CI=true or PIPELINE_SLURM_TESTS=1 (or: cargo test --release --workspace --test e2e -- --ignored real_slurm)"]
+fn real_slurm_packs_12_studies_in_3_tasks_isolates_a_failure_and_resubmits_only_the_rest() {
+    let cl = cluster("real_slurm_packs_12_studies_in_3_tasks");
+    let names = twelve();
+    let studies: Vec<&str> = names.iter().map(String::as_str).collect();
+    let c = Cohort::new(&studies);
+    // q05's CT is not a NIfTI file: its load fails, and q04, q06, q07 share its task.
+    std::fs::write(c.path("ct/q05.nii.gz"), b"not a NIfTI file").expect("corrupt CT");
+    let none = |_: &str| String::new();
+    let work = c.path("work");
+    let cohort = c.cohort("packed.yaml", &work, &studies, &none, "jobs: 1");
+    let cohort_s = cohort.to_str().expect("utf8");
+    // q02's lease is held by this live process: task 0 does q00 and q01, then waits for it,
+    // and is killed there, mid-way through its studies.
+    let lease = work.join("leases/q02.json");
+    std::fs::create_dir_all(lease.parent().expect("dir")).expect("mkdir");
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").expect("hostname");
+    std::fs::write(
+        &lease,
+        serde_json::json!({"host": host.trim(), "pid": std::process::id(), "slurm_job": null, "restart": null})
+            .to_string(),
+    )
+    .expect("write lease");
+
+    // No --profile: the cluster has no GPUs (sinfo), the submission says so.
+    let t0 = Instant::now();
+    let wait = [("PIPELINE_LEASE_WAIT_S", "600")];
+    let (code, out, err) = cl.pipeline_env(
+        &["submit", cohort_s, "--studies-per-task", "4", "--json"],
+        &wait,
+    );
+    assert_eq!(code, 0, "submit failed:\n{out}\n{err}");
+    assert!(
+        err.contains("no node of this cluster has a `gpu` GRES"),
+        "{err}"
+    );
+    let jobs: serde_json::Value = serde_json::from_str(&out).expect("jobs json");
+    assert_eq!(jobs["studies_per_task"], 4);
+    let groups: Vec<String> = jobs["groups"]
+        .as_array()
+        .expect("groups")
+        .iter()
+        .filter_map(|g| g["name"].as_str().map(String::from))
+        .collect();
+    for g in &groups {
+        let s = jobs["steps"]
+            .as_array()
+            .expect("steps")
+            .iter()
+            .find(|s| s["name"] == format!("{g}_0"))
+            .expect("array");
+        assert_eq!(s["array"], "0-2", "12 studies in 3 tasks: {s}");
+    }
+    let run_dir = work
+        .join("runs")
+        .join(jobs["run_id"].as_str().expect("run id"));
+    let gpu_script = std::fs::read_to_string(run_dir.join("slurm/gpu.sbatch")).expect("gpu.sbatch");
+    assert!(!gpu_script.contains("--gres"), "{gpu_script}");
+    let all = ids(&jobs);
+    let gpu = step_id(&jobs, "gpu_0");
+
+    let done = |s: &str| work.join(format!("studies/{s}/crop")).exists();
+    while !(done("q00") && done("q01")) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(180),
+            "task 0 did not get to q02:\n{}",
+            cl.logs(&work)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(!done("q02") && !done("q03"));
+    let st = cl
+        .cmd("scancel")
+        .arg(format!("{gpu}_0"))
+        .status()
+        .expect("scancel");
+    assert!(st.success());
+    cl.wait(&all, Duration::from_secs(240));
+    eprintln!(
+        "slurm: 12 studies in 3 tasks per group, task 0 killed after 2 of its 4: {:.2} s",
+        t0.elapsed().as_secs_f64()
+    );
+    let logs = cl.logs(&work);
+    // The killed task: q00, q01 done, q02, q03 not; tasks 1 and 2 completed, q05's failure
+    // notwithstanding, and so did their cpu-group tasks.
+    for s in [
+        "q00", "q01", "q04", "q06", "q07", "q08", "q09", "q10", "q11",
+    ] {
+        assert!(done(s), "{s} not done\n{logs}");
+    }
+    assert!(!done("q02") && !done("q03") && !done("q05"), "{logs}");
+    for g in &groups {
+        let states = cl.task_states(&step_id(&jobs, &format!("{g}_0")));
+        assert_eq!(
+            states.get(&1).map(String::as_str),
+            Some("COMPLETED"),
+            "{g}: {states:?}\n{logs}"
+        );
+        assert_eq!(
+            states.get(&2).map(String::as_str),
+            Some("COMPLETED"),
+            "{g}: {states:?}\n{logs}"
+        );
+        assert_eq!(
+            states.get(&0).map(String::as_str),
+            Some("CANCELLED"),
+            "{g}: {states:?}\n{logs}"
+        );
+    }
+    assert!(logs.contains("q05/gpu: FAILED"), "{logs}");
+    assert!(
+        logs.contains("q04/gpu: done") && logs.contains("q06/gpu: done"),
+        "{logs}"
+    );
+    assert!(
+        logs.contains("task: 3 of 4 studies have the gpu group done"),
+        "{logs}"
+    );
+
+    // Re-submit: only what is not done (q02, q03 and the failing q05), and nothing finished
+    // is rewritten.
+    std::fs::remove_file(&lease).expect("release lease");
+    let before = entry_stamps(&work);
+    let (code, out, err) = cl.pipeline(&["submit", cohort_s, "--studies-per-task", "4", "--json"]);
+    assert_eq!(code, 0, "resubmit failed:\n{out}\n{err}");
+    let jobs: serde_json::Value = serde_json::from_str(&out).expect("jobs json");
+    assert_eq!(
+        jobs["studies"],
+        serde_json::json!(["q02", "q03", "q05"]),
+        "{jobs}"
+    );
+    let second = ids(&jobs);
+    cl.wait(&second, Duration::from_secs(180));
+    for id in &second {
+        let states = cl.states(id);
+        assert!(
+            states.iter().all(|s| s == "COMPLETED"),
+            "job {id}: {states:?}\n{}",
+            cl.logs(&work)
+        );
+    }
+    let after = entry_stamps(&work);
+    for (key, stamp) in &before {
+        assert_eq!(after.get(key), Some(stamp), "entry {key} was rewritten");
+    }
+    assert!(done("q02") && done("q03") && !done("q05"));
+    // The store matches a local run of the same cohort, failing study aside.
+    let local = c.path("work-local");
+    let local_cohort = c.cohort("local.yaml", &local, &studies, &none, "jobs: 1");
+    let (code, _, err) = run(&["run", local_cohort.to_str().expect("utf8"), "-q"]);
+    assert_eq!(code, 100, "the local run fails q05 too: {err}");
+    let healthy = |m: BTreeMap<String, Vec<u8>>| -> BTreeMap<String, Vec<u8>> {
+        m.into_iter().filter(|(k, _)| !k.contains("q05")).collect()
+    };
+    let (a, b) = (healthy(artifacts(&work)), healthy(artifacts(&local)));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    assert!(a == b, "Slurm and local artifacts differ");
+}
+
+/// A test double of the Abaqus launcher: appends `<study> restart=<n> <args>` to `log`, and
+/// fakes what the job script looks at. `datacheck` fails for the studies named in `fail`;
+/// the analysis writes the restart (`tavr.res`) and state (`tavr.abq`) files and, for the
+/// studies named in `slow`, then sleeps (to be requeued); `recover` needs those files.
+fn fake_abaqus(dir: &Path, log: &Path, fail: &Path, slow: &Path) -> PathBuf {
+    let exe = dir.join("abaqus");
+    let text = format!(
+        r#"#!/bin/bash
+study=$(basename "$PWD")
+echo "$study restart=${{SLURM_RESTART_COUNT:-0}} $*" >> '{log}'
+job=
+for a in "$@"; do case "$a" in job=*) job=${{a#job=}} ;; esac; done
+case " $* " in
+*" datacheck "*)
+    if grep -qx "$study" '{fail}'; then echo " ***ERROR: fake datacheck error" > "$job.dat"; exit 1; fi
+    echo " fake datacheck" > "$job.dat"
+    ;;
+*" recover "*)
+    [ -f tavr.res ] && [ -f tavr.abq ] || {{ echo "no restart files" >&2; exit 3; }}
+    echo " THE ANALYSIS HAS COMPLETED SUCCESSFULLY" >> tavr.sta
+    ;;
+*)
+    : > tavr.res; : > tavr.abq; : > tavr.lck
+    echo " STEP 1 INCREMENT 10" > tavr.sta
+    if grep -qx "$study" '{slow}'; then sleep 600; fi
+    rm -f tavr.lck
+    echo " THE ANALYSIS HAS COMPLETED SUCCESSFULLY" >> tavr.sta
+    ;;
+esac
+"#,
+        log = log.display(),
+        fail = fail.display(),
+        slow = slow.display()
+    );
+    std::fs::write(&exe, text).expect("write fake abaqus");
+    use std::os::unix::fs::PermissionsExt as _;
+    std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    exe
+}
+
+#[test]
+#[ignore = "real_slurm: needs root and scripts/setup.sh's Slurm packages; scripts/test.sh runs it under CI=true or PIPELINE_SLURM_TESTS=1 (or: cargo test --release --workspace --test e2e -- --ignored real_slurm)"]
+fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
+    let cl = cluster("real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue");
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = dir.path().join("cohort");
+    // Three phantom studies with real decks (all stages run locally first; the arrays of the
+    // pipeline's own groups then find everything done).
+    let cohort = crate::util::phantom_cohort(&out, 3, 5, &dir.path().join("model"));
+    let cohort_s = cohort.to_str().expect("utf8");
+    let (code, _, err) = run(&["run", cohort_s, "-q", "--no-report"]);
+    assert_eq!(code, 0, "{err}");
+    let work = out.join("work");
+    let studies = ["phantom-000", "phantom-001", "phantom-002"];
+    for s in studies {
+        assert!(
+            work.join(format!("studies/{s}/deck/tavr.inp")).is_file(),
+            "{s}: no deck"
+        );
+    }
+    let log = dir.path().join("abaqus-args.log");
+    let (fail, slow) = (dir.path().join("fail.txt"), dir.path().join("slow.txt"));
+    std::fs::write(&fail, "phantom-002\n").expect("write");
+    std::fs::write(&slow, "phantom-000\n").expect("write");
+    let exe = fake_abaqus(dir.path(), &log, &fail, &slow);
+    let profile = dir.path().join("abaqus.yaml");
+    std::fs::write(
+        &profile,
+        format!(
+            "partition: debug\ngroups:\n  gpu: {{ gpus: 0, cpus: 1, time: \"00:10:00\" }}\n  cpu: {{ cpus: 1, time: \"00:10:00\" }}\n\
+             report: {{ cpus: 1, time: \"00:05:00\" }}\n\
+             abaqus: {{ command: {}, licenses: abaqus, cpus: 1, time: \"00:10:00\" }}\n",
+            exe.display()
+        ),
+    )
+    .expect("write profile");
+
+    let t0 = Instant::now();
+    let (code, o, err) = cl.pipeline(&[
+        "submit",
+        cohort_s,
+        "--profile",
+        profile.to_str().expect("utf8"),
+        "--with-abaqus",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "submit failed:\n{o}\n{err}");
+    let jobs: serde_json::Value = serde_json::from_str(&o).expect("jobs json");
+    let all = ids(&jobs);
+    let abaqus = step_id(&jobs, "abaqus_0");
+    // The analysis's licence tokens on 1 core: floor(5 * 1^0.422) = 5, asked of Slurm.
+    let show = cl
+        .cmd("scontrol")
+        .args(["show", "job", "-o", &abaqus])
+        .output()
+        .expect("scontrol");
+    let show = String::from_utf8_lossy(&show.stdout).into_owned();
+    assert!(show.contains("Licenses=abaqus:5"), "{show}");
+    let index = jobs["studies"]
+        .as_array()
+        .expect("studies")
+        .iter()
+        .position(|s| s == "phantom-000")
+        .expect("phantom-000 submitted");
+    let lines = || std::fs::read_to_string(&log).unwrap_or_default();
+    // Requeue phantom-000's task while its analysis runs.
+    while !lines()
+        .lines()
+        .any(|l| l.starts_with("phantom-000 restart=0 job=tavr input="))
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(180),
+            "phantom-000's analysis did not start:\n{}\n{}",
+            lines(),
+            cl.logs(&work)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let task = format!("{abaqus}_{index}");
+    let st = cl
+        .cmd("scontrol")
+        .args(["requeue", &task])
+        .status()
+        .expect("scontrol requeue");
+    assert!(st.success(), "scontrol requeue {task}");
+    // A requeued job is held back (BeginTime, about 2 min); let it start again now, until the
+    // requeued incarnation has called Abaqus.
+    let t1 = Instant::now();
+    while !lines().contains("phantom-000 restart=1") {
+        let _ = cl
+            .cmd("scontrol")
+            .args(["update", &format!("jobid={task}"), "StartTime=now"])
+            .output();
+        assert!(
+            t1.elapsed() < Duration::from_secs(90),
+            "the requeued {task} did not start again:\n{}\n{}",
+            lines(),
+            cl.logs(&work)
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    cl.wait(&all, Duration::from_secs(240));
+    eprintln!(
+        "slurm: abaqus array of 3 (one requeued, one failing datacheck): {:.2} s",
+        t0.elapsed().as_secs_f64()
+    );
+    let text = lines();
+    let calls = |s: &str| -> Vec<String> {
+        text.lines()
+            .filter_map(|l| l.strip_prefix(&format!("{s} ")).map(String::from))
+            .collect()
+    };
+    let logs = cl.logs(&work);
+    // Requeued: datacheck, analysis, then (restart 1) recover from the restart files.
+    let c0 = calls("phantom-000");
+    assert_eq!(c0.len(), 3, "{c0:?}\n{logs}");
+    assert!(
+        c0[0].starts_with("restart=0 job=tavr_datacheck input=tavr.inp datacheck cpus=1 scratch="),
+        "{c0:?}"
+    );
+    assert!(
+        c0[1].starts_with("restart=0 job=tavr input=tavr.inp cpus=1 scratch="),
+        "{c0:?}"
+    );
+    assert!(
+        c0[2].starts_with("restart=1 job=tavr recover cpus=1 scratch="),
+        "{c0:?}"
+    );
+    assert!(c0.iter().all(|c| c.ends_with(" interactive")), "{c0:?}");
+    // Not requeued: datacheck, then the analysis.
+    let c1 = calls("phantom-001");
+    assert_eq!(c1.len(), 2, "{c1:?}");
+    assert!(
+        c1[0].contains(" datacheck ") && !c1[1].contains("datacheck"),
+        "{c1:?}"
+    );
+    // A deck the datacheck refuses never reaches the analysis.
+    let c2 = calls("phantom-002");
+    assert_eq!(c2.len(), 1, "{c2:?}");
+    assert!(c2[0].contains(" datacheck "), "{c2:?}");
+    assert!(
+        logs.contains("abaqus: phantom-002: datacheck failed"),
+        "{logs}"
+    );
+    let states = cl.task_states(&abaqus);
+    let pos = |s: &str| {
+        jobs["studies"]
+            .as_array()
+            .expect("studies")
+            .iter()
+            .position(|x| x == s)
+            .expect("study") as u32
+    };
+    assert_eq!(
+        states.get(&pos("phantom-000")).map(String::as_str),
+        Some("COMPLETED"),
+        "{states:?}\n{logs}"
+    );
+    assert_eq!(
+        states.get(&pos("phantom-001")).map(String::as_str),
+        Some("COMPLETED"),
+        "{states:?}"
+    );
+    assert_eq!(
+        states.get(&pos("phantom-002")).map(String::as_str),
+        Some("FAILED"),
+        "{states:?}"
+    );
+    for s in ["phantom-000", "phantom-001"] {
+        let sta = std::fs::read_to_string(work.join(format!("abaqus/{s}/tavr.sta"))).expect("sta");
+        assert!(sta.contains("COMPLETED SUCCESSFULLY"), "{s}: {sta}");
+    }
+    assert!(
+        logs.contains("abaqus: phantom-000: requeued (restart 1)"),
+        "{logs}"
+    );
 }

@@ -9,16 +9,18 @@ use std::path::{Path, PathBuf};
 use super::layout::{Chunk, Group, array_spec, chunks};
 use super::profile::{Profile, Resources};
 
-/// The `#SBATCH` options of one job: name, requeue policy, partition, account, time, memory,
-/// CPUs, GPUs, extras, in that order.
+/// The `#SBATCH` options of one job: name, requeue policy (the profile's, unless `requeue`
+/// overrides it), partition, account, time, memory, CPUs, GPUs, licences, extras, in that
+/// order.
 pub fn resource_directives(
     job_name: &str,
     res: &Resources,
     profile: &Profile,
     licenses: Option<&str>,
+    requeue: Option<bool>,
 ) -> Vec<String> {
     let mut d = vec![format!("--job-name={job_name}")];
-    d.push(if profile.requeue {
+    d.push(if requeue.unwrap_or(profile.requeue) {
         "--requeue".into()
     } else {
         "--no-requeue".into()
@@ -106,18 +108,23 @@ pub struct StepPaths<'a> {
     pub slurm_dir: &'a Path,
 }
 
-/// The steps of one submission: per group, one array per chunk (chunk `k` of group `g+1`
-/// waits `aftercorr` on chunk `k` of group `g`); optionally one Abaqus array per chunk after
-/// the last group; then the report job, `afterany` on everything.
+/// The steps of one submission: per group, one array per chunk of `per_task` studies per
+/// task (chunk `k` of group `g+1` waits `aftercorr` on chunk `k` of group `g`: the same
+/// studies); optionally the Abaqus arrays, one study per task (an analysis takes hours),
+/// chunked on their own and each waiting `afterany` for the last group's arrays that hold its
+/// studies (with packing their task ids do not correspond, so no `aftercorr`; a study
+/// without a deck fails its own task);
+/// then the report job, `afterany` on everything.
 pub fn submission_steps(
     groups: &[Group],
     n_studies: usize,
+    per_task: usize,
     profile: &Profile,
     paths: &StepPaths<'_>,
     with_abaqus: bool,
 ) -> Vec<Step> {
     let mut steps: Vec<Step> = Vec::new();
-    let slices = chunks(n_studies, profile.max_array_size);
+    let slices = chunks(n_studies, profile.max_array_size, per_task);
     let array_step = |kind: &str, k: usize, c: Chunk, after: Vec<(DepKind, usize)>| Step {
         name: format!("{kind}_{k}"),
         kind: kind.to_string(),
@@ -131,7 +138,11 @@ pub fn submission_steps(
             ),
             "--open-mode=append".into(),
         ],
-        script_args: vec![c.offset.to_string()],
+        script_args: if kind == "abaqus" {
+            vec![c.offset.to_string()]
+        } else {
+            vec![c.offset.to_string(), c.per_task.to_string()]
+        },
         after,
     };
     let mut previous: Vec<usize> = Vec::new();
@@ -148,11 +159,18 @@ pub fn submission_steps(
         previous = this;
     }
     if with_abaqus {
-        for (k, &c) in slices.iter().enumerate() {
+        for (k, c) in chunks(n_studies, profile.max_array_size, 1)
+            .into_iter()
+            .enumerate()
+        {
+            // The last group's arrays that hold any of this chunk's studies.
+            let studies = c.offset..c.offset + c.n_studies();
             let after = previous
-                .get(k)
-                .map(|&p| vec![(DepKind::AfterCorr, p)])
-                .unwrap_or_default();
+                .iter()
+                .zip(&slices)
+                .filter(|(_, s)| s.offset < studies.end && studies.start < s.offset + s.n_studies())
+                .map(|(&p, _)| (DepKind::AfterAny, p))
+                .collect();
             steps.push(array_step("abaqus", k, c, after));
         }
     }
@@ -220,7 +238,7 @@ mod tests {
     #[test]
     fn gpu_group_gets_gres_and_its_partition() {
         let p = profile();
-        let d = resource_directives("pl-demo-gpu", &p.group("gpu"), &p, None);
+        let d = resource_directives("pl-demo-gpu", &p.group("gpu"), &p, None, None);
         assert_eq!(
             d,
             [
@@ -234,7 +252,7 @@ mod tests {
                 "--gres=gpu:1"
             ]
         );
-        let d = resource_directives("pl-demo-cpu", &p.group("cpu"), &p, None);
+        let d = resource_directives("pl-demo-cpu", &p.group("cpu"), &p, None, None);
         assert!(d.contains(&"--partition=batch".to_string()));
         assert!(d.contains(&"--constraint=skylake".to_string()));
         assert!(!d.iter().any(|x| x.starts_with("--gres")));
@@ -244,7 +262,7 @@ mod tests {
     fn gpus_zero_omits_gres() {
         let p = Profile::parse("groups: { gpu: { gpus: 0 } }\n", Path::new("ci.yaml"))
             .expect("profile");
-        let d = resource_directives("x", &p.group("gpu"), &p, None);
+        let d = resource_directives("x", &p.group("gpu"), &p, None, None);
         assert!(!d.iter().any(|x| x.starts_with("--gres")), "{d:?}");
     }
 
@@ -258,7 +276,7 @@ mod tests {
         let groups = stage_groups(testing::registry());
         let p = profile();
         let dir = Path::new("/w/runs/r1/slurm");
-        let steps = submission_steps(&groups, 2500, &p, &StepPaths { slurm_dir: dir }, true);
+        let steps = submission_steps(&groups, 2500, 1, &p, &StepPaths { slurm_dir: dir }, true);
         let names: Vec<&str> = steps.iter().map(|s| s.name.as_str()).collect();
         assert_eq!(
             names,
@@ -268,10 +286,13 @@ mod tests {
             ]
         );
         assert_eq!(steps[3].after, vec![(DepKind::AfterCorr, 0)]);
-        assert_eq!(steps[8].after, vec![(DepKind::AfterCorr, 5)]);
+        // Abaqus waits for the last group's array of the same studies.
+        assert_eq!(steps[6].after, vec![(DepKind::AfterAny, 3)]);
+        assert_eq!(steps[8].after, vec![(DepKind::AfterAny, 5)]);
+        assert_eq!(steps[8].script_args, ["2002"]);
         assert_eq!(steps[9].after.len(), 9);
         assert_eq!(steps[2].options[0], "--array=0-497%50");
-        assert_eq!(steps[2].script_args, ["2002"]);
+        assert_eq!(steps[2].script_args, ["2002", "1"]);
         assert_eq!(steps[4].script, dir.join("cpu.sbatch"));
         let ids: Vec<String> = (100..110).map(|i| i.to_string()).collect();
         assert_eq!(
@@ -286,12 +307,43 @@ mod tests {
     }
 
     #[test]
+    fn packed_groups_share_their_tasks_and_abaqus_gets_one_study_per_task() {
+        let groups = stage_groups(testing::registry());
+        let p = profile();
+        let dir = Path::new("/w/runs/r1/slurm");
+        // 12 studies, 4 per task: 3 tasks per group; 12 Abaqus tasks.
+        let steps = submission_steps(&groups, 12, 4, &p, &StepPaths { slurm_dir: dir }, true);
+        let names: Vec<&str> = steps.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["gpu_0", "cpu_0", "abaqus_0", "report"]);
+        assert_eq!(steps[0].options[0], "--array=0-2%50");
+        assert_eq!(steps[1].options[0], "--array=0-2%50");
+        assert_eq!(steps[0].script_args, ["0", "4"]);
+        assert_eq!(steps[1].after, vec![(DepKind::AfterCorr, 0)]);
+        assert_eq!(steps[2].options[0], "--array=0-11%50");
+        assert_eq!(steps[2].after, vec![(DepKind::AfterAny, 1)]);
+        // 2,500 studies, 2 per task, arrays ≤ 1001: group chunks of 2,002 and 498 studies;
+        // Abaqus chunks 0..1001 and 1001..2002 wait for the first, 2002..2500 for the second.
+        let steps = submission_steps(&groups, 2500, 2, &p, &StepPaths { slurm_dir: dir }, true);
+        let names: Vec<&str> = steps.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "gpu_0", "gpu_1", "cpu_0", "cpu_1", "abaqus_0", "abaqus_1", "abaqus_2", "report"
+            ]
+        );
+        assert_eq!(steps[4].after, vec![(DepKind::AfterAny, 2)]);
+        assert_eq!(steps[5].after, vec![(DepKind::AfterAny, 2)]);
+        assert_eq!(steps[6].after, vec![(DepKind::AfterAny, 3)]);
+    }
+
+    #[test]
     fn no_studies_no_steps() {
         let groups = stage_groups(testing::registry());
         assert!(
             submission_steps(
                 &groups,
                 0,
+                1,
                 &profile(),
                 &StepPaths {
                     slurm_dir: Path::new("/x")

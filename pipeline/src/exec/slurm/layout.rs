@@ -7,8 +7,10 @@
 //! points from `gpu` into `cpu`, so `gpu` then `cpu` is a valid order. Without GPU stages
 //! there is one group, `cpu`.
 //!
-//! Every group uses the same chunking of the same study list, so task `i` of chunk `k` is the
-//! same study in every group and downstream arrays can wait with `aftercorr` (per task).
+//! Every group uses the same chunking and packing of the same study list, so task `i` of
+//! chunk `k` holds the same studies in every group and downstream arrays can wait with
+//! `aftercorr` (per task). A task holds `per_task` consecutive studies (`--studies-per-task`,
+//! default [`default_studies_per_task`]).
 
 use crate::stages::{Registry, ResourceClass};
 
@@ -53,23 +55,60 @@ pub fn stage_groups(registry: &Registry) -> Vec<Group> {
     groups
 }
 
-/// One slice of the study list: array indices `0..count` are studies `offset..offset+count`.
+/// One slice of the study list, submitted as one array: task `t` (`0..count`) runs the
+/// studies `offset + t·per_task ..` (`per_task` of them, fewer in the last task), and the
+/// chunk holds `studies` studies in all.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Chunk {
     /// Index of the first study.
     pub offset: usize,
     /// Number of tasks (≤ `MaxArraySize`).
     pub count: usize,
+    /// Studies per task (`--studies-per-task`; 1 in submissions written before packing).
+    #[serde(default = "one")]
+    pub per_task: usize,
+    /// Studies in the chunk (0 in submissions written before packing: then `count`).
+    #[serde(default)]
+    pub studies: usize,
 }
 
-/// Cuts `n` studies into chunks of at most `max_array_size` tasks.
-pub fn chunks(n: usize, max_array_size: usize) -> Vec<Chunk> {
-    let size = max_array_size.max(1);
+fn one() -> usize {
+    1
+}
+
+impl Chunk {
+    /// Studies in the chunk.
+    pub fn n_studies(&self) -> usize {
+        if self.studies == 0 {
+            self.count
+        } else {
+            self.studies
+        }
+    }
+
+    /// Indices (into the submission's study list) of task `t`'s studies.
+    pub fn task_studies(&self, t: usize) -> std::ops::Range<usize> {
+        let per = self.per_task.max(1);
+        let end = self.offset + self.n_studies();
+        let start = (self.offset + t * per).min(end);
+        start..(start + per).min(end)
+    }
+}
+
+/// Cuts `n` studies into chunks of at most `max_array_size` tasks of `per_task` studies each.
+pub fn chunks(n: usize, max_array_size: usize, per_task: usize) -> Vec<Chunk> {
+    let per = per_task.max(1);
+    let size = max_array_size.max(1).saturating_mul(per);
     (0..n)
         .step_by(size)
-        .map(|offset| Chunk {
-            offset,
-            count: size.min(n - offset),
+        .map(|offset| {
+            let studies = size.min(n - offset);
+            Chunk {
+                offset,
+                count: studies.div_ceil(per),
+                per_task: per,
+                studies,
+            }
         })
         .collect()
 }
@@ -85,6 +124,32 @@ pub fn array_spec(chunk: Chunk, throttle: Option<usize>) -> String {
         Some(n) => format!("{range}%{n}"),
         None => range,
     }
+}
+
+/// What a task's studies are expected to cost when nothing better is known: a work dir
+/// without an earlier run, or runs that did not time a group's stages. One study of the
+/// coarse template bundle takes ≈ 8 s for all nine stages and one of the fine bundle ≈ 390 s,
+/// most of it the CalculiX check (README, "Template bundles"); 60 s per group and study sits
+/// between them and errs towards more, shorter tasks for the coarse bundle.
+pub const FALLBACK_STUDY_S: f64 = 60.0;
+
+/// Default target length of one array task (profile `target_task_minutes`): long enough that
+/// queueing and start-up (seconds to minutes per task on a busy cluster) are a small share,
+/// short enough that a requeued or killed task loses little.
+pub const DEFAULT_TARGET_TASK_MINUTES: f64 = 20.0;
+
+/// The default `--studies-per-task`: as many studies as fit the target task length at the
+/// estimated time per study of the slowest group, at least 1 and at most all `n`:
+/// `clamp(floor(target_s / study_s), 1, n)`. Every group uses the same packing (so
+/// `aftercorr` pairs the same studies), hence the slowest group decides.
+pub fn default_studies_per_task(n: usize, target_s: f64, study_s: f64) -> usize {
+    let per = if study_s > 0.0 && target_s.is_finite() && target_s > 0.0 {
+        (target_s / study_s).floor()
+    } else {
+        1.0
+    };
+    // `as` saturates; the clamp keeps it in 1..=n.
+    (per as usize).clamp(1, n.max(1))
 }
 
 /// Slurm's default `MaxJobCount`: every array task counts as one job.
@@ -143,34 +208,64 @@ mod tests {
 
     #[test]
     fn chunks_respect_max_array_size() {
-        let c = chunks(2500, 1001);
+        let c = chunks(2500, 1001, 1);
+        let ch = |offset, count| Chunk {
+            offset,
+            count,
+            per_task: 1,
+            studies: count,
+        };
+        assert_eq!(c, vec![ch(0, 1001), ch(1001, 1001), ch(2002, 498)]);
+        assert_eq!(chunks(0, 1001, 1), vec![]);
+        assert_eq!(chunks(3, 1001, 1), vec![ch(0, 3)]);
+        assert_eq!(chunks(1001, 1001, 1).len(), 1);
+        assert_eq!(chunks(1002, 1001, 1).len(), 2);
+    }
+
+    #[test]
+    fn packed_chunks_cover_every_study_once() {
+        // 12 studies, 4 per task: one array of 3 tasks.
+        let c = chunks(12, 1001, 4);
         assert_eq!(
             c,
-            vec![
-                Chunk {
-                    offset: 0,
-                    count: 1001
-                },
-                Chunk {
-                    offset: 1001,
-                    count: 1001
-                },
-                Chunk {
-                    offset: 2002,
-                    count: 498
-                }
-            ]
-        );
-        assert_eq!(chunks(0, 1001), vec![]);
-        assert_eq!(
-            chunks(3, 1001),
             vec![Chunk {
                 offset: 0,
-                count: 3
+                count: 3,
+                per_task: 4,
+                studies: 12
             }]
         );
-        assert_eq!(chunks(1001, 1001).len(), 1);
-        assert_eq!(chunks(1002, 1001).len(), 2);
+        assert_eq!(c[0].task_studies(0), 0..4);
+        assert_eq!(c[0].task_studies(2), 8..12);
+        // The last task takes the remainder; arrays stay ≤ max_array_size tasks.
+        let c = chunks(2500, 100, 7);
+        assert!(c.iter().all(|c| c.count <= 100));
+        let mut seen = Vec::new();
+        for ch in &c {
+            for t in 0..ch.count {
+                let r = ch.task_studies(t);
+                assert!(!r.is_empty() && r.len() <= 7, "{ch:?} task {t}: {r:?}");
+                seen.extend(r);
+            }
+        }
+        assert_eq!(seen, (0..2500).collect::<Vec<_>>());
+        // A chunk of an old (unpacked) jobs.json.
+        let old: Chunk = serde_json::from_str(r#"{"offset": 5, "count": 3}"#).expect("old chunk");
+        assert_eq!(old.n_studies(), 3);
+        assert_eq!(old.task_studies(2), 7..8);
+    }
+
+    #[test]
+    fn default_packing_follows_the_target_task_length() {
+        // 20 min at 60 s per study: 20 per task, but never more than the cohort.
+        assert_eq!(default_studies_per_task(500, 1200.0, 60.0), 20);
+        assert_eq!(default_studies_per_task(12, 1200.0, 60.0), 12);
+        // A study longer than the target: one per task.
+        assert_eq!(default_studies_per_task(500, 1200.0, 4000.0), 1);
+        // 5 s studies (the issue's case): 240 per task.
+        assert_eq!(default_studies_per_task(500, 1200.0, 5.0), 240);
+        assert_eq!(default_studies_per_task(0, 1200.0, 5.0), 1);
+        assert_eq!(default_studies_per_task(10, 1200.0, 0.0), 1);
     }
 
     #[test]
@@ -179,7 +274,9 @@ mod tests {
             array_spec(
                 Chunk {
                     offset: 0,
-                    count: 1001
+                    count: 1001,
+                    per_task: 1,
+                    studies: 1001
                 },
                 Some(50)
             ),
@@ -189,7 +286,9 @@ mod tests {
             array_spec(
                 Chunk {
                     offset: 2002,
-                    count: 498
+                    count: 498,
+                    per_task: 1,
+                    studies: 498
                 },
                 None
             ),
@@ -199,7 +298,9 @@ mod tests {
             array_spec(
                 Chunk {
                     offset: 7,
-                    count: 1
+                    count: 1,
+                    per_task: 4,
+                    studies: 3
                 },
                 None
             ),

@@ -1,6 +1,6 @@
 //! The Slurm executor: `pipeline submit` turns a cohort into array jobs, and each array task
-//! runs the hidden `pipeline exec-task` worker for one (study, stage group) against the
-//! shared store.
+//! runs the hidden `pipeline exec-task` worker for one stage group of K consecutive studies
+//! (`--studies-per-task`) against the shared store, each study on its own.
 //!
 //! ```text
 //! pure (unit + snapshot tests)          impure (spawns sbatch/squeue/scontrol; e2e tests)
@@ -8,7 +8,8 @@
 //!   layout.rs     groups, chunks          task.rs    the worker: lease, plan one study, run
 //!   directives.rs #SBATCH, steps, deps    lease.rs   per-study lease (host, pid, Slurm job)
 //!   script.rs     script text             queue.rs   squeue + scontrol → task states
-//!   parse.rs      sbatch/squeue/scontrol
+//!   parse.rs      sbatch/squeue/scontrol  gres.rs    sinfo GRES → GPUs for the gpu group
+//!                                                    (its parsing and decision are pure)
 //! ```
 //!
 //! A submission (`runs/<id>/slurm/`): `studies.txt` (index → study), `<group>.sbatch`,
@@ -21,6 +22,7 @@
 //! so a requeue, a duplicate or a re-submission never redoes or corrupts finished work.
 
 pub mod directives;
+pub mod gres;
 pub mod layout;
 pub mod lease;
 pub mod parse;
@@ -34,5 +36,6 @@ pub mod view;
 /// `pipeline submit`: an `sbatch` call failed (the jobs submitted before it were cancelled).
 pub const SLURM_SUBMIT_FAILED: u8 = crate::exit_codes::PipelineExitCode::SLURM_SUBMIT_FAILED;
 
-/// Version of `runs/<id>/slurm/jobs.json`.
-pub const JOBS_FORMAT: u32 = 1;
+/// Version of `runs/<id>/slurm/jobs.json`: 2 added `studies_per_task` (and a chunk's
+/// `per_task`/`studies`); format 1 files are read as one study per task.
+pub const JOBS_FORMAT: u32 = 2;

@@ -46,6 +46,12 @@ pub struct Profile {
     pub abaqus: Abaqus,
     /// Extra `sbatch` options put on every job, e.g. `--constraint=skylake`.
     pub extra: Vec<String>,
+    /// Studies per array task (`--studies-per-task` overrides); default: chosen from
+    /// `target_task_minutes` (see [`super::layout::default_studies_per_task`]).
+    pub studies_per_task: Option<usize>,
+    /// Target length of one array task in minutes, for the default `studies_per_task`
+    /// ([`super::layout::DEFAULT_TARGET_TASK_MINUTES`]).
+    pub target_task_minutes: Option<f64>,
 }
 
 impl Default for Profile {
@@ -69,6 +75,8 @@ impl Default for Profile {
             },
             abaqus: Abaqus::default(),
             extra: Vec::new(),
+            studies_per_task: None,
+            target_task_minutes: None,
         }
     }
 }
@@ -102,11 +110,41 @@ pub struct Abaqus {
     pub module: Option<String>,
     /// The Abaqus launcher.
     pub command: String,
-    /// Slurm licences (`--licenses=`), e.g. `abaqus@flexlm:12` for 12 tokens.
+    /// Slurm licence of the Abaqus analysis tokens (`--licenses=`): a name such as
+    /// `abaqus@flexlm` gets the count [`abaqus_tokens`]`(cpus)` appended; a value with a count
+    /// (`abaqus@flexlm:12`) is used as written (a site with another token scheme).
     pub licenses: Option<String>,
+    /// Abaqus's `scratch=` directory on the compute node (default `$TMPDIR`, else `/tmp`);
+    /// each task uses its own subdirectory of it.
+    pub scratch: Option<String>,
+    /// Let Slurm requeue an Abaqus task (node failure, preemption, `scontrol requeue`); the
+    /// requeued task continues from the restart files with `recover`. Default `true`,
+    /// whatever the profile's `requeue` (which is about the pipeline's own tasks).
+    pub requeue: Option<bool>,
     /// Resources of one Abaqus task; `cpus` is also Abaqus's `cpus=` (default 4).
     #[serde(flatten)]
     pub resources: Resources,
+}
+
+/// Abaqus analysis tokens a job on `cpus` cores checks out: `floor(5 × cpus^0.422)` (Abaqus
+/// Installation and Licensing Guide, "Determining the number of analysis tokens": 1 core 5
+/// tokens, 2 → 6, 4 → 8, 8 → 12, 16 → 16, 32 → 21, 64 → 28, 128 → 38).
+pub fn abaqus_tokens(cpus: u32) -> u32 {
+    let n = f64::from(cpus.max(1));
+    // `as` saturates; the value is at most 5 × 4294967295^0.422 ≈ 56,000.
+    (5.0 * n.powf(0.422)).floor() as u32
+}
+
+impl Abaqus {
+    /// The `--licenses=` value for an analysis on `cpus` cores, if a licence is configured.
+    pub fn license_option(&self, cpus: u32) -> Option<String> {
+        let l = self.licenses.as_deref()?;
+        Some(if l.contains(':') {
+            l.to_string()
+        } else {
+            format!("{l}:{}", abaqus_tokens(cpus))
+        })
+    }
 }
 
 impl Default for Abaqus {
@@ -115,6 +153,8 @@ impl Default for Abaqus {
             module: None,
             command: "abaqus".into(),
             licenses: None,
+            scratch: None,
+            requeue: None,
             resources: Resources {
                 cpus: Some(4),
                 time: Some("12:00:00".into()),
@@ -228,6 +268,23 @@ impl Profile {
         if let Some(l) = &self.abaqus.licenses {
             name_ok(l).or_else(|e| bad("abaqus.licenses", e))?;
         }
+        if let Some(d) = &self.abaqus.scratch {
+            name_ok(d).or_else(|e| bad("abaqus.scratch", e))?;
+            if !d.starts_with('/') {
+                return bad("abaqus.scratch", "must be an absolute path");
+            }
+        }
+        if self.studies_per_task == Some(0) {
+            return bad("studies_per_task", "must be ≥ 1");
+        }
+        if let Some(t) = self.target_task_minutes
+            && !(t.is_finite() && t > 0.0)
+        {
+            return bad(
+                "target_task_minutes",
+                "must be a positive number of minutes",
+            );
+        }
         Ok(())
     }
 
@@ -275,6 +332,32 @@ impl Resources {
         }
         option_args_ok(&self.extra).or_else(|e| bad("extra", e))
     }
+}
+
+/// Seconds of a Slurm time limit, in the formats sbatch(1) `--time` accepts: `minutes`,
+/// `minutes:seconds`, `hours:minutes:seconds`, `days-hours`, `days-hours:minutes`,
+/// `days-hours:minutes:seconds`. `None` for anything else (e.g. `UNLIMITED`).
+pub fn time_limit_s(t: &str) -> Option<u64> {
+    let num = |x: &str| -> Option<u64> {
+        (!x.is_empty() && x.chars().all(|c| c.is_ascii_digit()))
+            .then(|| x.parse().ok())
+            .flatten()
+    };
+    let (days, rest) = match t.split_once('-') {
+        Some((d, r)) => (Some(num(d)?), r),
+        None => (None, t),
+    };
+    let f: Vec<u64> = rest.split(':').map(num).collect::<Option<_>>()?;
+    let s = match (days, f.as_slice()) {
+        (None, [m]) => m * 60,
+        (None, [m, s]) => m * 60 + s,
+        (None, [h, m, s]) => h * 3600 + m * 60 + s,
+        (Some(d), [h]) => d * 86400 + h * 3600,
+        (Some(d), [h, m]) => d * 86400 + h * 3600 + m * 60,
+        (Some(d), [h, m, s]) => d * 86400 + h * 3600 + m * 60 + s,
+        _ => return None,
+    };
+    Some(s)
 }
 
 /// A name that goes into a directive or a shell word: letters, digits and `._-/+@:,=`.
@@ -340,6 +423,59 @@ mod tests {
         assert_eq!(p.abaqus.resources.cpus, Some(16));
         assert_eq!(p.abaqus.command, "abaqus");
         assert_eq!(p.max_array_size, 501);
+    }
+
+    #[test]
+    fn abaqus_tokens_follow_the_licensing_formula() {
+        let table = [
+            (1, 5),
+            (2, 6),
+            (4, 8),
+            (8, 12),
+            (16, 16),
+            (32, 21),
+            (64, 28),
+            (128, 38),
+        ];
+        for (cpus, tokens) in table {
+            assert_eq!(abaqus_tokens(cpus), tokens, "{cpus} cores");
+        }
+        let p = parse("abaqus: { licenses: abaqus@flexlm, cpus: 8 }\n").expect("parses");
+        assert_eq!(
+            p.abaqus.license_option(8).as_deref(),
+            Some("abaqus@flexlm:12")
+        );
+        assert_eq!(
+            p.abaqus.license_option(1).as_deref(),
+            Some("abaqus@flexlm:5")
+        );
+        let p = parse("abaqus: { licenses: 'abaqus:30' }\n").expect("parses");
+        assert_eq!(p.abaqus.license_option(8).as_deref(), Some("abaqus:30"));
+        assert_eq!(Profile::default().abaqus.license_option(8), None);
+    }
+
+    #[test]
+    fn slurm_time_limits_parse() {
+        assert_eq!(time_limit_s("30"), Some(1800));
+        assert_eq!(time_limit_s("10:30"), Some(630));
+        assert_eq!(time_limit_s("02:00:00"), Some(7200));
+        assert_eq!(time_limit_s("1-12"), Some(129_600));
+        assert_eq!(time_limit_s("1-00:30"), Some(88_200));
+        assert_eq!(time_limit_s("1-00:00:10"), Some(86_410));
+        assert_eq!(time_limit_s("1:2:3:4"), None);
+        assert_eq!(time_limit_s(""), None);
+    }
+
+    #[test]
+    fn packing_fields_parse_and_validate() {
+        let p = parse("studies_per_task: 4\ntarget_task_minutes: 30\n").expect("parses");
+        assert_eq!(p.studies_per_task, Some(4));
+        assert_eq!(p.target_task_minutes, Some(30.0));
+        assert!(parse("studies_per_task: 0\n").is_err());
+        assert!(parse("target_task_minutes: -1\n").is_err());
+        assert!(parse("abaqus: { scratch: relative/dir }\n").is_err());
+        assert!(parse("abaqus: { scratch: '/tmp/$(id)' }\n").is_err());
+        assert!(parse("abaqus: { scratch: /local/scratch, requeue: false }\n").is_ok());
     }
 
     #[test]

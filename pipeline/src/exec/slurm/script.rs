@@ -63,7 +63,8 @@ fn environment(out: &mut String, modules: &[String], setup: &[String]) {
     }
 }
 
-/// The array-task script of one stage group. Argument 1 is the chunk offset.
+/// The array-task script of one stage group. Argument 1 is the chunk offset, argument 2 the
+/// number of studies per task (default 1).
 pub fn task_script(
     env: &ScriptEnv<'_>,
     group: &str,
@@ -72,7 +73,7 @@ pub fn task_script(
 ) -> String {
     let mut s = String::new();
     let about = format!(
-        "`pipeline submit`: one task = the `{group}` stages ({}) of one study.",
+        "`pipeline submit`: one task = the `{group}` stages ({}) of K consecutive studies.",
         stages.join(", ")
     );
     header(
@@ -80,14 +81,16 @@ pub fn task_script(
         directives,
         &[
             &about,
-            "Task i runs study line OFFSET+i+1 of studies.txt; finished jobs are skipped, so requeues are idempotent.",
-            "Usage: sbatch --array=0-N [--dependency=…] THIS_SCRIPT OFFSET",
+            "Task i runs studies.txt lines OFFSET+i*K+1 .. OFFSET+i*K+K, each under its own lease: finished jobs are skipped",
+            "(requeues are idempotent) and a failing study does not stop the others.",
+            "Usage: sbatch --array=0-N [--dependency=…] THIS_SCRIPT OFFSET K",
         ],
     );
     environment(&mut s, env.modules, env.setup);
+    let _ = writeln!(s, "k=${{2:-1}}");
     let _ = writeln!(
         s,
-        "exec {} exec-task --cohort {} --studies {} --group {group} --index \"$(( ${{1:?chunk offset}} + SLURM_ARRAY_TASK_ID ))\"",
+        "exec {} exec-task --cohort {} --studies {} --group {group} --index \"$(( ${{1:?chunk offset}} + SLURM_ARRAY_TASK_ID * k ))\" --count \"$k\"",
         q(env.pipeline),
         q(env.cohort),
         q(env.studies)
@@ -125,27 +128,61 @@ pub fn report_script(env: &ScriptEnv<'_>, directives: &[String]) -> String {
     s
 }
 
-/// The Abaqus array: per study, `abaqus job=tavr input=tavr.inp cpus=N interactive` in
-/// `<work_dir>/abaqus/<study>/`, after the study's deck is done. A finished analysis of the
-/// same deck is not redone.
-pub fn abaqus_script(
-    env: &ScriptEnv<'_>,
-    directives: &[String],
-    module: Option<&str>,
-    command: &str,
-    cpus: u32,
-) -> String {
+/// How one Abaqus task runs.
+pub struct AbaqusRun<'a> {
+    /// Module loaded before the launcher (`abaqus/2023`).
+    pub module: Option<&'a str>,
+    /// The launcher (`abaqus`).
+    pub command: &'a str,
+    /// Abaqus `cpus=` when Slurm does not say (`SLURM_CPUS_PER_TASK` wins).
+    pub cpus: u32,
+    /// The analysis's licence tokens, for the comment (the `--licenses` directive asks Slurm).
+    pub tokens: u32,
+    /// Scratch base directory (`None`: `$TMPDIR`, else `/tmp`).
+    pub scratch: Option<&'a str>,
+}
+
+/// The Abaqus array: per study, in `<work_dir>/abaqus/<study>/` after the study's deck is
+/// done. The Abaqus execution options used (`job=`, `input=`, `datacheck`, `recover`,
+/// `cpus=`, `scratch=`, `interactive`) are those of the Abaqus Analysis User's Guide,
+/// "Abaqus/Standard, Abaqus/Explicit, and Abaqus/CFD execution"; the restart files
+/// `recover` reads (`.res`, `.abq`, `.mdl`, `.pac`, `.stt`, `.prt`, `.sel`, `.odb`) are
+/// listed in its "Restarting an analysis".
+///
+/// 1. `datacheck` on one core (the fewest licence tokens, 5) as its own job name
+///    `tavr_datacheck`: a deck Abaqus refuses fails the task in seconds, before the analysis
+///    checks out its tokens. The analysis then starts again from the input rather than with
+///    `continue`, because Abaqus/Explicit decomposes the model into domains for the number
+///    of CPUs during preprocessing, which the 1-core datacheck would fix at one.
+/// 2. The analysis, `job=tavr cpus=N scratch=<per-task dir> interactive` (`interactive`: the
+///    launcher waits for the analysis, so the task lasts as long as the analysis does).
+/// 3. A task Slurm requeued (`SLURM_RESTART_COUNT` > 0) whose analysis of the same deck had
+///    written its restart (`tavr.res`) and state (`tavr.abq`) files and neither finished nor
+///    failed continues with `recover`; the earlier incarnation is dead, so its `tavr.lck` is
+///    removed first.
+///
+/// A finished analysis of the same deck is not redone; a new or changed deck, or an analysis
+/// that failed, starts clean. The task fails (exit 100) unless `tavr.sta` ends with
+/// Abaqus's completion message.
+pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun<'_>) -> String {
     let mut s = String::new();
+    let tokens = format!(
+        "The analysis runs on cpus=N (the task's CPUs, {} unless Slurm says) and checks out floor(5 * N^0.422) tokens ({} at {}).",
+        run.cpus, run.tokens, run.cpus
+    );
     header(
         &mut s,
         directives,
         &[
             "`pipeline submit --with-abaqus`: one task = the Abaqus analysis of one study's deck (studies/<id>/deck/tavr.inp).",
+            "1. datacheck on one core (5 licence tokens): a deck Abaqus refuses fails here, in seconds.",
+            &format!("2. {tokens}"),
+            "3. Requeued by Slurm mid-analysis: `recover` continues from the restart files (tavr.res, tavr.abq, ...).",
             "Usage: sbatch --array=0-N [--dependency=…] THIS_SCRIPT OFFSET",
         ],
     );
     environment(&mut s, env.modules, env.setup);
-    if let Some(m) = module {
+    if let Some(m) = run.module {
         let _ = writeln!(s, "module load {m}");
     }
     let _ = writeln!(s, "i=$(( ${{1:?chunk offset}} + SLURM_ARRAY_TASK_ID ))");
@@ -156,22 +193,52 @@ pub fn abaqus_script(
     );
     let _ = writeln!(s, "deck={}/studies/\"$study\"/deck", q(env.work_dir));
     let _ = writeln!(s, "dir={}/abaqus/\"$study\"", q(env.work_dir));
+    let _ = writeln!(s, "cpus=${{SLURM_CPUS_PER_TASK:-{}}}", run.cpus);
+    match run.scratch {
+        Some(base) => {
+            let _ = writeln!(
+                s,
+                "scratch={}/abaqus-\"${{SLURM_JOB_ID:-$$}}\"",
+                quote(base)
+            );
+        }
+        None => s.push_str("scratch=${TMPDIR:-/tmp}/abaqus-\"${SLURM_JOB_ID:-$$}\"\n"),
+    }
+    let _ = writeln!(s, "abaqus={}", quote(run.command));
     s.push_str(concat!(
         "[ -f \"$deck/tavr.inp\" ] || { echo \"abaqus: $study has no deck ($deck/tavr.inp)\" >&2; exit 100; }\n",
-        "mkdir -p \"$dir\"\n",
+        "mkdir -p \"$dir\" \"$scratch\"\n",
+        "trap 'rm -rf \"$scratch\"' EXIT\n",
         "cd \"$dir\"\n",
-        "if cmp -s \"$deck/tavr.inp\" tavr.inp && grep -qs 'THE ANALYSIS HAS COMPLETED SUCCESSFULLY' tavr.sta; then\n",
+        "finished() { grep -qs 'THE ANALYSIS HAS COMPLETED SUCCESSFULLY' tavr.sta; }\n",
+        "failed() { grep -qs 'THE ANALYSIS HAS NOT BEEN COMPLETED' tavr.sta; }\n",
+        "same_deck() { cmp -s \"$deck/tavr.inp\" tavr.inp; }\n",
+        "if same_deck && finished; then\n",
         "    echo \"abaqus: $study already done with this deck\"\n",
         "    exit 0\n",
         "fi\n",
-        "# A new or changed deck: start clean (stale .lck/.odb files make Abaqus refuse to run).\n",
-        "find . -mindepth 1 -maxdepth 1 -exec rm -rf {} +\n",
-        "cp -R \"$deck\"/. .\n",
+        "rc=0\n",
+        "if [ \"${SLURM_RESTART_COUNT:-0}\" -gt 0 ] && same_deck && [ -f tavr.res ] && [ -f tavr.abq ] && ! failed; then\n",
+        "    echo \"abaqus: $study: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files\"\n",
+        "    rm -f tavr.lck\n",
+        "    \"$abaqus\" job=tavr recover cpus=\"$cpus\" scratch=\"$scratch\" interactive || rc=$?\n",
+        "else\n",
+        "    # A new or changed deck, or a failed analysis: start clean (stale .lck/.odb files make\n",
+        "    # Abaqus refuse to run).\n",
+        "    find . -mindepth 1 -maxdepth 1 -exec rm -rf {} +\n",
+        "    cp -R \"$deck\"/. .\n",
+        "    \"$abaqus\" job=tavr_datacheck input=tavr.inp datacheck cpus=1 scratch=\"$scratch\" interactive || {\n",
+        "        echo \"abaqus: $study: datacheck failed (exit $?); see $dir/tavr_datacheck.dat\" >&2\n",
+        "        exit 100\n",
+        "    }\n",
+        "    \"$abaqus\" job=tavr input=tavr.inp cpus=\"$cpus\" scratch=\"$scratch\" interactive || rc=$?\n",
+        "fi\n",
+        "if [ \"$rc\" -ne 0 ] || ! finished; then\n",
+        "    echo \"abaqus: $study: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg\" >&2\n",
+        "    exit 100\n",
+        "fi\n",
+        "echo \"abaqus: $study done\"\n",
     ));
-    let _ = writeln!(
-        s,
-        "exec {command} job=tavr input=tavr.inp cpus=\"${{SLURM_CPUS_PER_TASK:-{cpus}}}\" interactive"
-    );
     s
 }
 
@@ -229,7 +296,7 @@ mod tests {
         Profile::parse(
             "partition: batch\naccount: cardio\nmodules: [gcc/12, cuda/12.2]\nsetup: ['export OMP_NUM_THREADS=$SLURM_CPUS_PER_TASK']\nthrottle: 50\n\
              groups:\n  gpu: { partition: gpu, time: '02:00:00', mem: 16G, cpus: 4 }\n  cpu: { time: '04:00:00', mem: 8G, cpus: 2 }\n\
-             abaqus: { module: abaqus/2023, licenses: 'abaqus@flex:12', cpus: 8, mem: 32G }\n",
+             abaqus: { module: abaqus/2023, licenses: 'abaqus@flex', cpus: 8, mem: 32G }\n",
             Path::new("p.yaml"),
         )
         .expect("profile")
@@ -259,7 +326,7 @@ mod tests {
     fn gpu_task_script_snapshot() {
         let p = profile();
         let groups = stage_groups(testing::registry());
-        let d = resource_directives(&job_name("demo", "gpu"), &p.group("gpu"), &p, None);
+        let d = resource_directives(&job_name("demo", "gpu"), &p.group("gpu"), &p, None, None);
         snapshot(
             "gpu.sbatch",
             &task_script(&env(&p), "gpu", &groups[0].stages, &d),
@@ -269,7 +336,7 @@ mod tests {
     #[test]
     fn report_script_snapshot() {
         let p = profile();
-        let d = resource_directives(&job_name("demo", "report"), &p.report, &p, None);
+        let d = resource_directives(&job_name("demo", "report"), &p.report, &p, None, None);
         snapshot("report.sbatch", &report_script(&env(&p), &d));
     }
 
@@ -280,16 +347,21 @@ mod tests {
             &job_name("demo", "abaqus"),
             &p.abaqus.resources,
             &p,
-            p.abaqus.licenses.as_deref(),
+            p.abaqus.license_option(8).as_deref(),
+            Some(true),
         );
         snapshot(
             "abaqus.sbatch",
             &abaqus_script(
                 &env(&p),
                 &d,
-                p.abaqus.module.as_deref(),
-                &p.abaqus.command,
-                8,
+                &AbaqusRun {
+                    module: p.abaqus.module.as_deref(),
+                    command: &p.abaqus.command,
+                    cpus: 8,
+                    tokens: crate::exec::slurm::profile::abaqus_tokens(8),
+                    scratch: p.abaqus.scratch.as_deref(),
+                },
             ),
         );
     }
@@ -299,7 +371,7 @@ mod tests {
         let p = profile();
         let groups = stage_groups(testing::registry());
         let dir = Path::new("/scratch/demo work/runs/20261213T120000Z-42/slurm");
-        let steps = submission_steps(&groups, 1500, &p, &StepPaths { slurm_dir: dir }, true);
+        let steps = submission_steps(&groups, 1500, 1, &p, &StepPaths { slurm_dir: dir }, true);
         snapshot(
             "submit.sh",
             &submit_sh(

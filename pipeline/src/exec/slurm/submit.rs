@@ -11,9 +11,13 @@ use super::directives::{
     Step, StepPaths, dependency_options, job_name, resource_directives, submission_steps,
 };
 use super::layout::{Chunk, DEFAULT_MAX_JOB_COUNT, stage_groups};
+use super::layout::{
+    DEFAULT_TARGET_TASK_MINUTES, FALLBACK_STUDY_S, Group, default_studies_per_task,
+};
 use super::parse::{JobId, parse_sbatch};
 use super::profile::Profile;
-use super::script::{ScriptEnv, abaqus_script, report_script, submit_sh, task_script};
+use super::profile::{abaqus_tokens, time_limit_s};
+use super::script::{AbaqusRun, ScriptEnv, abaqus_script, report_script, submit_sh, task_script};
 use crate::cohort::Cohort;
 use crate::plan::{Action, Plan};
 use crate::report::{OutputMode, RunRecord};
@@ -29,6 +33,8 @@ pub struct SubmitOptions {
     pub dry_run: bool,
     /// Add the Abaqus array.
     pub with_abaqus: bool,
+    /// `--studies-per-task` (overrides the profile's `studies_per_task`).
+    pub studies_per_task: Option<usize>,
 }
 
 /// `runs/<id>/slurm/jobs.json`.
@@ -46,8 +52,18 @@ pub struct JobsFile {
     pub groups: Vec<GroupRecord>,
     /// Studies in the arrays (index order; also `studies.txt`).
     pub studies: Vec<String>,
+    /// Studies per array task of the stage groups (1 in files written before packing).
+    #[serde(default = "one")]
+    pub studies_per_task: usize,
+    /// How `studies_per_task` was chosen.
+    #[serde(default)]
+    pub packing: String,
     /// The sbatch calls, in order.
     pub steps: Vec<StepRecord>,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// One stage group.
@@ -142,6 +158,8 @@ pub fn submit(
     let profile = &opts.profile;
     let groups = stage_groups(registry);
     let studies = studies_to_submit(cohort, plan, opts.with_abaqus);
+    let (per_task, packing) = packing(store, &groups, studies.len(), profile, opts);
+    warn_time_limits(&groups, profile, per_task, &packing);
 
     let record = RunRecord::create(store, OutputMode::Quiet).map_err(|err| SubmitError::Write {
         path: store.runs_dir(),
@@ -194,6 +212,7 @@ pub fn submit(
             &profile.group(g.name),
             profile,
             None,
+            None,
         );
         write(
             &slurm_dir.join(format!("{}.sbatch", g.name)),
@@ -206,6 +225,7 @@ pub fn submit(
         &profile.report,
         profile,
         None,
+        None,
     );
     write(
         &slurm_dir.join("report.sbatch"),
@@ -214,22 +234,34 @@ pub fn submit(
     )?;
     // Written even when Abaqus is not submitted (or not installed here), to be run later.
     let ab = &profile.abaqus;
+    let cpus = ab.resources.cpus.unwrap_or(4);
     let d = resource_directives(
         &job_name(&cohort.name, "abaqus"),
         &ab.resources,
         profile,
-        ab.licenses.as_deref(),
+        ab.license_option(cpus).as_deref(),
+        Some(ab.requeue.unwrap_or(true)),
     );
-    let cpus = ab.resources.cpus.unwrap_or(4);
     write(
         &slurm_dir.join("abaqus.sbatch"),
-        &abaqus_script(&env, &d, ab.module.as_deref(), &ab.command, cpus),
+        &abaqus_script(
+            &env,
+            &d,
+            &AbaqusRun {
+                module: ab.module.as_deref(),
+                command: &ab.command,
+                cpus,
+                tokens: abaqus_tokens(cpus),
+                scratch: ab.scratch.as_deref(),
+            },
+        ),
         true,
     )?;
 
     let steps = submission_steps(
         &groups,
         studies.len(),
+        per_task,
         profile,
         &StepPaths {
             slurm_dir: &slurm_dir,
@@ -264,6 +296,8 @@ pub fn submit(
             })
             .collect(),
         studies,
+        studies_per_task: per_task,
+        packing: packing.note,
         steps: steps.iter().map(|s| step_record(s, &steps)).collect(),
     };
     let jobs_path = slurm_dir.join("jobs.json");
@@ -334,6 +368,129 @@ pub fn submit(
     Ok(Submission { run_dir, jobs })
 }
 
+/// How many studies one array task runs, and why.
+#[derive(Clone, Debug)]
+pub struct Packing {
+    /// Estimated seconds per study of the slowest group.
+    pub study_s: f64,
+    /// Human-readable reason (recorded in `jobs.json` as `packing`).
+    pub note: String,
+}
+
+/// `--studies-per-task`, else the profile's `studies_per_task`, else
+/// [`default_studies_per_task`] from the profile's `target_task_minutes` and the estimated
+/// time per study ([`study_seconds`], else [`FALLBACK_STUDY_S`]).
+fn packing(
+    store: &Store,
+    groups: &[Group],
+    n: usize,
+    profile: &Profile,
+    opts: &SubmitOptions,
+) -> (usize, Packing) {
+    let (study_s, source) = match study_seconds(store, groups) {
+        Some(s) => (s, "the median of this work dir's earlier runs"),
+        None => (
+            FALLBACK_STUDY_S,
+            "no earlier run to time: the fallback estimate",
+        ),
+    };
+    let given = |per: usize, by: &str| {
+        (
+            per,
+            Packing {
+                study_s,
+                note: format!("{per} studies per task ({by})"),
+            },
+        )
+    };
+    if let Some(per) = opts.studies_per_task.filter(|&p| p > 0) {
+        return given(per, "--studies-per-task");
+    }
+    if let Some(per) = profile.studies_per_task {
+        return given(per, "the profile's studies_per_task");
+    }
+    let target_min = profile
+        .target_task_minutes
+        .unwrap_or(DEFAULT_TARGET_TASK_MINUTES);
+    let per = default_studies_per_task(n, target_min * 60.0, study_s);
+    (
+        per,
+        Packing {
+            study_s,
+            note: format!(
+                "{per} studies per task: a {target_min} min target task length at {study_s:.0} s per study ({source}), at most the {n} studies"
+            ),
+        },
+    )
+}
+
+/// Warns when a group's `time` limit is shorter than its packed task is expected to take.
+fn warn_time_limits(groups: &[Group], profile: &Profile, per_task: usize, packing: &Packing) {
+    for g in groups {
+        let Some(limit) = profile.group(g.name).time.as_deref().and_then(time_limit_s) else {
+            continue;
+        };
+        let expected = per_task as f64 * packing.study_s;
+        if expected > limit as f64 {
+            eprintln!(
+                "warning: the {} group's tasks of {per_task} studies are expected to take ≈ {:.0} min, over its time limit of {:.0} min (hint: --studies-per-task, or a longer `time`)",
+                g.name,
+                expected / 60.0,
+                limit as f64 / 60.0
+            );
+        }
+    }
+}
+
+/// Estimated seconds per study of the slowest stage group, from the stage times that
+/// `pipeline run` recorded in this work dir (`runs/*/summary.json`; the newest time of each
+/// study × stage): per group the median over studies of the sum of its stages' times, then
+/// the largest group. `None` when no run timed any stage.
+pub fn study_seconds(store: &Store, groups: &[Group]) -> Option<f64> {
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(store.runs_dir())
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    runs.sort();
+    let mut times: std::collections::BTreeMap<(String, String), f64> = Default::default();
+    for run in runs {
+        let Ok(text) = std::fs::read_to_string(run.join("summary.json")) else {
+            continue;
+        };
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+            continue;
+        };
+        for study in v["studies"].as_array().into_iter().flatten() {
+            let Some(id) = study["id"].as_str() else {
+                continue;
+            };
+            for st in study["stages"].as_array().into_iter().flatten() {
+                if let (Some(stage), Some(d)) = (st["stage"].as_str(), st["duration_s"].as_f64()) {
+                    times.insert((id.to_string(), stage.to_string()), d);
+                }
+            }
+        }
+    }
+    let mut worst: Option<f64> = None;
+    for g in groups {
+        let mut per_study: std::collections::BTreeMap<&str, f64> = Default::default();
+        for ((study, stage), d) in &times {
+            if g.stages.contains(&stage.as_str()) {
+                *per_study.entry(study.as_str()).or_default() += d;
+            }
+        }
+        let mut v: Vec<f64> = per_study.into_values().collect();
+        if v.is_empty() {
+            continue;
+        }
+        v.sort_by(f64::total_cmp);
+        let median = v[v.len() / 2];
+        worst = Some(worst.map_or(median, |w: f64| w.max(median)));
+    }
+    worst
+}
+
 fn step_record(s: &Step, all: &[Step]) -> StepRecord {
     StepRecord {
         name: s.name.clone(),
@@ -373,7 +530,7 @@ pub fn latest_submission(store: &Store) -> Option<(PathBuf, JobsFile)> {
                 let mtime = std::fs::metadata(&path).and_then(|m| m.modified()).ok()?;
                 let jobs: JobsFile =
                     serde_json::from_str(&std::fs::read_to_string(&path).ok()?).ok()?;
-                (!jobs.dry_run && jobs.record_format == JOBS_FORMAT).then_some((
+                (!jobs.dry_run && (1..=JOBS_FORMAT).contains(&jobs.record_format)).then_some((
                     mtime,
                     e.path(),
                     jobs,
@@ -382,4 +539,49 @@ pub fn latest_submission(store: &Store) -> Option<(PathBuf, JobsFile)> {
             .collect();
     found.sort_by(|a, b| (a.0, &a.1).cmp(&(b.0, &b.1)));
     found.pop().map(|(_, d, j)| (d, j))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stages::testing;
+
+    #[test]
+    fn study_time_is_the_median_of_the_slowest_group_and_newest_runs_win() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let store = Store::new(dir.path());
+        let groups = stage_groups(testing::registry());
+        assert_eq!(study_seconds(&store, &groups), None);
+        let write = |run: &str, studies: serde_json::Value| {
+            let d = store.runs_dir().join(run);
+            std::fs::create_dir_all(&d).expect("mkdir");
+            std::fs::write(
+                d.join("summary.json"),
+                serde_json::json!({ "studies": studies }).to_string(),
+            )
+            .expect("write");
+        };
+        let st =
+            |stage: &str, d: f64| serde_json::json!({"stage": stage, "key": "k", "duration_s": d});
+        // gpu = a + b, cpu = c.
+        write(
+            "20260101T000000Z-1",
+            serde_json::json!([
+                {"id": "s1", "stages": [st("a", 1.0), st("b", 2.0), st("c", 100.0)]},
+                {"id": "s2", "stages": [st("a", 1.0), st("b", 4.0), st("c", 7.0)]},
+                {"id": "s3", "stages": [st("a", 1.0), st("b", 9.0), st("c", 8.0)]},
+            ]),
+        );
+        // gpu medians 5, cpu median 8: the slowest group decides.
+        assert_eq!(study_seconds(&store, &groups), Some(8.0));
+        // A newer run retimes s1's and s2's c; stages without a time (cached) keep theirs.
+        write(
+            "20260102T000000Z-1",
+            serde_json::json!([
+                {"id": "s1", "stages": [st("c", 20.0)]},
+                {"id": "s2", "stages": [st("c", 30.0), {"stage": "a", "key": "k"}]},
+            ]),
+        );
+        assert_eq!(study_seconds(&store, &groups), Some(20.0));
+    }
 }

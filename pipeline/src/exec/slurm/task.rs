@@ -1,15 +1,26 @@
-//! The array-task worker (`pipeline exec-task`): runs one study's jobs of one stage group
-//! against the shared store.
+//! The array-task worker (`pipeline exec-task`): runs one stage group's jobs of the task's
+//! studies (`--index I --count K`: lines `I .. I+K` of `studies.txt`) against the shared
+//! store, one study after the other, each cached, resumed and isolated as in `pipeline run`.
 //!
-//! 1. Read the study id at `--index` of the submission's `studies.txt`.
-//! 2. Take the study's lease ([`super::lease`]); drop temp dirs its earlier attempts left.
-//! 3. Re-plan that study alone (same keys as `pipeline run`). Jobs of other groups are not
-//!    run here: a job whose upstream in an earlier group is not done fails the task at once.
-//! 4. Nothing to do → exit 0 at once (requeues and re-submissions are free). Otherwise run
-//!    the group's jobs with the local executor (CPU slots = `SLURM_CPUS_PER_TASK`), which
-//!    publishes atomically exactly as `pipeline run` does.
-//! 5. Exit 0 when every job of the group is done, 100 when one failed (recorded in
-//!    `state/<study>/<stage>.json`, so `pipeline status` and the next submission see it).
+//! Per study, in list order:
+//! 1. Take its lease ([`super::lease`]); a study whose lease a live task still holds after
+//!    the wait is left to that task. Drop temp dirs its earlier attempts left.
+//! 2. Re-plan that study alone (same keys as `pipeline run`). Jobs of other groups are not
+//!    run here: when its upstream in an earlier group is not done, the study is not run.
+//! 3. Nothing to do → done at once (requeues and re-submissions are free; a killed task's
+//!    re-submission runs only what is not in the store). Otherwise run the group's jobs with
+//!    the local executor (CPU slots = `SLURM_CPUS_PER_TASK`), which publishes atomically
+//!    exactly as `pipeline run` does; a failed job is recorded in
+//!    `state/<study>/<stage>.json` and the next study runs all the same.
+//! 4. Release the lease, print `<study>/<group>: done | FAILED …`.
+//!
+//! One study at a time keeps a task's memory that of one study and its length `K` × the time
+//! per study, which is what the default packing assumes (`layout::default_studies_per_task`).
+//!
+//! Exit code: 0 when at least one study has the group done — so the next group's task for
+//! these studies (`aftercorr`) still runs for them —; else 100 (a job failed or its upstream
+//! is missing), 97 (every lease held by a live task) or 96 (no study of the task is in the
+//! cohort any more).
 
 use std::path::Path;
 use std::time::Duration;
@@ -35,29 +46,42 @@ pub struct Task<'a> {
     pub studies: &'a Path,
     /// `gpu` / `cpu`.
     pub group: &'a str,
-    /// Line index into `studies`.
+    /// Line index into `studies` of the first study.
     pub index: usize,
+    /// Number of studies (lines `index .. index + count`; fewer at the end of the list).
+    pub count: usize,
+}
+
+/// How one study of a task ended.
+#[derive(Clone, Debug, PartialEq, Eq)]
+enum Verdict {
+    Done,
+    Failed(String),
+    LeaseHeld,
+    Gone,
 }
 
 /// Runs the task; returns the exit code.
 pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<u8> {
     let invalid = |m: String| anyhow::Error::from(ExpectedError::Invalid(m));
-    let mut cohort = cohort::load(task.cohort, registry).map_err(ExpectedError::from)?;
+    let cohort = cohort::load(task.cohort, registry).map_err(ExpectedError::from)?;
     let list = std::fs::read_to_string(task.studies)
         .map_err(|e| invalid(format!("cannot read `{}`: {e}", task.studies.display())))?;
-    let Some(study) = list
+    let ids: Vec<String> = list
         .lines()
-        .nth(task.index)
+        .skip(task.index)
+        .take(task.count.max(1))
         .map(str::trim)
         .filter(|s| !s.is_empty())
-    else {
+        .map(str::to_string)
+        .collect();
+    if ids.is_empty() {
         return Err(invalid(format!(
             "`{}` has no study at index {}",
             task.studies.display(),
             task.index
         )));
-    };
-    let study = study.to_string();
+    }
     let groups = stage_groups(registry);
     let Some(group) = groups.iter().find(|g| g.name == task.group) else {
         return Err(invalid(format!(
@@ -66,40 +90,83 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
             groups.iter().map(|g| g.name).collect::<Vec<_>>().join(", ")
         )));
     };
-    cohort.studies.retain(|s| s.info.id == study);
-    if cohort.studies.is_empty() {
-        return Err(invalid(format!(
-            "study `{study}` is no longer in `{}` (hint: submit again)",
-            task.cohort.display()
-        )));
-    }
-    let tag = format!("{study}/{}", group.name);
+    let gname = group.name;
     let store = Store::new(&cohort.work_dir);
     let wait = std::env::var("PIPELINE_LEASE_WAIT_S")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(60);
-    let _lease = Lease::acquire(&cohort.work_dir, &study, Duration::from_secs(wait)).map_err(|e| {
-        eprintln!("{tag}: {e}");
-        anyhow::Error::from(e)
-    });
-    let Ok(_lease) = _lease else {
-        return Ok(PipelineExitCode::STORE_LOCKED);
-    };
+    let mut verdicts: Vec<(String, Verdict)> = Vec::new();
+    for id in &ids {
+        let mut one = cohort.clone();
+        one.studies.retain(|s| &s.info.id == id);
+        let verdict = if one.studies.is_empty() {
+            eprintln!(
+                "{id}/{gname}: study is no longer in `{}` (hint: submit again)",
+                task.cohort.display()
+            );
+            Verdict::Gone
+        } else {
+            match Lease::acquire(&cohort.work_dir, id, Duration::from_secs(wait)) {
+                Ok(lease) => {
+                    let v = run_study(&one, registry, &store, group);
+                    drop(lease);
+                    // Planning errors too stay with their study.
+                    v.unwrap_or_else(|e| Verdict::Failed(format!("{e:#}")))
+                }
+                Err(e) => {
+                    eprintln!("{id}/{gname}: {e}");
+                    Verdict::LeaseHeld
+                }
+            }
+        };
+        match &verdict {
+            Verdict::Done => println!("{id}/{gname}: done"),
+            Verdict::Failed(why) => println!("{id}/{gname}: FAILED: {why}"),
+            Verdict::LeaseHeld => println!("{id}/{gname}: left to the task holding its lease"),
+            Verdict::Gone => println!("{id}/{gname}: not in the cohort"),
+        }
+        verdicts.push((id.clone(), verdict));
+    }
 
+    let done = verdicts.iter().filter(|(_, v)| *v == Verdict::Done).count();
+    if verdicts.len() > 1 {
+        println!(
+            "task: {done} of {} studies have the {gname} group done",
+            verdicts.len()
+        );
+    }
+    let any = |f: &dyn Fn(&Verdict) -> bool| verdicts.iter().any(|(_, v)| f(v));
+    Ok(if done > 0 {
+        PipelineExitCode::OK
+    } else if any(&|v| matches!(v, Verdict::Failed(_))) {
+        PipelineExitCode::PARTIAL
+    } else if any(&|v| *v == Verdict::LeaseHeld) {
+        PipelineExitCode::STORE_LOCKED
+    } else {
+        PipelineExitCode::CONFIG_INVALID
+    })
+}
+
+/// Plans and runs the group for the cohort's one study (whose lease the caller holds).
+fn run_study(
+    cohort: &cohort::Cohort,
+    registry: &'static Registry,
+    store: &Store,
+    group: &super::layout::Group,
+) -> anyhow::Result<Verdict> {
     let digests = DigestCache::open(store.digest_cache_path());
-    let mut plan = plan::plan(&cohort, registry, &store, &digests, &PlanOptions::default())
+    let mut plan = plan::plan(cohort, registry, store, &digests, &PlanOptions::default())
         .map_err(ExpectedError::from)?;
     digests.save();
-
     let in_group = |stage: &str| group.stages.contains(&stage);
-    // An earlier group's job that is not done: this task cannot run its dependents.
+    let todo = |a: &Action| matches!(a, Action::Run { .. } | Action::Blocked { .. });
+    let gname = group.name;
+    // An earlier group's job that is not done: this study's group jobs cannot run.
     let missing: Vec<String> = plan
         .jobs
         .iter()
-        .filter(|j| {
-            !in_group(j.stage) && matches!(j.action, Action::Run { .. } | Action::Blocked { .. })
-        })
+        .filter(|j| !in_group(j.stage) && todo(&j.action))
         .filter(|j| {
             plan.jobs
                 .iter()
@@ -108,8 +175,10 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
         .map(|j| format!("{} ({})", j.stage, j.action))
         .collect();
     if !missing.is_empty() {
-        println!("{tag}: upstream not done: {}", missing.join(", "));
-        return Ok(PipelineExitCode::PARTIAL);
+        return Ok(Verdict::Failed(format!(
+            "upstream not done: {}",
+            missing.join(", ")
+        )));
     }
     for j in plan
         .jobs
@@ -122,32 +191,25 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
     // writing them); the plan already reported them as interrupted.
     for j in plan.jobs.iter().filter(|j| in_group(j.stage)) {
         if let Some(key) = &j.key {
-            remove_leftovers(&store, &key.0);
+            remove_leftovers(store, &key.0);
         }
     }
-    let to_run: Vec<&str> = plan
-        .jobs
-        .iter()
-        .filter(|j| matches!(j.action, Action::Run { .. } | Action::Blocked { .. }))
-        .map(|j| j.stage)
-        .collect();
-    if to_run.is_empty() {
+    if !plan.jobs.iter().any(|j| todo(&j.action)) {
         for j in plan.jobs.iter().filter(|j| in_group(j.stage)) {
             if let Some(key) = &j.key {
                 let _ = store.link_study(&j.study, j.stage, key);
             }
         }
-        println!("{tag}: all {} jobs already done", group.stages.len());
-        return Ok(PipelineExitCode::OK);
+        println!(
+            "{}/{gname}: all {} jobs already done",
+            cohort.studies[0].info.id,
+            group.stages.len()
+        );
+        return Ok(Verdict::Done);
     }
-    for j in plan
-        .jobs
-        .iter()
-        .filter(|j| matches!(j.action, Action::Run { .. } | Action::Blocked { .. }))
-    {
-        println!("{tag}: {} {}", j.stage, j.action);
+    for j in plan.jobs.iter().filter(|j| todo(&j.action)) {
+        println!("{}/{gname}: {} {}", j.study, j.stage, j.action);
     }
-
     let cpus = std::env::var("SLURM_CPUS_PER_TASK")
         .ok()
         .and_then(|c| c.parse().ok());
@@ -160,21 +222,29 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
         gpus: cohort.resources.gpus,
         fail_fast: false,
     };
-    let outcomes = exec::execute(&plan, registry, &store, &opts, &mut |ev| match ev {
-        ExecEvent::Started { job, .. } => println!("{tag}: {} started", job.stage),
+    let outcomes = exec::execute(&plan, registry, store, &opts, &mut |ev| match ev {
+        ExecEvent::Started { job, .. } => println!("{}/{gname}: {} started", job.study, job.stage),
         ExecEvent::Finished { job, outcome, .. } if in_group(job.stage) => match &outcome.status {
             Status::Done { cached: false } => println!(
-                "{tag}: {} done in {:.2} s",
+                "{}/{gname}: {} done in {:.2} s",
+                job.study,
                 job.stage,
                 outcome.duration_s.unwrap_or(0.0)
             ),
-            Status::Failed { error } => println!("{tag}: {} FAILED: {}", job.stage, error.message),
-            Status::Skipped { reason } => println!("{tag}: {} skipped: {reason}", job.stage),
+            Status::Failed { error } => {
+                println!(
+                    "{}/{gname}: {} FAILED: {}",
+                    job.study, job.stage, error.message
+                )
+            }
+            Status::Skipped { reason } => {
+                println!("{}/{gname}: {} skipped: {reason}", job.study, job.stage)
+            }
             Status::Done { cached: true } => {}
         },
         ExecEvent::Finished { .. } => {}
     });
-    let mut failed = false;
+    let mut failed: Vec<String> = Vec::new();
     for (j, o) in plan
         .jobs
         .iter()
@@ -187,16 +257,20 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
             }
             // Not selected (e.g. a stage the cohort does not configure) is not a failure.
             (Status::Skipped { .. }, _) if matches!(j.action, Action::NotSelected) => {}
-            _ => {
-                failed = true;
+            (status, _) => {
+                failed.push(match status {
+                    Status::Failed { error } => format!("{}: {}", j.stage, error.message),
+                    Status::Skipped { reason } => format!("{}: skipped: {reason}", j.stage),
+                    Status::Done { .. } => format!("{}: no cache key", j.stage),
+                });
                 let _ = store.unlink_study(&j.study, j.stage);
             }
         }
     }
-    Ok(if failed {
-        PipelineExitCode::PARTIAL
+    Ok(if failed.is_empty() {
+        Verdict::Done
     } else {
-        PipelineExitCode::OK
+        Verdict::Failed(failed.join("; "))
     })
 }
 

@@ -76,11 +76,13 @@ pub fn build(
                     *states
                         .entry(st.split('(').next().unwrap_or_default().to_string())
                         .or_default() += 1;
-                    if let Some(study) = jobs.studies.get(c.offset + t) {
-                        studies
-                            .entry(study.clone())
-                            .or_default()
-                            .insert(s.kind.clone(), st);
+                    for i in c.task_studies(t) {
+                        if let Some(study) = jobs.studies.get(i) {
+                            studies
+                                .entry(study.clone())
+                                .or_default()
+                                .insert(s.kind.clone(), st.clone());
+                        }
                     }
                 }
             }
@@ -172,6 +174,8 @@ mod tests {
             dry_run: false,
             groups: vec![],
             studies: vec!["a".into(), "b".into(), "c".into()],
+            studies_per_task: 1,
+            packing: String::new(),
             steps: vec![
                 step(
                     "cpu_0",
@@ -179,6 +183,8 @@ mod tests {
                     Some(Chunk {
                         offset: 0,
                         count: 2,
+                        per_task: 1,
+                        studies: 2,
                     }),
                     10,
                 ),
@@ -188,6 +194,8 @@ mod tests {
                     Some(Chunk {
                         offset: 2,
                         count: 1,
+                        per_task: 1,
+                        studies: 1,
                     }),
                     11,
                 ),
@@ -209,5 +217,43 @@ mod tests {
         let v = build(&jobs, &BTreeMap::new(), Some("no slurm".into()));
         assert_eq!(v.studies["a"]["cpu"], "UNKNOWN");
         assert!(TaskState::Running.is_active());
+    }
+
+    #[test]
+    fn a_packed_task_shows_for_each_of_its_studies() {
+        let jobs = JobsFile {
+            record_format: 2,
+            cohort: "c".into(),
+            run_id: "r".into(),
+            dry_run: false,
+            groups: vec![],
+            studies: (0..5).map(|i| format!("s{i}")).collect(),
+            studies_per_task: 2,
+            packing: String::new(),
+            steps: vec![StepRecord {
+                name: "cpu_0".into(),
+                kind: "cpu".into(),
+                chunk: Some(Chunk {
+                    offset: 0,
+                    count: 3,
+                    per_task: 2,
+                    studies: 5,
+                }),
+                array: None,
+                after: vec![],
+                job_id: Some(10),
+            }],
+        };
+        let rows: BTreeMap<_, _> = parse_squeue("10|1|RUNNING|None\n10|2|PENDING|Priority\n")
+            .expect("parses")
+            .into_iter()
+            .map(|r| ((r.array_job, r.task), r))
+            .collect();
+        let v = build(&jobs, &rows, None);
+        assert_eq!(v.studies["s0"]["cpu"], "GONE");
+        assert_eq!(v.studies["s2"]["cpu"], "RUNNING");
+        assert_eq!(v.studies["s3"]["cpu"], "RUNNING");
+        assert_eq!(v.studies["s4"]["cpu"], "PENDING(Priority)");
+        assert_eq!(v.steps[0].states["RUNNING"], 1);
     }
 }
