@@ -750,14 +750,15 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
     let cl = cluster("real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue");
     let dir = tempfile::tempdir().expect("tmp");
     let out = dir.path().join("cohort");
-    // Three phantom studies with real decks (all stages run locally first; the arrays of the
-    // pipeline's own groups then find everything done).
-    let cohort = crate::util::phantom_cohort(&out, 3, 5, &dir.path().join("model"));
+    // Two phantom studies with real decks (all stages run locally first; the arrays of the
+    // pipeline's own groups then find everything done): phantom-000's analysis is requeued
+    // mid-way, phantom-001's deck fails the (fake) datacheck.
+    let cohort = crate::util::phantom_cohort(&out, 2, 5, &dir.path().join("model"));
     let cohort_s = cohort.to_str().expect("utf8");
     let (code, _, err) = run(&["run", cohort_s, "-q", "--no-report"]);
     assert_eq!(code, 0, "{err}");
     let work = out.join("work");
-    let studies = ["phantom-000", "phantom-001", "phantom-002"];
+    let studies = ["phantom-000", "phantom-001"];
     for s in studies {
         assert!(
             work.join(format!("studies/{s}/deck/tavr.inp")).is_file(),
@@ -766,7 +767,7 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
     }
     let log = dir.path().join("abaqus-args.log");
     let (fail, slow) = (dir.path().join("fail.txt"), dir.path().join("slow.txt"));
-    std::fs::write(&fail, "phantom-002\n").expect("write");
+    std::fs::write(&fail, "phantom-001\n").expect("write");
     std::fs::write(&slow, "phantom-000\n").expect("write");
     let exe = fake_abaqus(dir.path(), &log, &fail, &slow);
     let profile = dir.path().join("abaqus.yaml");
@@ -847,7 +848,7 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
     }
     cl.wait(&all, Duration::from_secs(240));
     eprintln!(
-        "slurm: abaqus array of 3 (one requeued, one failing datacheck): {:.2} s",
+        "slurm: abaqus array of 2 (one requeued, one failing datacheck): {:.2} s",
         t0.elapsed().as_secs_f64()
     );
     let text = lines();
@@ -873,19 +874,12 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
         "{c0:?}"
     );
     assert!(c0.iter().all(|c| c.ends_with(" interactive")), "{c0:?}");
-    // Not requeued: datacheck, then the analysis.
-    let c1 = calls("phantom-001");
-    assert_eq!(c1.len(), 2, "{c1:?}");
-    assert!(
-        c1[0].contains(" datacheck ") && !c1[1].contains("datacheck"),
-        "{c1:?}"
-    );
     // A deck the datacheck refuses never reaches the analysis.
-    let c2 = calls("phantom-002");
-    assert_eq!(c2.len(), 1, "{c2:?}");
-    assert!(c2[0].contains(" datacheck "), "{c2:?}");
+    let c1 = calls("phantom-001");
+    assert_eq!(c1.len(), 1, "{c1:?}");
+    assert!(c1[0].contains(" datacheck "), "{c1:?}");
     assert!(
-        logs.contains("abaqus: phantom-002: datacheck failed"),
+        logs.contains("abaqus: phantom-001: datacheck failed"),
         "{logs}"
     );
     let states = cl.task_states(&abaqus);
@@ -904,20 +898,41 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
     );
     assert_eq!(
         states.get(&pos("phantom-001")).map(String::as_str),
-        Some("COMPLETED"),
-        "{states:?}"
-    );
-    assert_eq!(
-        states.get(&pos("phantom-002")).map(String::as_str),
         Some("FAILED"),
         "{states:?}"
     );
-    for s in ["phantom-000", "phantom-001"] {
-        let sta = std::fs::read_to_string(work.join(format!("abaqus/{s}/tavr.sta"))).expect("sta");
-        assert!(sta.contains("COMPLETED SUCCESSFULLY"), "{s}: {sta}");
-    }
+    let sta = std::fs::read_to_string(work.join("abaqus/phantom-000/tavr.sta")).expect("sta");
+    assert!(sta.contains("COMPLETED SUCCESSFULLY"), "{sta}");
     assert!(
         logs.contains("abaqus: phantom-000: requeued (restart 1)"),
         "{logs}"
+    );
+
+    // Submitted again: the finished analysis of the same deck is not redone.
+    let (code, o, err) = cl.pipeline(&[
+        "submit",
+        cohort_s,
+        "--profile",
+        profile.to_str().expect("utf8"),
+        "--with-abaqus",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "resubmit failed:\n{o}\n{err}");
+    let again: serde_json::Value = serde_json::from_str(&o).expect("jobs json");
+    cl.wait(&ids(&again), Duration::from_secs(180));
+    assert_eq!(
+        std::fs::read_to_string(&log)
+            .unwrap_or_default()
+            .lines()
+            .filter(|l| l.starts_with("phantom-000 "))
+            .count(),
+        3,
+        "phantom-000's analysis ran again"
+    );
+    assert!(
+        cl.logs(&work)
+            .contains("abaqus: phantom-000 already done with this deck"),
+        "{}",
+        cl.logs(&work)
     );
 }
