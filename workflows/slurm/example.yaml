@@ -27,7 +27,8 @@ report: { cpus: 1, mem: 2G, time: "00:15:00" }
 abaqus:                       # `pipeline submit --with-abaqus`
   module: abaqus/2023
   command: abaqus
-  licenses: "abaqus@flexlm:12"  # Slurm licence tokens (--licenses=)
-  cpus: 8
+  licenses: abaqus@flexlm     # Slurm licence; count floor(5 * cpus^0.422): --licenses=abaqus@flexlm:12
+  cpus: 8                     # Abaqus cpus= (and --cpus-per-task)
+  # scratch: /local/scratch   # base of Abaqus scratch= (default $TMPDIR, else /tmp)
   mem: 64G
   time: "24:00:00"

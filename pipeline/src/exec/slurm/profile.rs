@@ -93,8 +93,10 @@ pub struct Resources {
     pub mem: Option<String>,
     /// `--cpus-per-task`; also the worker's CPU slots.
     pub cpus: Option<u32>,
-    /// GPUs per task: `--gres=gpu:N` when N > 0. Default: 1 for the `gpu` group, 0 otherwise.
-    /// A test cluster without GPUs sets `gpus: 0` (the stages then run on the CPU).
+    /// GPUs per task: `--gres=gpu:N` when N > 0. Unset for the `gpu` group, `pipeline submit`
+    /// chooses 0 or 1 from the cluster's GRES and the cohort's heart backend
+    /// ([`super::gres`]); [`Profile::group`] alone defaults to 1 there, 0 otherwise. A
+    /// cluster without GPUs may set `gpus: 0` (the stages then run on the CPU).
     pub gpus: Option<u32>,
     /// GRES type, e.g. `a100` → `--gres=gpu:a100:1`.
     pub gpu_type: Option<String>,
@@ -476,6 +478,30 @@ mod tests {
         assert!(parse("abaqus: { scratch: relative/dir }\n").is_err());
         assert!(parse("abaqus: { scratch: '/tmp/$(id)' }\n").is_err());
         assert!(parse("abaqus: { scratch: /local/scratch, requeue: false }\n").is_ok());
+    }
+
+    #[test]
+    fn shipped_profiles_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../workflows/slurm");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).expect("workflows/slurm").flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "yaml") {
+                let profile = Profile::load(&p).unwrap_or_else(|e| panic!("{e}"));
+                n += 1;
+                if p.ends_with("cpu.yaml") {
+                    // The CPU-only profile asks for no GPU.
+                    assert_eq!(profile.group("gpu").gpus, Some(0));
+                }
+                if p.ends_with("example.yaml") {
+                    assert_eq!(
+                        profile.abaqus.license_option(8).as_deref(),
+                        Some("abaqus@flexlm:12")
+                    );
+                }
+            }
+        }
+        assert!(n >= 3, "{n} profiles");
     }
 
     #[test]
