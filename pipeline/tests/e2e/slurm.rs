@@ -908,31 +908,79 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
         "{logs}"
     );
 
-    // Submitted again: the finished analysis of the same deck is not redone.
-    let (code, o, err) = cl.pipeline(&[
-        "submit",
-        cohort_s,
-        "--profile",
-        profile.to_str().expect("utf8"),
-        "--with-abaqus",
-        "--json",
-    ]);
-    assert_eq!(code, 0, "resubmit failed:\n{o}\n{err}");
-    let again: serde_json::Value = serde_json::from_str(&o).expect("jobs json");
-    cl.wait(&ids(&again), Duration::from_secs(180));
-    assert_eq!(
+    // Submitted again, phantom-001's deck now passing: the finished analysis of phantom-000
+    // is not redone; phantom-001's analysis is cancelled (scancel) mid-way ...
+    std::fs::write(&fail, "").expect("write");
+    std::fs::write(&slow, "phantom-001\n").expect("write");
+    let resubmit = || {
+        let (code, o, err) = cl.pipeline(&[
+            "submit",
+            cohort_s,
+            "--profile",
+            profile.to_str().expect("utf8"),
+            "--with-abaqus",
+            "--json",
+        ]);
+        assert_eq!(code, 0, "resubmit failed:\n{o}\n{err}");
+        serde_json::from_str::<serde_json::Value>(&o).expect("jobs json")
+    };
+    let analyses = |s: &str| {
         std::fs::read_to_string(&log)
             .unwrap_or_default()
             .lines()
-            .filter(|l| l.starts_with("phantom-000 "))
-            .count(),
-        3,
-        "phantom-000's analysis ran again"
+            .filter(|l| l.starts_with(&format!("{s} restart=0 job=tavr input=")))
+            .count()
+    };
+    let second = resubmit();
+    let t2 = Instant::now();
+    while analyses("phantom-001") == 0 {
+        assert!(
+            t2.elapsed() < Duration::from_secs(180),
+            "phantom-001's analysis did not start:\n{}\n{}",
+            lines(),
+            cl.logs(&work)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let task = format!("{}_{}", step_id(&second, "abaqus_0"), pos("phantom-001"));
+    let st = cl.cmd("scancel").arg(&task).status().expect("scancel");
+    assert!(st.success(), "scancel {task}");
+    cl.wait(&ids(&second), Duration::from_secs(180));
+    // ... and the next submission recovers it from its restart files (a new job, restart 0:
+    // the cancelled one is no longer in squeue).
+    std::fs::write(&slow, "").expect("write");
+    let third = resubmit();
+    cl.wait(&ids(&third), Duration::from_secs(180));
+    let text = lines();
+    let c0: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("phantom-000 "))
+        .collect();
+    assert_eq!(c0.len(), 3, "phantom-000's analysis ran again: {c0:?}");
+    let c1: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("phantom-001 "))
+        .collect();
+    assert_eq!(c1.len(), 4, "{c1:?}");
+    assert!(
+        c1[1].contains(" datacheck ") && c1[2].contains(" input=tavr.inp cpus=1 "),
+        "{c1:?}"
     );
     assert!(
-        cl.logs(&work)
-            .contains("abaqus: phantom-000 already done with this deck"),
-        "{}",
-        cl.logs(&work)
+        c1[3].starts_with("restart=0 job=tavr recover cpus=1 scratch="),
+        "{c1:?}"
     );
+    let logs = cl.logs(&work);
+    assert!(
+        logs.contains("abaqus: phantom-000 already done with this deck"),
+        "{logs}"
+    );
+    assert!(logs.contains("is over unfinished, recovering"), "{logs}");
+    let states = cl.task_states(&step_id(&third, "abaqus_0"));
+    assert!(
+        states.values().all(|s| s == "COMPLETED"),
+        "{states:?}\n{logs}"
+    );
+    let sta = std::fs::read_to_string(work.join("abaqus/phantom-001/tavr.sta")).expect("sta");
+    assert!(sta.contains("COMPLETED SUCCESSFULLY"), "{sta}");
 }

@@ -156,14 +156,17 @@ pub struct AbaqusRun<'a> {
 ///    of CPUs during preprocessing, which the 1-core datacheck would fix at one.
 /// 2. The analysis, `job=tavr cpus=N scratch=<per-task dir> interactive` (`interactive`: the
 ///    launcher waits for the analysis, so the task lasts as long as the analysis does).
-/// 3. A task Slurm requeued (`SLURM_RESTART_COUNT` > 0) whose analysis of the same deck had
-///    written its restart (`tavr.res`) and state (`tavr.abq`) files and neither finished nor
-///    failed continues with `recover`; the earlier incarnation is dead, so its `tavr.lck` is
+/// 3. An analysis of the same deck that had written its restart (`tavr.res`) and state
+///    (`tavr.abq`) files and neither finished nor failed continues with `recover`, when the
+///    Slurm job that ran it (recorded in `tavr.slurm-job`) is over: this task is its requeue
+///    (`SLURM_RESTART_COUNT` > 0, same job id), or `squeue` no longer lists it (cancelled,
+///    timed out, node failure; then re-submitted). Its Abaqus is dead, so its `tavr.lck` is
 ///    removed first.
 ///
 /// A finished analysis of the same deck is not redone; a new or changed deck, or an analysis
-/// that failed, starts clean. The task fails (exit 100) unless `tavr.sta` ends with
-/// Abaqus's completion message.
+/// that failed, starts clean. While the recorded job is still queued or running (a duplicate
+/// submission), or `squeue` cannot tell, the task leaves the directory alone (exit 97). The
+/// task fails (exit 100) unless `tavr.sta` ends with Abaqus's completion message.
 pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun<'_>) -> String {
     let mut s = String::new();
     let tokens = format!(
@@ -177,7 +180,7 @@ pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun
             "`pipeline submit --with-abaqus`: one task = the Abaqus analysis of one study's deck (studies/<id>/deck/tavr.inp).",
             "1. datacheck on one core (5 licence tokens): a deck Abaqus refuses fails here, in seconds.",
             &format!("2. {tokens}"),
-            "3. Requeued by Slurm mid-analysis: `recover` continues from the restart files (tavr.res, tavr.abq, ...).",
+            "3. An analysis of this deck interrupted (requeued, or its job cancelled or timed out): `recover` continues from the restart files (tavr.res, tavr.abq, ...).",
             "Usage: sbatch --array=0-N [--dependency=…] THIS_SCRIPT OFFSET",
         ],
     );
@@ -205,40 +208,67 @@ pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun
         None => s.push_str("scratch=${TMPDIR:-/tmp}/abaqus-\"${SLURM_JOB_ID:-$$}\"\n"),
     }
     let _ = writeln!(s, "abaqus={}", quote(run.command));
-    s.push_str(concat!(
-        "[ -f \"$deck/tavr.inp\" ] || { echo \"abaqus: $study has no deck ($deck/tavr.inp)\" >&2; exit 100; }\n",
-        "mkdir -p \"$dir\" \"$scratch\"\n",
-        "trap 'rm -rf \"$scratch\"' EXIT\n",
-        "cd \"$dir\"\n",
-        "finished() { grep -qs 'THE ANALYSIS HAS COMPLETED SUCCESSFULLY' tavr.sta; }\n",
-        "failed() { grep -qs 'THE ANALYSIS HAS NOT BEEN COMPLETED' tavr.sta; }\n",
-        "same_deck() { cmp -s \"$deck/tavr.inp\" tavr.inp; }\n",
-        "if same_deck && finished; then\n",
-        "    echo \"abaqus: $study already done with this deck\"\n",
-        "    exit 0\n",
-        "fi\n",
-        "rc=0\n",
-        "if [ \"${SLURM_RESTART_COUNT:-0}\" -gt 0 ] && same_deck && [ -f tavr.res ] && [ -f tavr.abq ] && ! failed; then\n",
-        "    echo \"abaqus: $study: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files\"\n",
-        "    rm -f tavr.lck\n",
-        "    \"$abaqus\" job=tavr recover cpus=\"$cpus\" scratch=\"$scratch\" interactive || rc=$?\n",
-        "else\n",
-        "    # A new or changed deck, or a failed analysis: start clean (stale .lck/.odb files make\n",
-        "    # Abaqus refuse to run).\n",
-        "    find . -mindepth 1 -maxdepth 1 -exec rm -rf {} +\n",
-        "    cp -R \"$deck\"/. .\n",
-        "    \"$abaqus\" job=tavr_datacheck input=tavr.inp datacheck cpus=1 scratch=\"$scratch\" interactive || {\n",
-        "        echo \"abaqus: $study: datacheck failed (exit $?); see $dir/tavr_datacheck.dat\" >&2\n",
-        "        exit 100\n",
-        "    }\n",
-        "    \"$abaqus\" job=tavr input=tavr.inp cpus=\"$cpus\" scratch=\"$scratch\" interactive || rc=$?\n",
-        "fi\n",
-        "if [ \"$rc\" -ne 0 ] || ! finished; then\n",
-        "    echo \"abaqus: $study: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg\" >&2\n",
-        "    exit 100\n",
-        "fi\n",
-        "echo \"abaqus: $study done\"\n",
-    ));
+    s.push_str(
+        r#"[ -f "$deck/tavr.inp" ] || { echo "abaqus: $study has no deck ($deck/tavr.inp)" >&2; exit 100; }
+me=${SLURM_JOB_ID:-}
+[ -z "${SLURM_ARRAY_JOB_ID:-}" ] || me=${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}
+mkdir -p "$dir" "$scratch"
+trap 'rm -rf "$scratch"' EXIT
+cd "$dir"
+finished() { grep -qs 'THE ANALYSIS HAS COMPLETED SUCCESSFULLY' tavr.sta; }
+failed() { grep -qs 'THE ANALYSIS HAS NOT BEEN COMPLETED' tavr.sta; }
+same_deck() { cmp -s "$deck/tavr.inp" tavr.inp; }
+# The Slurm job that last ran Abaqus here (tavr.slurm-job) is over: this is its requeue, or
+# squeue no longer lists it (cancelled, timed out, node failure).
+previous_over() {
+    [ "${SLURM_RESTART_COUNT:-0}" -gt 0 ] && return 0
+    local job states
+    job=$(cat tavr.slurm-job 2>/dev/null) && [ -n "$job" ] || return 0
+    if states=$(squeue -h -j "$job" -o %T 2>"$scratch/squeue.err"); then
+        [ -z "$states" ]
+    else
+        grep -qs 'Invalid job id' "$scratch/squeue.err"
+    fi
+}
+if same_deck && finished; then
+    echo "abaqus: $study already done with this deck"
+    exit 0
+fi
+if ! previous_over; then
+    echo "abaqus: $study: Slurm job $(cat tavr.slurm-job) still runs Abaqus in $dir (or squeue cannot tell); not touching it" >&2
+    exit 97
+fi
+rc=0
+if same_deck && [ -f tavr.res ] && [ -f tavr.abq ] && ! failed; then
+    # An analysis of this deck was interrupted (requeue, kill, time limit): go on from its
+    # restart files. Its Abaqus is dead, so its lock file is stale.
+    if [ "${SLURM_RESTART_COUNT:-0}" -gt 0 ]; then
+        echo "abaqus: $study: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files"
+    else
+        echo "abaqus: $study: the analysis of Slurm job $(cat tavr.slurm-job) is over unfinished, recovering from the restart files"
+    fi
+    rm -f tavr.lck
+    echo "$me" > tavr.slurm-job
+    "$abaqus" job=tavr recover cpus="$cpus" scratch="$scratch" interactive || rc=$?
+else
+    # A new or changed deck, or a failed analysis: start clean (stale .lck/.odb files make
+    # Abaqus refuse to run).
+    find . -mindepth 1 -maxdepth 1 -exec rm -rf {} +
+    cp -R "$deck"/. .
+    "$abaqus" job=tavr_datacheck input=tavr.inp datacheck cpus=1 scratch="$scratch" interactive || {
+        echo "abaqus: $study: datacheck failed (exit $?); see $dir/tavr_datacheck.dat" >&2
+        exit 100
+    }
+    echo "$me" > tavr.slurm-job
+    "$abaqus" job=tavr input=tavr.inp cpus="$cpus" scratch="$scratch" interactive || rc=$?
+fi
+if [ "$rc" -ne 0 ] || ! finished; then
+    echo "abaqus: $study: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg" >&2
+    exit 100
+fi
+echo "abaqus: $study done"
+"#,
+    );
     s
 }
 

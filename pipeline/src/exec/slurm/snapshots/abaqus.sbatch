@@ -9,7 +9,7 @@
 # `pipeline submit --with-abaqus`: one task = the Abaqus analysis of one study's deck (studies/<id>/deck/tavr.inp).
 # 1. datacheck on one core (5 licence tokens): a deck Abaqus refuses fails here, in seconds.
 # 2. The analysis runs on cpus=N (the task's CPUs, 8 unless Slurm says) and checks out floor(5 * N^0.422) tokens (12 at 8).
-# 3. Requeued by Slurm mid-analysis: `recover` continues from the restart files (tavr.res, tavr.abq, ...).
+# 3. An analysis of this deck interrupted (requeued, or its job cancelled or timed out): `recover` continues from the restart files (tavr.res, tavr.abq, ...).
 # Usage: sbatch --array=0-N [--dependency=…] THIS_SCRIPT OFFSET
 set -euo pipefail
 module load gcc/12
@@ -25,20 +25,45 @@ cpus=${SLURM_CPUS_PER_TASK:-8}
 scratch=${TMPDIR:-/tmp}/abaqus-"${SLURM_JOB_ID:-$$}"
 abaqus=abaqus
 [ -f "$deck/tavr.inp" ] || { echo "abaqus: $study has no deck ($deck/tavr.inp)" >&2; exit 100; }
+me=${SLURM_JOB_ID:-}
+[ -z "${SLURM_ARRAY_JOB_ID:-}" ] || me=${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}
 mkdir -p "$dir" "$scratch"
 trap 'rm -rf "$scratch"' EXIT
 cd "$dir"
 finished() { grep -qs 'THE ANALYSIS HAS COMPLETED SUCCESSFULLY' tavr.sta; }
 failed() { grep -qs 'THE ANALYSIS HAS NOT BEEN COMPLETED' tavr.sta; }
 same_deck() { cmp -s "$deck/tavr.inp" tavr.inp; }
+# The Slurm job that last ran Abaqus here (tavr.slurm-job) is over: this is its requeue, or
+# squeue no longer lists it (cancelled, timed out, node failure).
+previous_over() {
+    [ "${SLURM_RESTART_COUNT:-0}" -gt 0 ] && return 0
+    local job states
+    job=$(cat tavr.slurm-job 2>/dev/null) && [ -n "$job" ] || return 0
+    if states=$(squeue -h -j "$job" -o %T 2>"$scratch/squeue.err"); then
+        [ -z "$states" ]
+    else
+        grep -qs 'Invalid job id' "$scratch/squeue.err"
+    fi
+}
 if same_deck && finished; then
     echo "abaqus: $study already done with this deck"
     exit 0
 fi
+if ! previous_over; then
+    echo "abaqus: $study: Slurm job $(cat tavr.slurm-job) still runs Abaqus in $dir (or squeue cannot tell); not touching it" >&2
+    exit 97
+fi
 rc=0
-if [ "${SLURM_RESTART_COUNT:-0}" -gt 0 ] && same_deck && [ -f tavr.res ] && [ -f tavr.abq ] && ! failed; then
-    echo "abaqus: $study: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files"
+if same_deck && [ -f tavr.res ] && [ -f tavr.abq ] && ! failed; then
+    # An analysis of this deck was interrupted (requeue, kill, time limit): go on from its
+    # restart files. Its Abaqus is dead, so its lock file is stale.
+    if [ "${SLURM_RESTART_COUNT:-0}" -gt 0 ]; then
+        echo "abaqus: $study: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files"
+    else
+        echo "abaqus: $study: the analysis of Slurm job $(cat tavr.slurm-job) is over unfinished, recovering from the restart files"
+    fi
     rm -f tavr.lck
+    echo "$me" > tavr.slurm-job
     "$abaqus" job=tavr recover cpus="$cpus" scratch="$scratch" interactive || rc=$?
 else
     # A new or changed deck, or a failed analysis: start clean (stale .lck/.odb files make
@@ -49,6 +74,7 @@ else
         echo "abaqus: $study: datacheck failed (exit $?); see $dir/tavr_datacheck.dat" >&2
         exit 100
     }
+    echo "$me" > tavr.slurm-job
     "$abaqus" job=tavr input=tavr.inp cpus="$cpus" scratch="$scratch" interactive || rc=$?
 fi
 if [ "$rc" -ne 0 ] || ! finished; then
