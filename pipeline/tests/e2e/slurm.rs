@@ -664,6 +664,19 @@ fn real_slurm_packs_12_studies_in_3_tasks_isolates_a_failure_and_resubmits_only_
         "{logs}"
     );
 
+    // The tasks recorded their stage times, which the next submission's default packing
+    // uses instead of the fallback estimate.
+    assert!(run_dir.join("slurm/times-gpu-4.json").is_file(), "{logs}");
+    let (code, out, err) = cl.pipeline(&["submit", cohort_s, "--dry-run", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let dry: serde_json::Value = serde_json::from_str(&out).expect("jobs json");
+    assert!(
+        dry["packing"]
+            .as_str()
+            .is_some_and(|p| p.contains("the median of this work dir's earlier runs")),
+        "{dry}"
+    );
+
     // Re-submit: only what is not done (q02, q03 and the failing q05), and nothing finished
     // is rewritten.
     std::fs::remove_file(&lease).expect("release lease");

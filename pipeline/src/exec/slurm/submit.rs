@@ -442,10 +442,11 @@ fn warn_time_limits(groups: &[Group], profile: &Profile, per_task: usize, packin
     }
 }
 
-/// Estimated seconds per study of the slowest stage group, from the stage times that
-/// `pipeline run` recorded in this work dir (`runs/*/summary.json`; the newest time of each
-/// study × stage): per group the median over studies of the sum of its stages' times, then
-/// the largest group. `None` when no run timed any stage.
+/// Estimated seconds per study of the slowest stage group, from the stage times recorded in
+/// this work dir — by `pipeline run` (`runs/*/summary.json`) and by Slurm tasks
+/// (`runs/*/slurm/times-*.json`, the same shape) —, the newest time of each study × stage:
+/// per group the median over studies of the sum of its stages' times, then the largest
+/// group. `None` when nothing timed any stage.
 pub fn study_seconds(store: &Store, groups: &[Group]) -> Option<f64> {
     let mut runs: Vec<PathBuf> = std::fs::read_dir(store.runs_dir())
         .ok()?
@@ -453,9 +454,26 @@ pub fn study_seconds(store: &Store, groups: &[Group]) -> Option<f64> {
         .map(|e| e.path())
         .collect();
     runs.sort();
-    let mut times: std::collections::BTreeMap<(String, String), f64> = Default::default();
+    let mut files: Vec<PathBuf> = Vec::new();
     for run in runs {
-        let Ok(text) = std::fs::read_to_string(run.join("summary.json")) else {
+        files.push(run.join("summary.json"));
+        let mut times: Vec<PathBuf> = std::fs::read_dir(run.join("slurm"))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("times-") && n.ends_with(".json"))
+            })
+            .collect();
+        times.sort();
+        files.extend(times);
+    }
+    let mut times: std::collections::BTreeMap<(String, String), f64> = Default::default();
+    for file in files {
+        let Ok(text) = std::fs::read_to_string(&file) else {
             continue;
         };
         let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
@@ -547,7 +565,7 @@ mod tests {
     use crate::stages::testing;
 
     #[test]
-    fn study_time_is_the_median_of_the_slowest_group_and_newest_runs_win() {
+    fn study_time_is_the_median_of_the_slowest_group_and_newest_times_win() {
         let dir = tempfile::tempdir().expect("tmp");
         let store = Store::new(dir.path());
         let groups = stage_groups(testing::registry());
@@ -583,5 +601,14 @@ mod tests {
             ]),
         );
         assert_eq!(study_seconds(&store, &groups), Some(20.0));
+        // A Slurm task's times (runs/<id>/slurm/times-*.json) count as well.
+        let d = store.runs_dir().join("20260103T000000Z-1/slurm");
+        std::fs::create_dir_all(&d).expect("mkdir");
+        std::fs::write(
+            d.join("times-cpu-0.json"),
+            serde_json::json!({"studies": [{"id": "s3", "stages": [st("c", 50.0)]}]}).to_string(),
+        )
+        .expect("write");
+        assert_eq!(study_seconds(&store, &groups), Some(30.0));
     }
 }

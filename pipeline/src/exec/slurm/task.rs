@@ -14,6 +14,10 @@
 //!    `state/<study>/<stage>.json` and the next study runs all the same.
 //! 4. Release the lease, print `<study>/<group>: done | FAILED …`.
 //!
+//! At the end the task writes the times of the stages it ran to
+//! `runs/<id>/slurm/times-<group>-<index>.json` (a run summary's shape), from which the next
+//! submission estimates the time per study for its default packing.
+//!
 //! One study at a time keeps a task's memory that of one study and its length `K` × the time
 //! per study, which is what the default packing assumes (`layout::default_studies_per_task`).
 //!
@@ -97,6 +101,7 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
         .and_then(|s| s.parse().ok())
         .unwrap_or(60);
     let mut verdicts: Vec<(String, Verdict)> = Vec::new();
+    let mut timed: Vec<serde_json::Value> = Vec::new();
     for id in &ids {
         let mut one = cohort.clone();
         one.studies.retain(|s| &s.info.id == id);
@@ -109,8 +114,12 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
         } else {
             match Lease::acquire(&cohort.work_dir, id, Duration::from_secs(wait)) {
                 Ok(lease) => {
-                    let v = run_study(&one, registry, &store, group);
+                    let mut times = Vec::new();
+                    let v = run_study(&one, registry, &store, group, &mut times);
                     drop(lease);
+                    if !times.is_empty() {
+                        timed.push(serde_json::json!({ "id": id, "stages": times }));
+                    }
                     // Planning errors too stay with their study.
                     v.unwrap_or_else(|e| Verdict::Failed(format!("{e:#}")))
                 }
@@ -129,6 +138,17 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
         verdicts.push((id.clone(), verdict));
     }
 
+    // The stage times of this task, for the next submission's default packing
+    // (`submit::study_seconds`), in the shape of a run's `summary.json`.
+    if !timed.is_empty()
+        && let Some(dir) = task.studies.parent()
+    {
+        let path = dir.join(format!("times-{gname}-{}.json", task.index));
+        let body = serde_json::json!({ "studies": timed }).to_string();
+        if let Err(e) = crate::store::write_atomic(&path, body.as_bytes()) {
+            eprintln!("warning: cannot write `{}`: {e}", path.display());
+        }
+    }
     let done = verdicts.iter().filter(|(_, v)| *v == Verdict::Done).count();
     if verdicts.len() > 1 {
         println!(
@@ -154,6 +174,7 @@ fn run_study(
     registry: &'static Registry,
     store: &Store,
     group: &super::layout::Group,
+    times: &mut Vec<serde_json::Value>,
 ) -> anyhow::Result<Verdict> {
     let digests = DigestCache::open(store.digest_cache_path());
     let mut plan = plan::plan(cohort, registry, store, &digests, &PlanOptions::default())
@@ -252,8 +273,11 @@ fn run_study(
         .filter(|(j, _)| in_group(j.stage))
     {
         match (&o.status, &j.key) {
-            (Status::Done { .. }, Some(key)) => {
+            (Status::Done { cached }, Some(key)) => {
                 let _ = store.link_study(&j.study, j.stage, key);
+                if let (false, Some(d)) = (cached, o.duration_s) {
+                    times.push(serde_json::json!({ "stage": j.stage, "duration_s": d }));
+                }
             }
             // Not selected (e.g. a stage the cohort does not configure) is not a failure.
             (Status::Skipped { .. }, _) if matches!(j.action, Action::NotSelected) => {}
