@@ -704,6 +704,16 @@ fn real_slurm_packs_12_studies_in_3_tasks_isolates_a_failure_and_resubmits_only_
         assert_eq!(after.get(key), Some(stamp), "entry {key} was rewritten");
     }
     assert!(done("q02") && done("q03") && !done("q05"));
+    // `pipeline status` maps the packed task back to each of its studies.
+    let (code, out, err) = cl.pipeline(&["status", cohort_s]);
+    assert!(code == 0 || code == 100, "{err}");
+    for s in ["q02", "q03", "q05"] {
+        assert!(
+            out.lines()
+                .any(|l| l.trim_start().starts_with(s) && l.contains("gpu:COMPLETED")),
+            "{s}:\n{out}"
+        );
+    }
     // The store matches a local run of the same cohort, failing study aside.
     let local = c.path("work-local");
     let local_cohort = c.cohort("local.yaml", &local, &studies, &none, "jobs: 1");
