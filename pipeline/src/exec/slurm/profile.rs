@@ -128,12 +128,12 @@ pub struct Abaqus {
     pub resources: Resources,
 }
 
-/// Abaqus analysis tokens a job on `cpus` cores checks out: `floor(5 × cpus^0.422)` (Abaqus
-/// Installation and Licensing Guide, "Determining the number of analysis tokens": 1 core 5
-/// tokens, 2 → 6, 4 → 8, 8 → 12, 16 → 16, 32 → 21, 64 → 28, 128 → 38).
+/// Abaqus analysis tokens a job on `cpus` cores checks out: `floor(5 × cpus^0.422)` (SIMULIA,
+/// Abaqus Installation and Licensing Guide, the analysis-token rule for parallel jobs: 1 core
+/// 5 tokens, 2 → 6, 4 → 8, 8 → 12, 16 → 16, 32 → 21, 64 → 28, 128 → 38).
 pub fn abaqus_tokens(cpus: u32) -> u32 {
     let n = f64::from(cpus.max(1));
-    // `as` saturates; the value is at most 5 × 4294967295^0.422 ≈ 56,000.
+    // `as` saturates; the value is at most 5 × 4294967295^0.422 ≈ 58,000.
     (5.0 * n.powf(0.422)).floor() as u32
 }
 
