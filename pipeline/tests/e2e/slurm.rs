@@ -667,6 +667,15 @@ fn real_slurm_packs_12_studies_in_3_tasks_isolates_a_failure_and_resubmits_only_
     // The tasks recorded their stage times, which the next submission's default packing
     // uses instead of the fallback estimate.
     assert!(run_dir.join("slurm/times-gpu-4.json").is_file(), "{logs}");
+    // ... the killed task too, for the studies it finished before it was killed.
+    let killed = json(&run_dir.join("slurm/times-gpu-0.json"));
+    let timed: Vec<&str> = killed["studies"]
+        .as_array()
+        .expect("studies")
+        .iter()
+        .filter_map(|s| s["id"].as_str())
+        .collect();
+    assert_eq!(timed, ["q00", "q01"], "{killed}");
     let (code, out, err) = cl.pipeline(&["submit", cohort_s, "--dry-run", "--json"]);
     assert_eq!(code, 0, "{err}");
     let dry: serde_json::Value = serde_json::from_str(&out).expect("jobs json");

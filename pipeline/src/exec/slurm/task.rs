@@ -14,7 +14,7 @@
 //!    `state/<study>/<stage>.json` and the next study runs all the same.
 //! 4. Release the lease, print `<study>/<group>: done | FAILED …`.
 //!
-//! At the end the task writes the times of the stages it ran to
+//! After each study the task (re)writes the times of the stages it ran so far to
 //! `runs/<id>/slurm/times-<group>-<index>.json` (a run summary's shape), from which the next
 //! submission estimates the time per study for its default packing.
 //!
@@ -119,6 +119,7 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
                     drop(lease);
                     if !times.is_empty() {
                         timed.push(serde_json::json!({ "id": id, "stages": times }));
+                        save_times(task, gname, &timed);
                     }
                     // Planning errors too stay with their study.
                     v.unwrap_or_else(|e| Verdict::Failed(format!("{e:#}")))
@@ -138,17 +139,6 @@ pub fn run_task(task: &Task<'_>, registry: &'static Registry) -> anyhow::Result<
         verdicts.push((id.clone(), verdict));
     }
 
-    // The stage times of this task, for the next submission's default packing
-    // (`submit::study_seconds`), in the shape of a run's `summary.json`.
-    if !timed.is_empty()
-        && let Some(dir) = task.studies.parent()
-    {
-        let path = dir.join(format!("times-{gname}-{}.json", task.index));
-        let body = serde_json::json!({ "studies": timed }).to_string();
-        if let Err(e) = crate::store::write_atomic(&path, body.as_bytes()) {
-            eprintln!("warning: cannot write `{}`: {e}", path.display());
-        }
-    }
     let done = verdicts.iter().filter(|(_, v)| *v == Verdict::Done).count();
     if verdicts.len() > 1 {
         println!(
@@ -296,6 +286,20 @@ fn run_study(
     } else {
         Verdict::Failed(failed.join("; "))
     })
+}
+
+/// The stage times of this task so far, for the next submission's default packing
+/// (`submit::study_seconds`), in the shape of a run's `summary.json`; rewritten after each
+/// study, so a task killed later still leaves them.
+fn save_times(task: &Task<'_>, group: &str, timed: &[serde_json::Value]) {
+    let Some(dir) = task.studies.parent() else {
+        return;
+    };
+    let path = dir.join(format!("times-{group}-{}.json", task.index));
+    let body = serde_json::json!({ "studies": timed }).to_string();
+    if let Err(e) = crate::store::write_atomic(&path, body.as_bytes()) {
+        eprintln!("warning: cannot write `{}`: {e}", path.display());
+    }
 }
 
 fn remove_leftovers(store: &Store, key: &str) {
