@@ -161,7 +161,8 @@ pub struct AbaqusRun<'a> {
 ///    Slurm job that ran it (recorded in `tavr.slurm-job`) is over: this task is its requeue
 ///    (`SLURM_RESTART_COUNT` > 0, same job id), or `squeue` no longer lists it (cancelled,
 ///    timed out, node failure; then re-submitted). Its Abaqus is dead, so its `tavr.lck` is
-///    removed first.
+///    removed first. The restart file exists only when the deck asks for it
+///    (`*RESTART, WRITE`); otherwise an interrupted analysis starts over.
 ///
 /// A finished analysis of the same deck is not redone; a new or changed deck, or an analysis
 /// that failed, starts clean. While the recorded job is still queued or running (a duplicate
