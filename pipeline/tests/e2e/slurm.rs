@@ -281,6 +281,8 @@ fn entry_stamps(work: &Path) -> BTreeMap<String, (u64, i64, i64)> {
         .into_iter()
         .flatten()
         .flatten()
+        // `store/.tmp` holds unpublished attempts (a killed task's), not entries.
+        .filter(|d| d.file_name() != ".tmp")
     {
         for e in shard.path().read_dir().into_iter().flatten().flatten() {
             if let Ok(m) = std::fs::metadata(e.path().join("job.json")) {
@@ -359,19 +361,26 @@ fn real_slurm_submit_matches_local_run_and_cancel_resubmit_is_idempotent() {
     assert!(out.contains("nothing to submit"), "{out}");
 
     // 2. scancel a running array, re-submit: finishes without redoing finished jobs. One
-    // task at a time, each sleeping 2 s first, so the cancel lands mid-array.
+    // study per task (the default would pack all 3 into one), one task at a time, each
+    // sleeping 2 s first, so the cancel lands mid-array.
     let slow = c.path("slow.yaml");
     let profile = std::fs::read_to_string(ci_profile()).expect("ci profile");
     std::fs::write(
         &slow,
-        format!("{profile}throttle: 1\nsetup: [\"sleep 2\"]\n"),
+        format!("{profile}throttle: 1\nstudies_per_task: 1\nsetup: [\"sleep 2\"]\n"),
     )
     .expect("write profile");
     let t0 = Instant::now();
     let jobs = cl.submit(&cancel_cohort, &slow);
     let first = ids(&jobs);
     let array = first[0].clone();
-    let done = |s: &str| cancel_work.join(format!("studies/{s}/crop")).exists();
+    // Done = the link and the last-key record, which the executor writes after the entry and
+    // the link, so the cancel cannot land between them (a study killed there keeps a stray temp file in
+    // `state/` that no re-submission would look at).
+    let done = |s: &str| {
+        cancel_work.join(format!("studies/{s}/crop")).exists()
+            && cancel_work.join(format!("state/{s}/crop.json")).exists()
+    };
     while !STUDIES.iter().any(|s| done(s)) {
         assert!(
             t0.elapsed() < Duration::from_secs(120),
@@ -425,9 +434,15 @@ fn real_slurm_submit_matches_local_run_and_cancel_resubmit_is_idempotent() {
     for (key, stamp) in &before {
         assert_eq!(after.get(key), Some(stamp), "entry {key} was rewritten");
     }
+    let c = artifacts(&cancel_work);
+    let differ: Vec<&String> = c
+        .keys()
+        .chain(b.keys())
+        .filter(|k| c.get(*k) != b.get(*k))
+        .collect();
     assert!(
-        artifacts(&cancel_work) == b,
-        "cancelled + resubmitted artifacts differ from the local run"
+        differ.is_empty(),
+        "cancelled + resubmitted artifacts differ from the local run: {differ:?}"
     );
     // Nothing left in store/.tmp or leases/.
     assert!(

@@ -205,6 +205,7 @@ fn run_study(
             remove_leftovers(store, &key.0);
         }
     }
+    repair_records(store, &plan, &in_group);
     if !plan.jobs.iter().any(|j| todo(&j.action)) {
         for j in plan.jobs.iter().filter(|j| in_group(j.stage)) {
             if let Some(key) = &j.key {
@@ -299,6 +300,43 @@ fn save_times(task: &Task<'_>, group: &str, timed: &[serde_json::Value]) {
     let body = serde_json::json!({ "studies": timed }).to_string();
     if let Err(e) = crate::store::write_atomic(&path, body.as_bytes()) {
         eprintln!("warning: cannot write `{}`: {e}", path.display());
+    }
+}
+
+/// What a task killed between publishing a job and writing its records leaves behind, for
+/// the study whose lease the caller holds: temp files of interrupted atomic writes in
+/// `state/<study>/` and `studies/<study>/` are removed, and a published (fresh) job of the
+/// group whose last-key record is missing gets it, as `pipeline run` would have written it.
+fn repair_records(store: &Store, plan: &plan::Plan, in_group: &dyn Fn(&str) -> bool) {
+    let Some(study) = plan.jobs.first().map(|j| j.study.clone()) else {
+        return;
+    };
+    for dir in [
+        store.last_key_path(&study, "x"),
+        store.study_link(&study, "x"),
+    ]
+    .iter()
+    .filter_map(|p| p.parent().map(Path::to_path_buf))
+    {
+        for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            if e.file_name()
+                .to_string_lossy()
+                .starts_with(crate::store::TEMP_PREFIX)
+            {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    for j in plan
+        .jobs
+        .iter()
+        .filter(|j| in_group(j.stage) && matches!(j.action, Action::Fresh))
+    {
+        if let Some(parts) = &j.parts
+            && !store.last_key_path(&j.study, j.stage).exists()
+        {
+            let _ = store.record_last_key(&j.study, j.stage, parts, None);
+        }
     }
 }
 
