@@ -148,6 +148,7 @@ fn model_checks(cohort: &cohort::Cohort, registry: &Registry) -> Vec<String> {
         },
         _ => None,
     };
+    let deck = registry.get("deck");
     let (Some(crop), Some(heart)) = (registry.get("crop"), registry.get("heart")) else {
         return problems;
     };
@@ -185,6 +186,13 @@ fn model_checks(cohort: &cohort::Cohort, registry: &Registry) -> Vec<String> {
                 "{}: backend `{name}` is not built into this binary (hint: `cargo build --release -p pipeline --features tavr-infer/{name}`, or use `flex`)",
                 field("heart", &["backend"])
             ));
+        }
+        if let Some(deck) = deck
+            && let Ok(v) = deck.bind(&cohort.options_for(study, "deck"), Some(&study.info))
+            && let Ok(p) = serde_json::from_value::<tavr_deck::DeckParams>(v)
+            && let Err(e) = p.device.check()
+        {
+            push(format!("{}: {e}", field("deck", &["device"])));
         }
     }
     problems
@@ -259,6 +267,29 @@ mod tests {
         assert!(
             p[0].starts_with("studies[0] (s1): `stages.crop.size`/`spacing_mm`: crop is 96³"),
             "{p:?}"
+        );
+    }
+
+    #[test]
+    fn a_device_the_library_lacks_is_a_problem_naming_the_field() {
+        let f = Fixture::new(INPUT_64, CONFIG);
+        let p = f.problems(
+            "stages:\n  deck: { device: { family: no-such-frame } }\n",
+            "",
+        );
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert!(p[0].starts_with("`stages.deck.device`: "), "{p:?}");
+        assert!(p[0].contains("no device family `no-such-frame`"), "{p:?}");
+        let p = f.problems("", ", stages: { deck: { device: { size_mm: 31 } } }");
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert!(
+            p[0].starts_with("studies[0] (s1): `stages.deck.device`: "),
+            "{p:?}"
+        );
+        assert!(p[0].contains("has no 31 mm size"), "{p:?}");
+        assert_eq!(
+            f.problems("stages:\n  deck: { device: { size_mm: 29 } }\n", ""),
+            Vec::<String>::new()
         );
     }
 

@@ -878,7 +878,10 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
         .expect("scontrol requeue");
     assert!(st.success(), "scontrol requeue {task}");
     // A requeued job is held back (BeginTime, about 2 min); let it start again now, until the
-    // requeued incarnation has called Abaqus.
+    // requeued incarnation has called Abaqus. Not within the requeue's own second: slurmd
+    // rejects a credential created in the second it revoked the old one ("Job credential
+    // revoked"), and the job then ends with exit 1 instead of running again.
+    std::thread::sleep(Duration::from_secs(3));
     let t1 = Instant::now();
     while !lines().contains("phantom-000 restart=1") {
         let _ = cl

@@ -69,6 +69,31 @@ pub struct DeviceChoice {
     pub size_mm: Option<f64>,
 }
 
+impl DeviceChoice {
+    /// That the family is in the library and holds the fixed size, if one is asked for: what
+    /// `pipeline validate` checks before any study runs.
+    pub fn check(&self) -> Result<(), DeckError> {
+        let fam = family(self.family.as_deref().unwrap_or(DEFAULT_FAMILY))?;
+        match self.size_mm {
+            Some(want) if !fam.sizes.iter().any(|s| (s.size_mm - want).abs() < 1e-9) => {
+                Err(DeckError::Param {
+                    field: "device",
+                    reason: format!(
+                        "family `{}` has no {want} mm size (it has: {})",
+                        fam.family,
+                        fam.sizes
+                            .iter()
+                            .map(|s| format!("{} mm", s.size_mm))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
 /// The device a deck was made with, and why (recorded in `deck.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ChosenDevice {

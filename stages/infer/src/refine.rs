@@ -20,9 +20,11 @@
 //!    `κ` lets `u` fade to 0 where no edge was found (the LV apex, a stretch of wall against
 //!    another bright chamber), so the net's prediction stands there. A field this smooth moves
 //!    both faces of the ~2 mm wall and the leaflets' hinges together.
-//! 3. **Validity.** The step is applied at full length, or halved (up to 4 times) until no
-//!    element that was valid before has a scaled Jacobian ≤ 0; if none is, the iteration
-//!    is dropped and refinement stops.
+//! 3. **Quality.** The step is applied at full length, or halved (up to 4 times) until no
+//!    element's scaled Jacobian falls below `min(min_scaled_jacobian, its value before)`: no
+//!    element inverts, and none is pushed under the bound (0.1 by default, above the 0.05 at
+//!    which `qc` fails a mesh); if no step qualifies, the iteration is dropped and refinement
+//!    stops.
 //!
 //! Written here rather than taken from a library: it is a 1-D edge search and a kernel sum on
 //! ~2,000 surface nodes, and it must respect the template's layered-hex structure.
@@ -54,6 +56,9 @@ pub struct RefineParams {
     pub lumen_min_hu: f64,
     /// Least drop across an edge (HU; default 100, the `qc` edge contrast).
     pub edge_contrast_hu: f64,
+    /// No step may push an element's scaled Jacobian below this (or below its value before the
+    /// step, if that is lower); default 0.1, above `qc`'s 0.05 failure bound.
+    pub min_scaled_jacobian: f64,
 }
 
 impl Default for RefineParams {
@@ -65,6 +70,7 @@ impl Default for RefineParams {
             smooth_mm: 5.0,
             lumen_min_hu: 150.0,
             edge_contrast_hu: 100.0,
+            min_scaled_jacobian: 0.1,
         }
     }
 }
@@ -84,6 +90,12 @@ impl RefineParams {
         pos("search_mm", self.search_mm)?;
         pos("smooth_mm", self.smooth_mm)?;
         pos("edge_contrast_hu", self.edge_contrast_hu)?;
+        if !(self.min_scaled_jacobian.is_finite() && self.min_scaled_jacobian < 1.0) {
+            return Err(format!(
+                "heart.refine.min_scaled_jacobian must be a number below 1, got {}",
+                self.min_scaled_jacobian
+            ));
+        }
         if !self.lumen_min_hu.is_finite() {
             return Err("heart.refine.lumen_min_hu must be a number".into());
         }
@@ -182,13 +194,14 @@ fn find_edge(s: &WorldSampler<'_>, x: [f64; 3], n: [f64; 3], p: &RefineParams) -
     (inner >= p.lumen_min_hu && inner - outer >= p.edge_contrast_hu).then_some(t)
 }
 
-fn count_invalid(mesh: &Mesh) -> Vec<bool> {
+/// Scaled Jacobian of every element (NaN for a degenerate one counts as −1).
+fn scaled_jacobians(mesh: &Mesh) -> Vec<f64> {
     mesh.elements
         .iter()
         .map(|el| {
             let x = el.coords(&mesh.nodes);
             let sj = scaled_jacobian(el.kind, &x[..el.nodes().len()]);
-            !(sj > 0.0)
+            if sj.is_nan() { -1.0 } else { sj }
         })
         .collect()
 }
@@ -197,7 +210,10 @@ fn count_invalid(mesh: &Mesh) -> Vec<bool> {
 pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRecord, Skip> {
     let sampler = WorldSampler::new(ct).ok_or(Skip::SingularAffine)?;
     let start = mesh.nodes.clone();
-    let invalid_before = count_invalid(mesh);
+    let floor: Vec<f64> = scaled_jacobians(mesh)
+        .into_iter()
+        .map(|sj| sj.min(p.min_scaled_jacobian))
+        .collect();
     let mut rec = RefineRecord {
         lumen_nodes: 0,
         edge_fraction: Vec::new(),
@@ -254,12 +270,8 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             for (x, (b, u)) in mesh.nodes.iter_mut().zip(before.iter().zip(&field)) {
                 *x = add(*b, *u, step);
             }
-            let bad = count_invalid(mesh);
-            if bad
-                .iter()
-                .zip(&invalid_before)
-                .all(|(&now, &was)| !now || was)
-            {
+            let now = scaled_jacobians(mesh);
+            if now.iter().zip(&floor).all(|(&sj, &f)| sj >= f) {
                 accepted = true;
                 break;
             }
@@ -372,7 +384,7 @@ mod tests {
         let r = mean_inner_radius(&m);
         assert!((r - 13.0).abs() < 0.25, "inner radius {r} (record {rec:?})");
         assert!(rec.edge_fraction[0] > 0.95, "{rec:?}");
-        assert!(count_invalid(&m).iter().all(|&b| !b));
+        assert!(scaled_jacobians(&m).iter().all(|&sj| sj >= 0.1));
         // Already on the edge: hardly moves.
         let mut m = tube(13.0);
         let rec = refine(&mut m, &ct, &RefineParams::default()).unwrap();
