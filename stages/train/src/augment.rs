@@ -1,4 +1,5 @@
-//! Random B-spline deformation augmentation (deepcarve-method.md §12.3): the same B-spline +
+//! Random B-spline deformation augmentation (the DeepCarve reference implementation's training
+//! augmenter, `bspline_deform_sigma`/`_order`/`_chance` of its config): the same B-spline +
 //! scaling-and-squaring transform as the net's head, with control-point spacing 12 and
 //! order 3; with probability 0.9 the control points are i.i.d. uniform in
 //! `±(N / cp) / 2 · 0.1` normalised units, else zero. The image is resampled at `x + u(x)`

@@ -6,7 +6,8 @@
 //! mesh's bounding-box centre (the template frame's origin) moved by a known offset
 //! ([`CropCentre::Truth`]): training on crops jittered around the truth teaches the net to undo
 //! an offset without learning the locator's bias, which is what the heart stage's re-centring
-//! passes need (deepcarve-method.md §7.2: place roughly → run → re-centre → run again).
+//! passes need (the loop the reference implementation's 3D Slicer module offers by hand: place
+//! roughly → run → re-centre on the prediction → run again).
 
 use std::path::{Path, PathBuf};
 

@@ -1,4 +1,5 @@
-//! DeepCarve training and evaluation (issue 7; paper §IV-C, deepcarve-method.md §12).
+//! DeepCarve training and evaluation (issue 7; Pak et al., IEEE TMI 2024, §IV-C, and the losses
+//! and augmentation of its reference implementation's training configuration).
 //!
 //! - [`data`]: labelled studies → crops (exactly as the crop stage makes them) and truth point
 //!   clouds per component, from a truth mesh or from label maps ([`labels`], by marching cubes:

@@ -78,7 +78,7 @@ impl Default for TrainParams {
             input_size: 64,
             fov_mm: 160.0,
             net: NetConfig::default(),
-            // Reference lr and optimiser (deepcarve-method.md §12.1).
+            // The reference implementation's rate and optimiser: Adam, lr 1e-4, batch 1.
             lr: 1e-4,
             steps: 1000,
             seed: 1234,

@@ -1,5 +1,7 @@
 //! Per-study lease of a Slurm task: `<work_dir>/leases/<study>.json`, created `O_EXCL`,
-//! holding `{host, pid, slurm_job, restart}` (robustness-rules §4.3 step 2).
+//! holding `{host, pid, slurm_job, restart}`: a lock file, not `flock`, because over NFS, where
+//! cluster work dirs usually live, `flock` is emulated with byte-range locks and depends on the
+//! server's lock manager (flock(2), NOTES).
 //!
 //! Array tasks of different studies share the work dir, so they cannot take the work-dir
 //! lock; the lease keeps two tasks (a duplicate, or an old submission still running) off the
