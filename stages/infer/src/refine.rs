@@ -32,6 +32,7 @@
 use serde::{Deserialize, Serialize};
 use tavr_mesh::Mesh;
 use tavr_mesh::quality::scaled_jacobian;
+use tavr_mesh::vec3::{add_scaled as add, dist2};
 use tavr_volume::{Volume, WorldSampler};
 
 /// Spacing of the samples along a node's normal (mm).
@@ -132,14 +133,6 @@ pub enum Skip {
     NoAorticWall,
     /// The CT's affine is singular.
     SingularAffine,
-}
-
-fn add(a: [f64; 3], b: [f64; 3], s: f64) -> [f64; 3] {
-    [a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]]
-}
-
-fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {
-    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum()
 }
 
 /// Lumen-surface nodes of the aortic wall with their unit normals (out of the lumen).

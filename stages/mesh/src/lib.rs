@@ -9,6 +9,7 @@
 //! - [`inp`]: Abaqus `.inp` writer and strict reader for flat decks.
 //! - [`inp_text`]: the ≤ 20-character number, id and data-line formatter of every deck writer.
 //! - [`vtu`]: VTK `.vtu` writer and reader (via vtkio) with quality cell data.
+//! - [`vec3`]: `[f64; 3]` arithmetic (sub, dot, cross, …) for every crate that does geometry.
 //!
 //! All file writes are atomic (temporary file in the same directory, fsync, rename).
 
@@ -18,6 +19,7 @@ pub mod inp;
 pub mod inp_text;
 pub mod mesh;
 pub mod quality;
+pub mod vec3;
 pub mod vtu;
 
 pub use element::{Element, ElementKind, FaceNodes};

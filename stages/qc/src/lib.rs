@@ -17,7 +17,6 @@
 pub mod image;
 pub mod mesh_checks;
 pub mod stage;
-mod vec3;
 
 use std::path::PathBuf;
 

@@ -8,7 +8,7 @@ use tavr_mesh::{ComponentKind, Mesh};
 
 use crate::QcError;
 use crate::stage::{QcParams, Verdict};
-use crate::vec3::{cross, dot, sub};
+use tavr_mesh::vec3::{cross, dot, sub};
 
 /// Relative thickness change of a thin component against the template.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -24,6 +24,7 @@
 
 use std::collections::HashMap;
 use std::sync::OnceLock;
+use tavr_mesh::vec3::{cross, dot, sub};
 
 /// Offsets of the 8 cube corners: corner `c` is at `(c & 1, c >> 1 & 1, c >> 2 & 1)`.
 fn corner(c: usize) -> [usize; 3] {
@@ -147,22 +148,6 @@ fn case_triangles(case: usize) -> Vec<[u8; 3]> {
         }
     }
     tris
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// A triangle surface: vertices and index triples.
