@@ -1,19 +1,13 @@
-//! Ascending-aorta finder: the bright tube of 16–48 mm that leaves the heart upwards.
-//!
-//! Not yet used by the `crop` stage (issue 24, item 3): on the public real CTA it finds the
-//! ascending aorta (radius 15 mm) where the blood-pool atlas centres the crop ~30 mm off, but
-//! on the generated phantoms step 4 picks their right-heart cylinder and often misses their
-//! tilted ascending aorta, so it cannot yet replace or bound the atlas. `examples/find_aorta.rs`
-//! prints both locators for a list of scans.
+//! Ascending-aorta finder: the bright tubes of 16–48 mm that leave the heart upwards, and the
+//! crop centre that puts the template's aortic root on one of them.
 //!
 //! A crop centre has to put the patient's aortic root where the template's is. On a whole
 //! chest CTA the blood pool holds four chambers, the pulmonary arteries, both venae cavae
 //! and the whole aorta, so a centre matched on the blood pool alone can land on any of them
-//! (issue 24: 52 mm "annulus" on the left atrium). The ascending aorta is the one structure
-//! with a shape the scan shows plainly: a contrast-filled tube of 25–40 mm diameter
-//! (normal adult ascending aorta ≤ 37 mm, Hager et al., J Thorac Cardiovasc Surg 2002) that
-//! runs up from the root, anterior and to the right of the descending aorta and right of the
-//! pulmonary trunk (Gray's Anatomy, 42nd ed., the mediastinum).
+//! (issue 24: on the public real CTA the blood-pool atlas centred the crop ~30 mm off, and the
+//! mesh landed on the left atrium). The ascending aorta is the one structure with a shape the
+//! scan shows plainly: a contrast-filled tube of 25–40 mm diameter (normal adult ascending
+//! aorta ≤ 37 mm, Hager et al., J Thorac Cardiovasc Surg 2002) that runs up from the root.
 //!
 //! 1. Resample the scan onto the world-aligned 2 mm lattice (axis 2 = superior), take the
 //!    3×3×3 median (CT noise), threshold to contrast blood `[min_hu, max_hu]`.
@@ -24,10 +18,14 @@
 //! 3. Link cross-sections of adjacent slices (≤ 2 slices gap, centres ≤ `link_mm` apart) into
 //!    tracks; a track of `≥ min_length_mm` is a tube, its axis the least-squares line of its
 //!    centres.
-//! 4. The ascending aorta is the tube of median radius ≥ `min_aorta_radius_mm` that lies
-//!    most anterior-right (largest `A + ½·R` of its lowest centre: the anatomy above); its
-//!    lowest cross-section is where the tube meets the heart, at the sinotubular junction
-//!    or the sinuses.
+//! 4. Which tube is the ascending aorta is not decided from the tubes alone: a ventricle's
+//!    cavity in its myocardium, the superior vena cava and the pulmonary trunk are tubes by
+//!    this test too, and the tracks of the aorta often run on through the LVOT into the left
+//!    ventricle. [`guided_centre`] lets the blood-pool atlas decide: every tube of median
+//!    radius ≥ `min_aorta_radius_mm` is a candidate, the atlas is matched among the crop
+//!    centres that put the template's root (`root_offset_mm` from the centre) within
+//!    `tolerance_mm` of the candidate's centre line (extended `below_mm` down its axis, to
+//!    the root under the free-standing part), and the candidate with the best match wins.
 //!
 //! Written here: a slice-wise tube tracker on a coarse grid is ~200 lines, and no crate in
 //! the workspace detects tubular structures.
@@ -35,8 +33,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::contrast::squared_edt_axes;
-use crate::crop::{resample, world_lattice};
 use crate::error::CropError;
+use crate::lattice::{resample, world_lattice};
 use crate::read::Volume;
 
 /// Parameters of the ascending-aorta finder (`crop.aorta` in a cohort).
@@ -78,6 +76,104 @@ impl Default for AortaParams {
     }
 }
 
+/// How the atlas locator uses the finder (`crop.auto_centre.aorta` in a cohort; module docs,
+/// step 4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AortaGuide {
+    /// Off: the atlas alone places the crop (crop stage version 1's locator).
+    pub enabled: bool,
+    pub finder: AortaParams,
+    /// Where the template puts its aortic root, the centroid of the three commissures,
+    /// relative to the crop centre (RAS mm): measured on `fea_templates/default-coarse`
+    /// (commissure centroid minus the centre of its nodes' bounding box, the point training
+    /// crops are centred on, `tavr_train::data`); 20 default and 25 `realistic` phantoms put
+    /// theirs at (19.0, −16.6, 18.7) ± 3 mm per axis.
+    pub root_offset_mm: [f64; 3],
+    /// How far below a tube's lowest free-standing cross-section the root may lie (mm): the
+    /// tracker stops where the sinuses touch the atria or the RVOT (their ring holds blood),
+    /// at or above the sinotubular junction; the commissures lie just under it, and the
+    /// template's junction is 20 mm above its annulus (`tavr_template`'s anatomy `z_stj`).
+    pub below_mm: f64,
+    /// Largest distance of the template's root from the tube's centre line (mm): about an
+    /// ascending-aorta radius, so the root stays inside the lumen the tube traces.
+    pub tolerance_mm: f64,
+}
+
+impl Default for AortaGuide {
+    fn default() -> Self {
+        AortaGuide {
+            enabled: true,
+            finder: AortaParams::default(),
+            root_offset_mm: [19.2, -17.8, 18.8],
+            below_mm: 25.0,
+            tolerance_mm: 10.0,
+        }
+    }
+}
+
+impl AortaGuide {
+    /// The first field out of range as `(field, value, reason)`, field names as in a cohort.
+    pub fn invalid(&self) -> Option<(&'static str, String, &'static str)> {
+        let f = &self.finder;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(f.grid_mm.is_finite() && f.grid_mm >= 0.5) {
+            let v = f.grid_mm.to_string();
+            return Some((
+                "auto_centre.aorta.finder.grid_mm",
+                v,
+                "must be at least 0.5 mm",
+            ));
+        }
+        if !(f.min_hu.is_finite() && f.max_hu.is_finite() && f.max_hu > f.min_hu) {
+            let v = format!("[{}, {}]", f.min_hu, f.max_hu);
+            return Some((
+                "auto_centre.aorta.finder.min_hu/max_hu",
+                v,
+                "needs min_hu < max_hu",
+            ));
+        }
+        if !(positive(f.min_radius_mm) && f.max_radius_mm > f.min_radius_mm) {
+            let v = format!("[{}, {}]", f.min_radius_mm, f.max_radius_mm);
+            return Some((
+                "auto_centre.aorta.finder.min_radius_mm/max_radius_mm",
+                v,
+                "needs 0 < min < max",
+            ));
+        }
+        if !(0.0..=1.0).contains(&f.max_ring_fraction) {
+            let v = f.max_ring_fraction.to_string();
+            return Some((
+                "auto_centre.aorta.finder.max_ring_fraction",
+                v,
+                "must be in [0, 1]",
+            ));
+        }
+        for (name, v) in [
+            ("auto_centre.aorta.finder.link_mm", f.link_mm),
+            ("auto_centre.aorta.finder.min_length_mm", f.min_length_mm),
+            (
+                "auto_centre.aorta.finder.min_aorta_radius_mm",
+                f.min_aorta_radius_mm,
+            ),
+            ("auto_centre.aorta.tolerance_mm", self.tolerance_mm),
+        ] {
+            if !positive(v) {
+                return Some((name, v.to_string(), "must be finite and positive"));
+            }
+        }
+        if !(self.below_mm.is_finite() && self.below_mm >= 0.0) {
+            let v = self.below_mm.to_string();
+            return Some(("auto_centre.aorta.below_mm", v, "must be finite and ≥ 0"));
+        }
+        if !self.root_offset_mm.iter().all(|v| v.is_finite()) {
+            let v = format!("{:?}", self.root_offset_mm);
+            return Some(("auto_centre.aorta.root_offset_mm", v, "must be finite"));
+        }
+        None
+    }
+}
+
 /// A tube found by the tracker (world RAS mm).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Tube {
@@ -90,13 +186,45 @@ pub struct Tube {
     pub radius_mm: f64,
     /// Its extent along S.
     pub length_mm: f64,
+    /// Its cross-sections bottom to top: (centre, inscribed radius mm).
+    #[serde(skip)]
+    pub sections: Vec<([f64; 3], f64)>,
+}
+
+impl Tube {
+    /// Distance (mm) from `x` to the tube's centre line: its cross-sections' centres joined
+    /// bottom to top, extended `below_mm` down its axis from the lowest.
+    pub fn distance_to_centreline(&self, x: [f64; 3], below_mm: f64) -> f64 {
+        let low = [0, 1, 2].map(|a| self.bottom[a] - below_mm * self.axis[a]);
+        let mut pts = vec![low];
+        pts.extend(self.sections.iter().map(|s| s.0));
+        if pts.len() == 1 {
+            pts.push(self.bottom);
+        }
+        pts.windows(2)
+            .map(|w| segment_distance(x, w[0], w[1]))
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+fn segment_distance(p: [f64; 3], a: [f64; 3], b: [f64; 3]) -> f64 {
+    let ab = [0, 1, 2].map(|i| b[i] - a[i]);
+    let ap = [0, 1, 2].map(|i| p[i] - a[i]);
+    let l2: f64 = ab.iter().map(|v| v * v).sum();
+    let t = if l2 > 0.0 {
+        ((0..3).map(|i| ab[i] * ap[i]).sum::<f64>() / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (0..3)
+        .map(|i| (ap[i] - t * ab[i]).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// What the finder saw.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AortaFinding {
-    /// The ascending aorta, if a tube qualifies.
-    pub ascending: Option<Tube>,
     /// Every tube, longest first (at most 8).
     pub tubes: Vec<Tube>,
     pub grid_mm: f64,
@@ -139,7 +267,6 @@ pub fn find(vol: &Volume, p: &AortaParams) -> Result<AortaFinding, CropError> {
     let h = p.grid_mm;
     let (grid, dims) = world_lattice(vol, h);
     let mut out = AortaFinding {
-        ascending: None,
         tubes: Vec::new(),
         grid_mm: h,
     };
@@ -256,18 +383,11 @@ pub fn find(vol: &Volume, p: &AortaParams) -> Result<AortaFinding, CropError> {
                 axis: axis_fit(tr),
                 radius_mm: r[r.len() / 2],
                 length_mm,
+                sections: tr.iter().map(|s| (s.x, s.r)).collect(),
             })
         })
         .collect();
     tubes.sort_by(|a, b| b.length_mm.total_cmp(&a.length_mm));
-    out.ascending = tubes
-        .iter()
-        .filter(|t| t.radius_mm >= p.min_aorta_radius_mm)
-        .max_by(|a, b| {
-            let s = |t: &Tube| t.bottom[1] + 0.5 * t.bottom[0];
-            s(a).total_cmp(&s(b))
-        })
-        .cloned();
     tubes.truncate(8);
     out.tubes = tubes;
     Ok(out)

@@ -26,8 +26,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::crop::{for_each_neighbour6, resample, world_lattice};
 use crate::error::CropError;
+use crate::lattice::{for_each_neighbour6, resample, world_lattice};
 use crate::read::Volume;
 
 /// Thresholds of the contrast check (hashed into the crop stage's key).

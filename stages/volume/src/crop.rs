@@ -26,6 +26,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::affine::Affine;
 use crate::error::CropError;
+pub use crate::lattice::resample;
+use crate::lattice::{for_each_neighbour6, resample_counting, world_lattice};
+pub use crate::locator::AutoCentreParams;
 use crate::read::Volume;
 
 /// An intensity window: `y = clamp((hu − min_hu) / (max_hu − min_hu), 0, 1)`.
@@ -58,40 +61,6 @@ impl HuWindow {
 impl Default for HuWindow {
     fn default() -> Self {
         HuWindow::HEART
-    }
-}
-
-/// Parameters of the automatic ROI-centre locator ([`auto_centre`]).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct AutoCentreParams {
-    /// Spacing of the coarse world-aligned grid the locator works on (mm).
-    pub grid_mm: f64,
-    /// Contrast blood-pool HU range (inclusive).
-    pub min_hu: f32,
-    pub max_hu: f32,
-    /// Components smaller than this (after erosion) are ignored (ml).
-    pub min_volume_ml: f64,
-    /// Centrality weight: a component's score is its volume × exp(−d² / 2σ²), d = distance of
-    /// its centroid from the scan centre (mm).
-    pub centrality_sigma_mm: f64,
-    /// A blood-pool atlas of the model's crop frame ([`crate::locator`]): when set, the centre
-    /// is where the atlas matches best, not the blood-pool centroid. A model folder's
-    /// `locator.nii.gz` sets it unless the cohort does.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub atlas: Option<crate::locator::AtlasRef>,
-}
-
-impl Default for AutoCentreParams {
-    fn default() -> Self {
-        AutoCentreParams {
-            grid_mm: 4.0,
-            min_hu: 200.0,
-            max_hu: 1200.0,
-            min_volume_ml: 10.0,
-            centrality_sigma_mm: 60.0,
-            atlas: None,
-        }
     }
 }
 
@@ -197,6 +166,9 @@ impl CropParams {
                 "must be positive",
             );
         }
+        if let Some((field, value, reason)) = a.aorta.invalid() {
+            return bad(field, value, reason);
+        }
         Ok(())
     }
 }
@@ -255,9 +227,26 @@ pub enum CentreChoice {
         from_blood_pool_mm: f64,
         /// Spacing of the atlas and of the search lattice (mm).
         grid_mm: f64,
+        /// What the ascending-aorta guide did (`None`: it is off).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        aorta: Option<AortaGuideRecord>,
     },
     /// No blood pool was found; the scan's centre was used. A warning is recorded.
     ScanCentre { reason: String },
+}
+
+/// What the ascending-aorta guide of the atlas locator did
+/// ([`crate::locator::BloodAtlas::locate_guided`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AortaGuideRecord {
+    /// The tube the template's aortic root was put on; `None` when no tube qualified or no
+    /// centre put the root near one, and the atlas alone placed the crop (a warning says so).
+    pub tube: Option<crate::aorta::Tube>,
+    /// Tubes wide enough to be the ascending aorta.
+    pub candidates: usize,
+    /// The atlas's own optimum (world RAS mm), and how far the guide moved the centre from it.
+    pub atlas_alone: [f64; 3],
+    pub moved_mm: f64,
 }
 
 /// A resampled, windowed crop.
@@ -325,185 +314,6 @@ pub fn crop_hu(vol: &Volume, geometry: &CropGeometry, fill_hu: f32) -> Result<Ve
     Ok(resample_counting(vol, &geometry.affine(), [geometry.size; 3], fill_hu)?.0)
 }
 
-/// Trilinear resampling of `vol` onto any grid: target voxel `t` takes the source value at
-/// world point `target · t`. Target data in NIfTI order (`i` fastest).
-pub fn resample(
-    vol: &Volume,
-    target: &Affine,
-    dims: [usize; 3],
-    fill_hu: f32,
-) -> Result<Vec<f32>, CropError> {
-    Ok(resample_counting(vol, target, dims, fill_hu)?.0)
-}
-
-fn resample_counting(
-    vol: &Volume,
-    target: &Affine,
-    dims: [usize; 3],
-    fill: f32,
-) -> Result<(Vec<f32>, usize), CropError> {
-    let inv = vol.affine.inverse().ok_or(CropError::SingularSource)?;
-    let expected = vol.dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
-    if expected != Some(vol.data.len()) || vol.data.is_empty() {
-        return Err(CropError::BadVolume {
-            reason: format!("dims {:?} do not match {} values", vol.dims, vol.data.len()),
-        });
-    }
-    let n = dims
-        .iter()
-        .try_fold(1usize, |a, &d| a.checked_mul(d))
-        .filter(|&n| n > 0);
-    let Some(n) = n else {
-        return Err(CropError::BadParam {
-            field: "dims",
-            value: format!("{dims:?}"),
-            reason: "empty or overflowing grid",
-        });
-    };
-    // Target voxel → source voxel: affine, so each row is a start point plus i × a fixed step.
-    let m = inv.then_after(target);
-    let step = m.apply_vector([1.0, 0.0, 0.0]);
-    let src = Sampler::new(vol, fill);
-    let [nx, ny, _] = dims;
-    let mut out = vec![0f32; n];
-    let outside: usize = out
-        .par_chunks_mut(nx * ny)
-        .enumerate()
-        .map(|(k, slab)| {
-            let mut outside = 0;
-            for (j, row) in slab.chunks_mut(nx).enumerate() {
-                let base = m.apply([0.0, j as f64, k as f64]);
-                for (i, o) in row.iter_mut().enumerate() {
-                    let fi = i as f64;
-                    let s = [
-                        base[0] + step[0] * fi,
-                        base[1] + step[1] * fi,
-                        base[2] + step[2] * fi,
-                    ];
-                    let (v, inside) = src.sample(s);
-                    *o = v;
-                    outside += usize::from(!inside);
-                }
-            }
-            outside
-        })
-        .sum();
-    Ok((out, outside))
-}
-
-struct Sampler<'a> {
-    data: &'a [f32],
-    n: [isize; 3],
-    lim: [f64; 3],
-    sx: isize,
-    sy: isize,
-    fill: f32,
-}
-
-impl<'a> Sampler<'a> {
-    fn new(vol: &'a Volume, fill: f32) -> Self {
-        let n = [
-            vol.dims[0] as isize,
-            vol.dims[1] as isize,
-            vol.dims[2] as isize,
-        ];
-        Sampler {
-            data: &vol.data,
-            n,
-            lim: [n[0] as f64 - 1.0, n[1] as f64 - 1.0, n[2] as f64 - 1.0],
-            sx: n[0],
-            sy: n[0] * n[1],
-            fill,
-        }
-    }
-
-    #[inline]
-    fn at(&self, x: isize, y: isize, z: isize) -> f32 {
-        if x < 0 || y < 0 || z < 0 || x >= self.n[0] || y >= self.n[1] || z >= self.n[2] {
-            return self.fill;
-        }
-        // In range by the test above.
-        self.data
-            .get((x + self.sx * y + self.sy * z) as usize)
-            .copied()
-            .unwrap_or(self.fill)
-    }
-
-    /// Trilinear value at source voxel coordinate `s`, and whether `s` is inside the scan.
-    #[inline]
-    fn sample(&self, s: [f64; 3]) -> (f32, bool) {
-        let [x, y, z] = s;
-        // Entirely outside: every neighbour is fill (also catches NaN).
-        if !(x > -1.0
-            && y > -1.0
-            && z > -1.0
-            && x < self.n[0] as f64
-            && y < self.n[1] as f64
-            && z < self.n[2] as f64)
-        {
-            return (self.fill, false);
-        }
-        let inside = x >= 0.0
-            && y >= 0.0
-            && z >= 0.0
-            && x <= self.lim[0]
-            && y <= self.lim[1]
-            && z <= self.lim[2];
-        let (ix, iy, iz) = (floor(x), floor(y), floor(z));
-        let (tx, ty, tz) = (
-            (x - ix as f64) as f32,
-            (y - iy as f64) as f32,
-            (z - iz as f64) as f32,
-        );
-        let (c000, c100, c010, c110, c001, c101, c011, c111);
-        if ix >= 0
-            && iy >= 0
-            && iz >= 0
-            && ix + 1 < self.n[0]
-            && iy + 1 < self.n[1]
-            && iz + 1 < self.n[2]
-        {
-            let b = (ix + self.sx * iy + self.sy * iz) as usize;
-            let (sx, sy) = (self.sx as usize, self.sy as usize);
-            // All eight indices are < len by the bounds test above.
-            let d = self.data;
-            let g = |o: usize| d.get(b + o).copied().unwrap_or(0.0);
-            c000 = g(0);
-            c100 = g(1);
-            c010 = g(sx);
-            c110 = g(sx + 1);
-            c001 = g(sy);
-            c101 = g(sy + 1);
-            c011 = g(sy + sx);
-            c111 = g(sy + sx + 1);
-        } else {
-            c000 = self.at(ix, iy, iz);
-            c100 = self.at(ix + 1, iy, iz);
-            c010 = self.at(ix, iy + 1, iz);
-            c110 = self.at(ix + 1, iy + 1, iz);
-            c001 = self.at(ix, iy, iz + 1);
-            c101 = self.at(ix + 1, iy, iz + 1);
-            c011 = self.at(ix, iy + 1, iz + 1);
-            c111 = self.at(ix + 1, iy + 1, iz + 1);
-        }
-        let c00 = c000 + (c100 - c000) * tx;
-        let c10 = c010 + (c110 - c010) * tx;
-        let c01 = c001 + (c101 - c001) * tx;
-        let c11 = c011 + (c111 - c011) * tx;
-        let c0 = c00 + (c10 - c00) * ty;
-        let c1 = c01 + (c11 - c01) * ty;
-        (c0 + (c1 - c0) * tz, inside)
-    }
-}
-
-/// `x.floor() as isize` for |x| well inside isize range. `f64::floor` is a libm call on the
-/// x86-64 baseline (no SSE4.1 `roundsd`), which made it the hottest part of the resampler.
-#[inline]
-fn floor(x: f64) -> isize {
-    let t = x as isize;
-    if (t as f64) > x { t - 1 } else { t }
-}
-
 /// The centre of [`crate::locator::BloodAtlas::locate`] with the atlas `r`; the scan centre
 /// (with the reason) when the scan holds no contrast blood at all.
 fn atlas_centre(
@@ -516,54 +326,23 @@ fn atlas_centre(
         return Ok((pool, choice));
     }
     let atlas = crate::locator::BloodAtlas::read(r)?;
-    let m = atlas.locate(vol, p)?;
-    let d = (0..3)
-        .map(|a| (m.centre[a] - pool[a]).powi(2))
-        .sum::<f64>()
-        .sqrt();
+    let m = atlas.locate_guided(vol, p)?;
+    let dist = |a: [f64; 3], b: [f64; 3]| (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt();
+    let aorta = p.aorta.enabled.then(|| AortaGuideRecord {
+        tube: m.tube.clone(),
+        candidates: m.candidates,
+        atlas_alone: m.atlas_alone.centre,
+        moved_mm: dist(m.centre, m.atlas_alone.centre),
+    });
     Ok((
         m.centre,
         CentreChoice::Atlas {
             score: m.score,
-            from_blood_pool_mm: d,
+            from_blood_pool_mm: dist(m.centre, pool),
             grid_mm: atlas.spacing_mm,
+            aorta,
         },
     ))
-}
-
-/// The lattice of spacing `h` anchored at the world origin (so every orientation of a file
-/// samples the same points) whose voxel centres lie inside `vol`'s bounding box: grid → world
-/// affine and dims (0 along an axis the box is thinner than `h`).
-pub(crate) fn world_lattice(vol: &Volume, h: f64) -> (Affine, [usize; 3]) {
-    let (lo, hi) = vol.world_bounds();
-    let start = lo.map(|l| (l / h).ceil());
-    let dims = [0, 1, 2].map(|a| ((hi[a] / h).floor() - start[a] + 1.0).max(0.0) as usize);
-    (Affine::scale_translate([h; 3], start.map(|s| s * h)), dims)
-}
-
-/// Calls `f` with the index of each of the up to six face neighbours of voxel `c` on a grid of
-/// `dims` (NIfTI order, `i` fastest) that lie inside the grid.
-pub(crate) fn for_each_neighbour6(c: usize, dims: [usize; 3], mut f: impl FnMut(usize)) {
-    let [nx, ny, nz] = dims;
-    let (i, j, k) = (c % nx, (c / nx) % ny, c / (nx * ny));
-    if i > 0 {
-        f(c - 1);
-    }
-    if i + 1 < nx {
-        f(c + 1);
-    }
-    if j > 0 {
-        f(c - nx);
-    }
-    if j + 1 < ny {
-        f(c + nx);
-    }
-    if k > 0 {
-        f(c - nx * ny);
-    }
-    if k + 1 < nz {
-        f(c + nx * ny);
-    }
 }
 
 /// Largest coarse-grid side the locator uses; the grid spacing grows for larger scans.

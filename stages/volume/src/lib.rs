@@ -71,7 +71,9 @@
 //!   "affine": [[1.25, 0, 0, x - 80], [0, 1.25, 0, y - 80], [0, 0, 1.25, z - 80], [0, 0, 0, 1]],
 //!   "centre_choice": { "kind": "given" }
 //!                  | { "kind": "blood_pool", "volume_ml": .., "mean_hu": .., "offset_from_scan_centre_mm": .., "grid_mm": 4.0 }
-//!                  | { "kind": "atlas", "score": .., "from_blood_pool_mm": .., "grid_mm": 4.0 }
+//!                  | { "kind": "atlas", "score": .., "from_blood_pool_mm": .., "grid_mm": 4.0,
+//!                      "aorta": { "tube": { "bottom", "top", "axis", "radius_mm", "length_mm" } | null,
+//!                                 "candidates": .., "atlas_alone": [x, y, z], "moved_mm": .. } }
 //!                  | { "kind": "scan_centre", "reason": "..." },
 //!   "window": { "min_hu": -158.0, "max_hu": 864.0 }, "fill_hu": 0.0, "outside_fraction": 0.0,
 //!   "contrast": { "grid_mm", "bright_ml", "air_fraction", "widest_radius_mm", "widest_centre",
@@ -117,6 +119,7 @@ pub mod crop;
 pub mod dicom;
 pub mod error;
 pub mod header;
+pub mod lattice;
 pub mod locator;
 pub mod read;
 pub mod sample;

@@ -29,12 +29,52 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::affine::Affine;
-use crate::crop::{AutoCentreParams, resample, world_lattice};
+use crate::aorta::{AortaGuide, Tube};
 use crate::error::{CropError, ReadError, WriteError};
+use crate::lattice::{resample, world_lattice};
 use crate::read::{ReadOptions, Volume, read_volume};
 
 /// File name of the atlas in a model folder.
 pub const ATLAS_FILE: &str = "locator.nii.gz";
+
+/// Parameters of the automatic ROI-centre locators ([`crate::crop::auto_centre`] and the
+/// atlas, [`BloodAtlas::locate_guided`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AutoCentreParams {
+    /// Spacing of the coarse world-aligned grid the locator works on (mm).
+    pub grid_mm: f64,
+    /// Contrast blood-pool HU range (inclusive).
+    pub min_hu: f32,
+    pub max_hu: f32,
+    /// Components smaller than this (after erosion) are ignored (ml).
+    pub min_volume_ml: f64,
+    /// Centrality weight: a component's score is its volume × exp(−d² / 2σ²), d = distance of
+    /// its centroid from the scan centre (mm).
+    pub centrality_sigma_mm: f64,
+    /// A blood-pool atlas of the model's crop frame ([`crate::locator`]): when set, the centre
+    /// is where the atlas matches best, not the blood-pool centroid. A model folder's
+    /// `locator.nii.gz` sets it unless the cohort does.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub atlas: Option<AtlasRef>,
+    /// With an atlas: put the template's aortic root on an ascending aorta the tube finder
+    /// sees ([`crate::aorta`]).
+    pub aorta: AortaGuide,
+}
+
+impl Default for AutoCentreParams {
+    fn default() -> Self {
+        AutoCentreParams {
+            grid_mm: 4.0,
+            min_hu: 200.0,
+            max_hu: 1200.0,
+            min_volume_ml: 10.0,
+            centrality_sigma_mm: 60.0,
+            atlas: None,
+            aorta: AortaGuide::default(),
+        }
+    }
+}
 
 /// A configured atlas: its file and the BLAKE3 of its bytes (what cache keys see: the planner
 /// drops the `path` of any `{path, blake3}` object from keys, `pipeline::plan::key::without_file_paths`;
@@ -77,7 +117,7 @@ pub struct BloodAtlas {
 }
 
 /// Where [`BloodAtlas::locate`] put the centre.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AtlasMatch {
     /// World RAS mm.
     pub centre: [f64; 3],
@@ -242,6 +282,76 @@ impl BloodAtlas {
 
     /// The centre at which the atlas best matches `vol`'s blood mask (module docs).
     pub fn locate(&self, vol: &Volume, p: &AutoCentreParams) -> Result<AtlasMatch, CropError> {
+        Ok(self
+            .locate_where(vol, p, None)?
+            .expect("an unconstrained search has a best centre"))
+    }
+
+    /// [`BloodAtlas::locate`] among the centres (world RAS mm) that `allowed` accepts: on both
+    /// lattices a centre it refuses scores −∞. `None` when it accepts no coarse centre.
+    pub fn locate_where(
+        &self,
+        vol: &Volume,
+        p: &AutoCentreParams,
+        allowed: Option<&(dyn Fn([f64; 3]) -> bool + Sync)>,
+    ) -> Result<Option<AtlasMatch>, CropError> {
+        Ok(self.scores(vol, p)?.best(allowed))
+    }
+
+    /// The atlas's centre with the template's aortic root on an ascending aorta
+    /// ([`crate::aorta`], step 4): among the finder's tubes of median radius ≥
+    /// `min_aorta_radius_mm`, the one whose constrained match scores best. The atlas alone
+    /// decides when the guide is off, when no tube qualifies, or when no centre puts the root
+    /// near any.
+    pub fn locate_guided(
+        &self,
+        vol: &Volume,
+        p: &AutoCentreParams,
+    ) -> Result<GuidedMatch, CropError> {
+        let sc = self.scores(vol, p)?;
+        let alone = sc
+            .best(None)
+            .expect("an unconstrained search has a best centre");
+        let g = &p.aorta;
+        let mut out = GuidedMatch {
+            centre: alone.centre,
+            score: alone.score,
+            tube: None,
+            candidates: 0,
+            atlas_alone: alone,
+        };
+        if !g.enabled {
+            return Ok(out);
+        }
+        let found = crate::aorta::find(vol, &g.finder)?;
+        let candidates: Vec<&Tube> = found
+            .tubes
+            .iter()
+            .filter(|t| t.radius_mm >= g.finder.min_aorta_radius_mm)
+            .collect();
+        out.candidates = candidates.len();
+        let mut best: Option<(AtlasMatch, &Tube)> = None;
+        for t in candidates {
+            let on_tube = |c: [f64; 3]| {
+                let root = [0, 1, 2].map(|a| c[a] + g.root_offset_mm[a]);
+                t.distance_to_centreline(root, g.below_mm) <= g.tolerance_mm
+            };
+            if let Some(m) = sc.best(Some(&on_tube))
+                && best.as_ref().is_none_or(|b| m.score > b.0.score)
+            {
+                best = Some((m, t));
+            }
+        }
+        if let Some((m, t)) = best {
+            out.centre = m.centre;
+            out.score = m.score;
+            out.tube = Some(t.clone());
+        }
+        Ok(out)
+    }
+
+    /// The blood mask and the coarse scores of every centre, for [`Scores::best`].
+    fn scores<'a>(&'a self, vol: &Volume, p: &AutoCentreParams) -> Result<Scores<'a>, CropError> {
         let h = self.spacing_mm;
         let (grid, dims) = world_lattice(vol, h);
         if dims.iter().any(|d| !(3..=MAX_SIDE).contains(d)) {
@@ -259,17 +369,77 @@ impl BloodAtlas {
             .map(|&v| (f64::from(v) - mean) as f32)
             .collect();
         let norm: f64 = w.iter().map(|v| f64::from(v.abs())).sum();
-
         // Coarse: both sides averaged 2×2×2 (odd atlas side s → (s+1)/2, centred), every
         // lattice centre.
         let (mc, dc) = halve(&m, dims);
         let (wc, sc) = halve_centred(&w, self.side);
         let coarse = all_scores(&mc, dc, &wc, sc, None);
+        Ok(Scores {
+            atlas: self,
+            grid,
+            dims,
+            m,
+            w,
+            norm,
+            coarse,
+            coarse_dims: dc,
+        })
+    }
+}
+
+/// Where [`BloodAtlas::locate_guided`] put the centre.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GuidedMatch {
+    /// World RAS mm.
+    pub centre: [f64; 3],
+    /// The normalised correlation there ([`AtlasMatch::score`]).
+    pub score: f64,
+    /// The tube the template's root was put on; `None` when the atlas alone decided.
+    pub tube: Option<Tube>,
+    /// Tubes wide enough to be the ascending aorta.
+    pub candidates: usize,
+    /// The atlas's own optimum, unconstrained.
+    pub atlas_alone: AtlasMatch,
+}
+
+/// One scan's blood mask against one atlas, with every coarse centre scored.
+struct Scores<'a> {
+    atlas: &'a BloodAtlas,
+    grid: Affine,
+    dims: [usize; 3],
+    m: Vec<f32>,
+    w: Vec<f32>,
+    norm: f64,
+    coarse: Vec<f64>,
+    coarse_dims: [usize; 3],
+}
+
+impl Scores<'_> {
+    /// The best centre `allowed` accepts (all when `None`), refined on the fine lattice and
+    /// to sub-voxel by a parabola; `None` when it accepts no coarse centre.
+    fn best(&self, allowed: Option<&(dyn Fn([f64; 3]) -> bool + Sync)>) -> Option<AtlasMatch> {
+        let (grid, dims, dc) = (&self.grid, self.dims, self.coarse_dims);
+        let mut coarse = self.coarse.clone();
+        if let Some(ok) = allowed {
+            // The coarse centre b is the fine centre 2b + 1 (below).
+            mask_refused(
+                &mut coarse,
+                dc,
+                |b| grid.apply(b.map(|v| 2.0 * v + 1.0)),
+                ok,
+            );
+        }
         let best = argmax(&coarse, dc);
+        if !coarse[best[0] + dc[0] * (best[1] + dc[1] * best[2])].is_finite() {
+            return None;
+        }
         // Fine: within ±2 voxels of the coarse optimum (whose fine centre is at 2b + 1: the
         // coarse scan voxel b spans fine 2b, 2b + 1, the coarse atlas centre fine −1, 0).
         let guess = best.map(|b| 2 * b as i64 + 1);
-        let fine = all_scores(&m, dims, &w, self.side, Some((guess, 2)));
+        let mut fine = all_scores(&self.m, dims, &self.w, self.atlas.side, Some((guess, 2)));
+        if let Some(ok) = allowed {
+            mask_refused(&mut fine, dims, |q| grid.apply(q), ok);
+        }
         let c = argmax(&fine, dims);
         // Sub-voxel: a parabola through the best score and its neighbours on each axis.
         let at = |q: [usize; 3]| fine[q[0] + dims[0] * (q[1] + dims[1] * q[2])];
@@ -288,11 +458,25 @@ impl BloodAtlas {
                 idx[a] += (0.5 * (sl - sr) / den).clamp(-0.5, 0.5);
             }
         }
-        Ok(AtlasMatch {
+        Some(AtlasMatch {
             centre: grid.apply(idx),
-            score: if norm > 0.0 { s / norm } else { 0.0 },
+            score: if self.norm > 0.0 { s / self.norm } else { 0.0 },
         })
     }
+}
+
+/// Sets the scores of the lattice centres `allowed` refuses to −∞ (`world` maps an index).
+fn mask_refused(
+    s: &mut [f64],
+    d: [usize; 3],
+    world: impl Fn([f64; 3]) -> [f64; 3] + Sync,
+    allowed: &(dyn Fn([f64; 3]) -> bool + Sync),
+) {
+    s.par_iter_mut().enumerate().for_each(|(i, v)| {
+        if v.is_finite() && !allowed(world(unflat(i, d).map(|u| u as f64))) {
+            *v = f64::NEG_INFINITY;
+        }
+    });
 }
 
 fn unflat(i: usize, d: [usize; 3]) -> [usize; 3] {
@@ -525,6 +709,8 @@ mod tests {
             ..CropParams::default()
         };
         params.auto_centre.atlas = Some(AtlasRef::of(&path).expect("ref"));
+        // The atlas alone: this scan's 12 mm "aorta" is no ascending aorta for the guide.
+        params.auto_centre.aorta.enabled = false;
         let c = crop(&vol, &params).expect("crop");
         let CentreChoice::Atlas {
             from_blood_pool_mm,
@@ -548,5 +734,94 @@ mod tests {
                 .expect("json")
                 .contains("atlas")
         );
+    }
+
+    /// [`scan`] at the origin plus a free-standing vertical tube of radius 13 mm at
+    /// x = 40 mm, z ∈ [−20, 60] (an ascending aorta for the finder).
+    fn scan_with_aorta() -> Volume {
+        let mut v = scan([0.0; 3], 30.0, false);
+        let d = v.dims;
+        for k in 0..d[2] {
+            for j in 0..d[1] {
+                for i in 0..d[0] {
+                    let p = v.affine.apply([i as f64, j as f64, k as f64]);
+                    if (p[0] - 40.0).hypot(p[1]) < 13.0 && (-20.0..=60.0).contains(&p[2]) {
+                        v.data[i + d[0] * (j + d[1] * k)] = 400.0;
+                    }
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn guide_puts_the_template_root_on_the_ascending_aorta() {
+        let a = atlas();
+        let vol = scan_with_aorta();
+        let line = |x: [f64; 3]| (x[0] - 40.0).hypot(x[1]);
+        let mut p = AutoCentreParams::default();
+        // The template's root where the atlas's optimum (the origin) puts it on the tube:
+        // the guide keeps the atlas's centre and names the tube.
+        p.aorta.root_offset_mm = [40.0, 0.0, 20.0];
+        let g = a.locate_guided(&vol, &p).expect("guided");
+        let t = g.tube.as_ref().expect("a tube");
+        assert!(
+            line(t.bottom) < 2.5 && (t.radius_mm - 13.0).abs() < 2.5,
+            "{t:?}"
+        );
+        assert!(dist(g.centre, g.atlas_alone.centre) < 1.5, "{g:?}");
+        assert!(dist(g.centre, [0.0; 3]) < 1.5, "{g:?}");
+        // Root 20 mm beside the tube at the atlas's optimum: the centre moves until the root
+        // is within the tolerance of the tube's centre line (a lattice step of slack).
+        p.aorta.root_offset_mm = [20.0, 0.0, 20.0];
+        let g = a.locate_guided(&vol, &p).expect("guided");
+        let root = [0, 1, 2].map(|i| g.centre[i] + p.aorta.root_offset_mm[i]);
+        assert!(g.tube.is_some(), "{g:?}");
+        assert!(line(root) <= p.aorta.tolerance_mm + 2.0, "root {root:?}");
+        assert!(dist(g.centre, g.atlas_alone.centre) > 5.0, "{g:?}");
+        assert!(g.score < g.atlas_alone.score);
+        // No tube wide enough, or the guide off: the atlas alone.
+        p.aorta.finder.min_aorta_radius_mm = 30.0;
+        let g = a.locate_guided(&vol, &p).expect("guided");
+        assert!(g.tube.is_none() && g.candidates == 0 && g.centre == g.atlas_alone.centre);
+        p.aorta.finder.min_aorta_radius_mm = 10.0;
+        p.aorta.enabled = false;
+        let g = a.locate_guided(&vol, &p).expect("guided");
+        assert!(g.tube.is_none() && g.centre == g.atlas_alone.centre);
+        // The crop records what the guide did and warns when it found nothing.
+        p.aorta.enabled = true;
+        p.aorta.finder.min_aorta_radius_mm = 30.0;
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join(ATLAS_FILE);
+        a.write(&path).expect("write");
+        p.atlas = Some(AtlasRef::of(&path).expect("ref"));
+        let params = CropParams {
+            auto_centre: p,
+            ..CropParams::default()
+        };
+        let c = crop(&vol, &params).expect("crop");
+        let CentreChoice::Atlas {
+            aorta: Some(rec), ..
+        } = c.centre_choice
+        else {
+            panic!("{:?}", c.centre_choice)
+        };
+        assert!(rec.tube.is_none() && rec.moved_mm == 0.0, "{rec:?}");
+    }
+
+    #[test]
+    fn centreline_distance_extends_below_the_lowest_section() {
+        let t = Tube {
+            bottom: [0.0, 0.0, 0.0],
+            top: [0.0, 0.0, 40.0],
+            axis: [0.0, 0.0, 1.0],
+            radius_mm: 14.0,
+            length_mm: 40.0,
+            sections: vec![([0.0, 0.0, 0.0], 14.0), ([0.0, 0.0, 40.0], 14.0)],
+        };
+        assert!((t.distance_to_centreline([3.0, 4.0, 20.0], 25.0) - 5.0).abs() < 1e-9);
+        assert!((t.distance_to_centreline([0.0, 0.0, -20.0], 25.0)).abs() < 1e-9);
+        assert!((t.distance_to_centreline([0.0, 0.0, -30.0], 25.0) - 5.0).abs() < 1e-9);
+        assert!((t.distance_to_centreline([0.0, 0.0, -30.0], 0.0) - 30.0).abs() < 1e-9);
     }
 }

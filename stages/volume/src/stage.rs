@@ -117,8 +117,9 @@ pub struct CropSummary {
 pub const LOAD_STAGE_VERSION: u32 = 1;
 /// Version of the `crop` stage's behaviour (resampling, locator, window, output format).
 /// 2: the contrast check (`contrast` in `crop.json`; scans without a contrast-filled heart are
-/// refused).
-pub const CROP_STAGE_VERSION: u32 = 2;
+/// refused). 3: the atlas puts the template's aortic root on an ascending aorta the tube finder
+/// sees (`auto_centre.aorta`; `centre_choice.aorta` in `crop.json`).
+pub const CROP_STAGE_VERSION: u32 = 3;
 
 /// The `load` stage: reads and validates `ct_path` (one frame of a 4-D series when `frame` is
 /// given; a directory is a DICOM series, chosen by `ReadOptions::series` through
@@ -267,6 +268,15 @@ pub fn crop_stage_with(
     if let CentreChoice::ScanCentre { reason } = &c.centre_choice {
         warnings.push(format!(
             "automatic ROI centre failed ({reason}); scan centre used"
+        ));
+    }
+    if let CentreChoice::Atlas { aorta: Some(g), .. } = &c.centre_choice
+        && g.tube.is_none()
+    {
+        warnings.push(format!(
+            "no ascending aorta found ({} tube(s) wide enough, none near a centre the atlas \
+             accepts); the blood-pool atlas alone placed the crop",
+            g.candidates
         ));
     }
     if c.outside_fraction > 0.25 {

@@ -231,16 +231,18 @@ fn the_real_cta_with_its_contrast_removed_is_refused() {
 
 #[test]
 fn the_real_ctas_ascending_aorta_is_a_tube_of_adult_size() {
-    // The ascending-aorta finder (not yet used by the crop stage) on the real scan: its
-    // ascending aorta is a free-standing tube of adult calibre (20–40 mm, Hager et al. 2002)
-    // running mostly upwards; without contrast, no tube is found.
+    // The ascending-aorta finder on the real scan: its ascending aorta is a free-standing tube
+    // of adult calibre (20–40 mm, Hager et al. 2002) running mostly upwards; without contrast,
+    // no tube is found.
     use tavr_volume::aorta::{AortaParams, find};
     let v = real_cta();
     let f = find(&v, &AortaParams::default()).expect("find");
-    let a = f.ascending.expect("an ascending aorta");
-    assert!((10.0..=20.0).contains(&a.radius_mm), "{a:?}");
-    assert!(a.axis[2] > 30f64.to_radians().cos(), "{a:?}");
-    assert!(a.length_mm >= 20.0, "{a:?}");
+    assert!(
+        f.tubes.iter().any(|a| (10.0..=20.0).contains(&a.radius_mm)
+            && a.axis[2] > 30f64.to_radians().cos()
+            && a.length_mm >= 20.0),
+        "{f:?}"
+    );
     let mut v = v;
     for x in &mut v.data {
         if *x > 150.0 {
@@ -248,7 +250,39 @@ fn the_real_ctas_ascending_aorta_is_a_tube_of_adult_size() {
         }
     }
     let f = find(&v, &AortaParams::default()).expect("find");
-    assert!(f.ascending.is_none() && f.tubes.is_empty(), "{f:?}");
+    assert!(f.tubes.is_empty(), "{f:?}");
+}
+
+#[test]
+fn the_guide_keeps_the_template_root_on_the_real_ctas_aorta() {
+    // With the shipped model's blood-pool atlas alone, the template's aortic root lands more
+    // than 25 mm from any tube the finder sees (over the left atrium: issue 24); the guided
+    // locator keeps it within the tolerance of a tube of aortic calibre.
+    use tavr_volume::crop::AutoCentreParams;
+    use tavr_volume::locator::{AtlasRef, BloodAtlas};
+    let atlas_path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fea_templates/default-coarse/model/locator.nii.gz");
+    let atlas = BloodAtlas::read(&AtlasRef::of(&atlas_path).expect("ref")).expect("atlas");
+    let v = real_cta();
+    let p = AutoCentreParams::default();
+    let g = atlas.locate_guided(&v, &p).expect("guided");
+    let root = |c: [f64; 3]| [0, 1, 2].map(|i| c[i] + p.aorta.root_offset_mm[i]);
+    let tubes = tavr_volume::aorta::find(&v, &p.aorta.finder)
+        .expect("find")
+        .tubes;
+    let nearest = |x: [f64; 3]| {
+        tubes
+            .iter()
+            .map(|t| t.distance_to_centreline(x, p.aorta.below_mm))
+            .fold(f64::INFINITY, f64::min)
+    };
+    assert!(nearest(root(g.atlas_alone.centre)) > 25.0, "{g:?}");
+    let t = g.tube.as_ref().expect("a tube");
+    assert!((10.0..=20.0).contains(&t.radius_mm), "{t:?}");
+    assert!(
+        t.distance_to_centreline(root(g.centre), p.aorta.below_mm) <= p.aorta.tolerance_mm + 2.0,
+        "{g:?}"
+    );
 }
 
 #[test]
@@ -272,17 +306,17 @@ fn a_synthetic_ascending_aorta_is_found_with_its_axis_and_radius() {
         }
     });
     let f = tavr_volume::aorta::find(&v, &Default::default()).expect("find");
-    let a = f.ascending.clone().expect("ascending aorta");
+    assert_eq!(f.tubes.len(), 2, "{f:?}");
+    let a = f
+        .tubes
+        .iter()
+        .find(|t| t.bottom[1] > 0.0)
+        .expect("the anterior tube");
     assert!((a.radius_mm - 15.0).abs() <= 2.0, "{a:?}");
-    assert!(
-        a.bottom[1] > 0.0,
-        "the anterior tube, not the descending one: {a:?}"
-    );
     let cos = (0..3).map(|i| a.axis[i] * axis[i]).sum::<f64>();
     assert!(
         cos > 5f64.to_radians().cos(),
         "axis {:?} vs {axis:?}",
         a.axis
     );
-    assert_eq!(f.tubes.len(), 2, "{f:?}");
 }
