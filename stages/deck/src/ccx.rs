@@ -62,10 +62,18 @@ pub struct FeaCheckParams {
     pub threads: usize,
     /// ccx executable.
     pub ccx: String,
-    /// A converged run whose max |u| exceeds this (mm) is judged failed: a near-singular system
-    /// (e.g. a piece held only by round-off) "solves" with absurd displacements. 20 mm is about
-    /// the annulus radius, far above the ≈ 1 mm a 16 kPa load gives on 2 MPa tissue.
+    /// A converged run whose max |u| over the walls the boundary conditions hold (AORTA and
+    /// LV nodes) exceeds this (mm) is judged failed: a near-singular system (e.g. a piece held
+    /// only by round-off) "solves" with absurd displacements. 20 mm is about the annulus radius;
+    /// 12 full-size phantoms (`pipeline phantom --size full --seed 777`) reach 0.9–1.7 mm in the
+    /// LV and 3.8–7.9 mm in the aortic wall.
     pub max_displacement_mm: f64,
+    /// The same bound for every node, the leaflets and calcification included (mm). Leaflets
+    /// hang from the root as cantilevers, so their free edges swing with the dilating wall:
+    /// 5.1–14.0 mm on those phantoms, 21.7 mm on one in an earlier run (issue 25, item 8), which
+    /// the 20 mm bound used to fail although its mesh was sound. 100 mm is the size of the
+    /// whole mesh: no node of a connected linear model moves that far under 16 kPa.
+    pub max_any_displacement_mm: f64,
 }
 
 impl Default for FeaCheckParams {
@@ -79,6 +87,7 @@ impl Default for FeaCheckParams {
             threads: 2,
             ccx: "ccx".into(),
             max_displacement_mm: 20.0,
+            max_any_displacement_mm: 100.0,
         }
     }
 }
@@ -98,6 +107,10 @@ pub struct FeaSummary {
     pub timed_out: bool,
     pub wall_time_s: f64,
     pub max_displacement_mm: Option<f64>,
+    /// Max |u| (mm) per element set (template components, then `CA`), as judged by
+    /// `max_displacement_mm` (AORTA, LV) and `max_any_displacement_mm` (all).
+    #[serde(default)]
+    pub max_displacement_by_set_mm: Vec<(String, f64)>,
     /// Max nodal von Mises stress (MPa) per element set (nodal values from the .frd, i.e.
     /// extrapolated and averaged at shared nodes).
     pub max_von_mises_mpa: Vec<(String, f64)>,
@@ -366,6 +379,43 @@ pub fn ccx_deck(
     w.keyword("*END STEP");
     check_deck(&w.out, w.keyword_count())?;
     Ok((w.out, split))
+}
+
+/// Why a converged run's displacements say the system was near-singular (empty when they do
+/// not): `max_u` over every node against `max_any_displacement_mm`, the AORTA and LV sets of
+/// `by_set` against `max_displacement_mm`.
+fn displacement_verdict(max_u: f64, by_set: &[(String, f64)], p: &FeaCheckParams) -> Vec<String> {
+    let mut out = Vec::new();
+    let nan_max = |a: f64, b: f64| {
+        if a.is_nan() || b.is_nan() {
+            f64::NAN
+        } else {
+            a.max(b)
+        }
+    };
+    let wall = by_set
+        .iter()
+        .filter(|(n, _)| n == "AORTA" || n == "LV")
+        .map(|s| s.1)
+        .fold(0.0, nan_max);
+    if !(wall <= p.max_displacement_mm) {
+        out.push(format!(
+            "max displacement of the aortic wall and LV {wall:.3e} mm exceeds {} mm \
+             (near-singular system)",
+            p.max_displacement_mm
+        ));
+    }
+    if !(max_u <= p.max_any_displacement_mm) {
+        let worst = by_set
+            .iter()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or("?", |s| s.0.as_str());
+        out.push(format!(
+            "max displacement {max_u:.3e} mm (in {worst}) exceeds {} mm (near-singular system)",
+            p.max_any_displacement_mm
+        ));
+    }
+    out
 }
 
 /// `*TRANSFORM` data line: two points on the cylinder axis.
@@ -656,41 +706,58 @@ pub fn fea_check_stage(
                 |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
             )
     });
+    let t = &bundle.mesh;
+    let ca_ids: HashSet<u64> = split
+        .ca
+        .tets
+        .iter()
+        .flat_map(|(_, n)| n.iter().copied())
+        .collect();
+    // Node ids per element set: template components, then the calcification.
+    let mut sets: Vec<(String, Vec<u64>)> = t
+        .components
+        .iter()
+        .enumerate()
+        .map(|(ci, c)| {
+            let ids = t.component_nodes(ci as u16);
+            (
+                c.name.clone(),
+                ids.iter().map(|&i| t.node_ids[i as usize]).collect(),
+            )
+        })
+        .collect();
+    if !ca_ids.is_empty() {
+        sets.push((CA_ELSET.to_string(), ca_ids.iter().copied().collect()));
+    }
+    let norm = |v: &Vec<f64>| (v.iter().take(3).map(|x| x * x).sum::<f64>()).sqrt();
+    let max_of = |block: &HashMap<u64, Vec<f64>>, ids: &[u64], f: &dyn Fn(&Vec<f64>) -> f64| {
+        ids.iter()
+            .filter_map(|id| block.get(id))
+            .map(f)
+            .fold(
+                0.0,
+                |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
+            )
+    };
+    let by_set: Vec<(String, f64)> = disp.as_ref().map_or_else(Vec::new, |d| {
+        sets.iter()
+            .map(|(name, ids)| (name.clone(), max_of(d, ids, &norm)))
+            .collect()
+    });
     match max_u {
         None => reasons.push("no displacement results in fea.frd".into()),
-        Some(u) if !(u <= p.max_displacement_mm) => reasons.push(format!(
-            "max displacement {u:.3e} mm exceeds {} mm (near-singular system)",
-            p.max_displacement_mm
-        )),
-        _ => {}
+        Some(u) => reasons.extend(displacement_verdict(u, &by_set, p)),
     }
     let mut max_vm = Vec::new();
     if let Some(st) = frd_last_block(&frd, "STRESS") {
-        let t = &bundle.mesh;
-        for (ci, c) in t.components.iter().enumerate() {
-            let nodes = t.component_nodes(ci as u16);
-            let m = nodes
-                .iter()
-                .filter_map(|&i| st.get(&t.node_ids[i as usize]))
-                .filter(|v| v.len() >= 6)
-                .map(|v| von_mises(v))
-                .fold(0.0, f64::max);
-            max_vm.push((c.name.clone(), m));
-        }
-        if !split.ca.tets.is_empty() {
-            let ids: HashSet<u64> = split
-                .ca
-                .tets
-                .iter()
-                .flat_map(|(_, n)| n.iter().copied())
-                .collect();
+        for (name, ids) in &sets {
             let m = ids
                 .iter()
                 .filter_map(|id| st.get(id))
                 .filter(|v| v.len() >= 6)
                 .map(|v| von_mises(v))
                 .fold(0.0, f64::max);
-            max_vm.push((CA_ELSET.to_string(), m));
+            max_vm.push((name.clone(), m));
         }
     }
     let summary = FeaSummary {
@@ -704,6 +771,7 @@ pub fn fea_check_stage(
         timed_out: run.timed_out,
         wall_time_s: run.wall_time_s,
         max_displacement_mm: max_u,
+        max_displacement_by_set_mm: by_set,
         max_von_mises_mpa: max_vm,
         step_time,
         step_period: STEP_PERIOD,
@@ -740,5 +808,27 @@ mod tests {
         assert_eq!(d[&12][2], 4.0);
         assert!(frd_last_block(frd, "STRESS").is_none());
         assert!((von_mises(&[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn leaflet_edges_may_swing_where_the_walls_may_not() {
+        let p = FeaCheckParams::default();
+        let sets = |aorta: f64, leaflet: f64| {
+            vec![
+                ("LV".to_string(), 1.2),
+                ("AORTA".to_string(), aorta),
+                ("LEAFLET1".to_string(), leaflet),
+            ]
+        };
+        // The earlier run's phantom-011 (issue 25, item 8): leaflet tips at 21.7 mm, walls fine.
+        assert!(displacement_verdict(21.7, &sets(6.6, 21.7), &p).is_empty());
+        let v = displacement_verdict(25.0, &sets(25.0, 10.0), &p);
+        assert!(v.len() == 1 && v[0].contains("aortic wall and LV"), "{v:?}");
+        let v = displacement_verdict(3.0e4, &sets(6.0, 3.0e4), &p);
+        assert!(v.len() == 1 && v[0].contains("in LEAFLET1"), "{v:?}");
+        assert_eq!(
+            displacement_verdict(f64::NAN, &sets(f64::NAN, 1.0), &p).len(),
+            2
+        );
     }
 }
