@@ -200,7 +200,7 @@ pub(crate) fn pad_sources(srcs: &[Src<'_>], dims: [usize; 3]) -> (Vec<f32>, usiz
             assert_eq!(st.len(), s.c, "one (mean, scale) per channel");
         }
     }
-    let slope = crate::net::LRELU_SLOPE as f32;
+    let slope = crate::host_norm::LRELU_SLOPE as f32;
     let (hp, wp) = (h + 2, w + 2);
     let plane = hp * wp * c;
     let mut xp = uninit_vec((d + 2) * plane);

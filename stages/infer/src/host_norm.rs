@@ -7,7 +7,10 @@
 
 use rayon::prelude::*;
 
-use crate::net::{IN_EPS, LRELU_SLOPE};
+/// LeakyReLU negative slope of the reference (`nn.LeakyReLU()` default).
+pub const LRELU_SLOPE: f64 = 0.01;
+/// InstanceNorm3d epsilon.
+pub const IN_EPS: f64 = 1e-5;
 
 /// `(Σx, Σx²)` in f64 over eight independent lanes (a single running sum is one dependent
 /// add per value, latency-bound; eight lanes vectorise and pipeline).

@@ -22,10 +22,8 @@ use burn::tensor::activation::leaky_relu;
 use burn::tensor::{DType, Device, Distribution, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-/// LeakyReLU negative slope of the reference (`nn.LeakyReLU()` default).
-pub const LRELU_SLOPE: f64 = 0.01;
-/// InstanceNorm3d epsilon.
-pub const IN_EPS: f64 = 1e-5;
+// Defined beside the host kernels that use them (host_norm imports nothing from this module).
+pub use crate::host_norm::{IN_EPS, LRELU_SLOPE};
 
 /// Architecture hyper-parameters (`config.json` of the reference experiment).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
