@@ -63,8 +63,8 @@ pub const MAX_ID: u64 = 999_999_999;
 pub const MAX_LINE: usize = 256;
 /// Longest name Abaqus accepts.
 pub const MAX_NAME: usize = 80;
-/// Entries per set data line written (Abaqus allows at most 16).
-pub const SET_ENTRIES_PER_LINE: usize = 16;
+// Defined beside the id-line formatter that uses it (inp_text imports nothing from this module).
+pub use crate::inp_text::SET_ENTRIES_PER_LINE;
 /// Component for elements of an `*ELEMENT` block without `ELSET=`.
 pub const UNASSIGNED_COMPONENT: &str = "UNASSIGNED";
 

@@ -102,13 +102,16 @@ pub fn push_element_line(out: &mut String, id: u64, nodes: impl IntoIterator<Ite
     out.push('\n');
 }
 
-/// Appends an id list, at most [`crate::inp::SET_ENTRIES_PER_LINE`] (16) entries per line,
+/// Entries per set data line written (Abaqus allows at most 16).
+pub const SET_ENTRIES_PER_LINE: usize = 16;
+
+/// Appends an id list, at most [`SET_ENTRIES_PER_LINE`] (16) entries per line,
 /// each line ended by a newline (Abaqus input syntax: at most 16 entries per data line; a
 /// trailing comma continues the list on the next line).
 pub fn push_id_lines(out: &mut String, ids: impl IntoIterator<Item = u64>) {
     let mut k = 0;
     for id in ids {
-        if k == crate::inp::SET_ENTRIES_PER_LINE {
+        if k == SET_ENTRIES_PER_LINE {
             out.push('\n');
             k = 0;
         }
