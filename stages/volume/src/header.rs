@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::affine::{Affine, Qform};
 use crate::error::ReadError;
-use crate::read::ReadOptions;
+use crate::options::ReadOptions;
 use std::path::Path;
 
 /// Byte order of the file.

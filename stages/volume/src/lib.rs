@@ -121,9 +121,11 @@ pub mod error;
 pub mod header;
 pub mod lattice;
 pub mod locator;
+mod options;
 pub mod read;
 pub mod sample;
 pub mod stage;
+mod volume;
 pub mod write;
 
 pub use affine::{Affine, Qform};

@@ -104,42 +104,21 @@ use dicom_object::file::ReadPreamble;
 use dicom_object::{DefaultDicomObject, FileMetaTable, OpenFileOptions};
 use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder};
 use dicom_transfer_syntax_registry::TransferSyntaxRegistry;
-use serde::{Deserialize, Serialize};
 use sha2::Digest as _;
 
 use crate::affine::Affine;
 use crate::error::ReadError;
 use crate::header::{DataType, Endian, XformSource};
-use crate::read::{ReadOptions, SourceDigest, Volume, VolumeInfo, hex};
+use crate::options::ReadOptions;
+use crate::volume::{SourceDigest, Volume, VolumeInfo, hex};
 use geometry::SliceGeom;
 
-/// Default of [`ReadOptions::slice_tolerance_mm`] (see the module docs for the reason).
-pub const SLICE_TOLERANCE_MM: f64 = 0.1;
+// Defined below the readers that share them (options and volume import nothing from them).
+pub use crate::options::SLICE_TOLERANCE_MM;
+pub use crate::volume::DicomInfo;
 
 /// Domain separator of [`combine_blake3`]; bump the suffix if the rule ever changes.
 const DIGEST_DOMAIN: &[u8] = b"tavr-dicom-series-v1\n";
-
-/// What a DICOM source was (recorded in `volume.json` as `dicom`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DicomInfo {
-    /// SeriesInstanceUID (0020,000E) (may be empty in anonymised data).
-    pub series_instance_uid: String,
-    /// SeriesNumber (0020,0011).
-    pub series_number: Option<i64>,
-    /// SeriesDescription (0008,103E).
-    pub series_description: String,
-    pub slices: usize,
-    /// Transfer syntax UIDs found in the series.
-    pub transfer_syntaxes: Vec<String>,
-    /// Mean step between slices along the normal (mm).
-    pub slice_step_mm: f64,
-    /// Largest minus smallest step (mm).
-    pub step_spread_mm: f64,
-    /// Largest distance of a slice from the uniform grid (mm, ≤ the tolerance).
-    pub grid_deviation_mm: f64,
-    /// The files in slice order (k = 0 first), relative to the directory.
-    pub files: Vec<PathBuf>,
-}
 
 /// One series found in a directory.
 #[derive(Clone, Debug, PartialEq)]
