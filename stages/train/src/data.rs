@@ -21,6 +21,8 @@ use crate::geometry::{
     TruthSurface, point_count, rng_for, sample_points, sample_surface, surface_area, surface_of,
 };
 use crate::labels::{ComponentSurfaces, Truth};
+// Defined below this module so that labels need not import it.
+pub use crate::geometry::bbox_centre;
 
 /// One labelled study: its CT and its truth, a mesh with the template's connectivity
 /// (`pipeline phantom` writes `truth/mesh.vtu`) or label maps ([`crate::labels`]).
@@ -282,14 +284,6 @@ pub fn prepare(
             ReadTruth::Labels(_) => Vec::new(),
         },
         margin,
-    })
-}
-
-/// Centre of the axis-aligned bounding box of `nodes` (the template frame's origin; the origin
-/// for no nodes).
-pub fn bbox_centre(nodes: &[[f64; 3]]) -> [f64; 3] {
-    tavr_mesh::bbox(nodes).map_or([0.0; 3], |(lo, hi)| {
-        [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]))
     })
 }
 

@@ -22,7 +22,7 @@ use crate::geometry::{
     sample_surface,
 };
 use crate::loss::LossConsts;
-use crate::train::TrainParams;
+use crate::params::TrainParams;
 
 /// Logits `[1, 3, N, N, N]` → vertex positions `[Nv, 3]` in crop mm, differentiably: control
 /// points, B-spline velocity, scaling and squaring, trilinear sampling at the template

@@ -227,3 +227,11 @@ pub fn rng_for(seed: u64, stream: u64) -> ChaCha8Rng {
     r.set_stream(stream);
     r
 }
+
+/// Centre of the axis-aligned bounding box of `nodes` (the template frame's origin; the origin
+/// for no nodes).
+pub fn bbox_centre(nodes: &[[f64; 3]]) -> [f64; 3] {
+    tavr_mesh::bbox(nodes).map_or([0.0; 3], |(lo, hi)| {
+        [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]))
+    })
+}

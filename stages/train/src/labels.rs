@@ -292,5 +292,5 @@ pub fn label_surfaces(truth: &Truth, template: &Mesh) -> Result<ComponentSurface
 /// truth mesh's bounding-box centre: the template frame's origin); the origin when empty.
 pub fn surfaces_centre(s: &[TriSurface]) -> [f64; 3] {
     let all: Vec<[f64; 3]> = s.iter().flat_map(|x| x.vertices.iter().copied()).collect();
-    crate::data::bbox_centre(&all)
+    crate::geometry::bbox_centre(&all)
 }

@@ -20,6 +20,7 @@ pub mod geometry;
 pub mod isosurface;
 pub mod labels;
 pub mod loss;
+mod params;
 pub mod plot;
 pub mod train;
 

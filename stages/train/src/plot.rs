@@ -3,7 +3,7 @@
 
 use plotters::prelude::*;
 
-use crate::train::{StepRecord, ValRecord};
+use crate::params::{StepRecord, ValRecord};
 
 fn smooth(v: &[f64], w: usize) -> Vec<f64> {
     (0..v.len())
