@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use tavr_mesh::{Mesh, hex_thickness};
 use tavr_volume::{Volume, WorldSampler};
 
-use crate::stage::{QcParams, Verdict};
+use crate::gate::{QcParams, Verdict};
 
 /// How far inside the lumen surface the lumen points are (mm): past the partial-volume blur of
 /// the wall (a CT point-spread function of ~0.6–1 mm FWHM) but well inside a lumen of ≥ 16 mm.

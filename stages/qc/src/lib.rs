@@ -14,6 +14,7 @@
 //! Meshes, landmarks and the annulus are in world RAS mm; the CT is sampled through its own
 //! voxel→RAS affine.
 
+mod gate;
 pub mod image;
 pub mod mesh_checks;
 pub mod stage;

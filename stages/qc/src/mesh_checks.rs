@@ -7,7 +7,7 @@ use tavr_mesh::quality::{self, QualitySummary};
 use tavr_mesh::{ComponentKind, Mesh};
 
 use crate::QcError;
-use crate::stage::{QcParams, Verdict};
+use crate::gate::{QcParams, Verdict};
 use tavr_mesh::vec3::{cross, dot, sub};
 
 /// Relative thickness change of a thin component against the template.

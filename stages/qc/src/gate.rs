@@ -1,0 +1,88 @@
+//! What every gate shares: the thresholds ([`QcParams`], part of the `qc` stage's contract in
+//! [`crate::stage`], which re-exports it) and the failures and warnings they collect
+//! ([`Verdict`]). Used by [`crate::mesh_checks`], [`crate::image`] and [`crate::stage`];
+//! imports nothing from them.
+
+use serde::{Deserialize, Serialize};
+
+/// Gate thresholds (hashed into the stage key). Each bound's source is in its doc.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QcParams {
+    /// Fail at or below this scaled Jacobian (Knupp's guidance: elements near 0 are
+    /// degenerate; solvers reject ≤ 0).
+    pub fail_scaled_jacobian: f64,
+    /// Warn below this scaled Jacobian (0.5 is "acceptable" in Knupp's terms; the shipped
+    /// templates start at ≥ 0.38, so 0.2 flags real degradation).
+    pub warn_scaled_jacobian: f64,
+    /// Warn when a thin part's mean relative thickness change (ratio, 0.15 = 15 %) exceeds this.
+    pub warn_thickness_change: f64,
+    /// Fail when a thin part's mean relative thickness change exceeds this. DeepCarve's
+    /// half-resolution model changes thickness by 0.084 on average (Pak et al., IEEE TMI 2024,
+    /// Table I), the shipped model by 0.065 ± 0.009 on held-out
+    /// phantoms (MODEL.md); 0.3 is four times that and still below the 0.65–1.0 a
+    /// misplaced mesh shows (issue 24): walls and leaflets a third thinner or thicker than
+    /// the template were stretched over the wrong structure.
+    pub fail_thickness_change: f64,
+    /// Plausible annulus diameter (mm, circumcircle of the hinges). Adult aortic annuli
+    /// measured by CT for TAVR lie between about 18 and 30 mm and the self-expanding and
+    /// balloon-expandable device families cover annuli of 18–30 mm (e.g. Medtronic Evolut
+    /// sizing chart: 18–30 mm perimeter-derived); 16–35 mm leaves room for outliers and
+    /// measurement error, and refuses what is not an annulus at all.
+    pub annulus_diameter_mm: [f64; 2],
+    /// A contrast-filled lumen is at least this bright (HU). Unenhanced blood is 30–60 HU and
+    /// myocardium and aortic wall stay under ~200 HU in the arterial phase, while the
+    /// contrast-enhanced, ECG-synchronised CTA that TAVR planning rests on (SCCT expert
+    /// consensus on CT before TAVI/TAVR, Blanke et al., J Cardiovasc Comput Tomogr 2019)
+    /// opacifies the root to several hundred HU (the public CTA of issue 24: 400–500 HU).
+    pub lumen_min_hu: f64,
+    /// The lumen point must exceed the outside point by this much (HU) for the wall to be on
+    /// the lumen's edge: half the contrast of opacified blood (≥ 250) over myocardium
+    /// (~100–150), well above CT noise of 10–60 HU.
+    pub edge_contrast_hu: f64,
+    /// Fail when fewer of the aortic wall's lumen-layer hexes (fraction 0–1) sit on the
+    /// lumen's edge (module docs of [`crate::image`]).
+    pub min_wall_on_edge: f64,
+    /// The LV elements' median HU must lie in this range: arterial-phase myocardium is about
+    /// 80–160 HU; the bounds allow partial volume with the cavity and wall noise, but refuse a
+    /// "myocardium" inside the contrast blood pool (≥ 250 HU) or in fat or lung (< 0 HU).
+    pub myocardium_median_hu: [f64; 2],
+    /// At least this fraction (0–1) of the sample points must lie inside the scan.
+    pub min_inside_scan: f64,
+    /// Run the image gates (off only for meshes without a CT, e.g. template checks).
+    pub image_gates: bool,
+}
+
+impl Default for QcParams {
+    fn default() -> QcParams {
+        QcParams {
+            fail_scaled_jacobian: 0.05,
+            warn_scaled_jacobian: 0.2,
+            warn_thickness_change: 0.15,
+            fail_thickness_change: 0.3,
+            annulus_diameter_mm: [16.0, 35.0],
+            lumen_min_hu: 150.0,
+            edge_contrast_hu: 100.0,
+            min_wall_on_edge: 0.5,
+            myocardium_median_hu: [0.0, 250.0],
+            min_inside_scan: 0.9,
+            image_gates: true,
+        }
+    }
+}
+
+/// Failures and warnings collected by the gates.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Verdict {
+    pub failures: Vec<String>,
+    pub warnings: Vec<String>,
+}
+
+impl Verdict {
+    pub fn fail(&mut self, why: impl Into<String>) {
+        self.failures.push(why.into());
+    }
+    pub fn warn(&mut self, why: impl Into<String>) {
+        self.warnings.push(why.into());
+    }
+}
