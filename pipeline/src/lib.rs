@@ -8,6 +8,7 @@ pub mod cohort;
 pub mod errors;
 pub mod exec;
 pub mod exit_codes;
+pub mod key;
 pub mod plan;
 pub mod report;
 pub mod stages;

@@ -16,7 +16,9 @@ use crate::stages::{Isolation, JobSpec, Registry, ResourceClass};
 use crate::store::digest::DigestCache;
 use crate::store::{Lookup, Store};
 
-pub mod key;
+// The cache keys live in their own module below plan and store, which both use them; the
+// `plan::key` path is kept.
+pub use crate::key;
 
 use key::{CacheKey, KEY_FORMAT, KeyChange, KeyParts, SourceKey};
 

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
-use crate::plan::key::{CacheKey, KeyParts};
+use crate::key::{CacheKey, KeyParts};
 
 pub mod digest;
 pub mod lock;
@@ -429,7 +429,7 @@ fn remove_any(p: &Path) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::key::KEY_FORMAT;
+    use crate::key::KEY_FORMAT;
 
     fn parts(stage: &str) -> KeyParts {
         KeyParts {
