@@ -11,9 +11,47 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use serde::Serialize;
 
-use crate::exec::{ExecEvent, Outcome, Status};
-use crate::plan::{Action, Plan};
+use crate::plan::{Action, Job, Plan};
+use crate::stages::StageError;
 use crate::store::Store;
+
+// What the executors (`crate::exec`, local and Slurm) report per job; defined here, where the
+// run records consume them, so that this module imports nothing from `exec`.
+
+/// Final state of one job.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum Status {
+    /// Output is published (`cached`: it already was).
+    Done { cached: bool },
+    /// The job (or planning it) failed.
+    Failed { error: StageError },
+    /// Not run.
+    Skipped { reason: String },
+}
+
+/// What happened to one job.
+#[derive(Clone, Debug, Serialize)]
+pub struct Outcome {
+    /// Final state.
+    #[serde(flatten)]
+    pub status: Status,
+    /// Wall time of the attempt, if one was made.
+    pub duration_s: Option<f64>,
+}
+
+/// Progress events, in order, for the reporter.
+#[derive(Debug)]
+pub enum ExecEvent<'a> {
+    /// A job was handed to a worker.
+    Started { index: usize, job: &'a Job },
+    /// A job reached its final state (including cached, blocked and skipped jobs).
+    Finished {
+        index: usize,
+        job: &'a Job,
+        outcome: &'a Outcome,
+    },
+}
 
 /// Version of `plan.json`, `events.jsonl` and `summary.json`.
 pub const RUN_RECORD_FORMAT: u32 = 1;

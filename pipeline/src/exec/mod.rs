@@ -11,11 +11,13 @@ use std::collections::BinaryHeap;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
-
 use crate::plan::{Action, Job, Plan};
 use crate::stages::{Isolation, Registry, ResourceClass, StageError, StageErrorKind};
 use crate::store::Store;
+
+// Job outcomes and progress events are defined in `report` (which consumes them and imports
+// nothing from this module); the `exec::` paths are kept.
+pub use crate::report::{ExecEvent, Outcome, Status};
 
 pub mod slurm;
 pub mod worker;
@@ -29,41 +31,6 @@ pub struct ExecOptions {
     pub gpus: usize,
     /// Stop starting new jobs after the first failure.
     pub fail_fast: bool,
-}
-
-/// Final state of one job.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-#[serde(tag = "status", rename_all = "snake_case")]
-pub enum Status {
-    /// Output is published (`cached`: it already was).
-    Done { cached: bool },
-    /// The job (or planning it) failed.
-    Failed { error: StageError },
-    /// Not run.
-    Skipped { reason: String },
-}
-
-/// What happened to one job.
-#[derive(Clone, Debug, Serialize)]
-pub struct Outcome {
-    /// Final state.
-    #[serde(flatten)]
-    pub status: Status,
-    /// Wall time of the attempt, if one was made.
-    pub duration_s: Option<f64>,
-}
-
-/// Progress events, in order, for the reporter.
-#[derive(Debug)]
-pub enum ExecEvent<'a> {
-    /// A job was handed to a worker.
-    Started { index: usize, job: &'a Job },
-    /// A job reached its final state (including cached, blocked and skipped jobs).
-    Finished {
-        index: usize,
-        job: &'a Job,
-        outcome: &'a Outcome,
-    },
 }
 
 struct Finished {
