@@ -151,10 +151,10 @@ mod tests {
         )
         .expect("grid");
         let mut m = vec![false; g.len()];
-        for n in 0..g.len() {
+        for (n, mn) in m.iter_mut().enumerate() {
             let [i, j, k] = g.ijk(n);
             let d = [i as f64 - 5.5, j as f64 - 5.5, k as f64 - 5.5];
-            m[n] = d.iter().map(|x| x * x).sum::<f64>() < 16.0;
+            *mn = d.iter().map(|x| x * x).sum::<f64>() < 16.0;
         }
         m[g.idx(0, 0, 0)] = true; // a corner voxel: its own closed piece
         let (p, t) = march(&m, &g);

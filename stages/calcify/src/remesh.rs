@@ -592,6 +592,7 @@ fn relax(ed: &mut Editor<'_>, reference: Option<&Bvh>) {
             x
         })
         .collect();
+    #[allow(clippy::needless_range_loop)] // i is the node id, also compared inside the closure
     for i in 0..ed.p.len() {
         if newp[i] == ed.p[i] {
             continue;

@@ -265,6 +265,7 @@ pub fn ca_segment(
         let (label, sizes) = components(&sel, &sub);
         let vv = grid.voxel_volume();
         let mut sums = vec![[0.0f64; 3]; sizes.len()];
+        #[allow(clippy::needless_range_loop)] // n is the voxel index of `sub` (ijk, label)
         for n in 0..sub.len() {
             let l = label[n];
             if l == 0 {

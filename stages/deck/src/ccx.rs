@@ -435,6 +435,7 @@ pub fn floating_pieces(bundle: &Bundle, split: &Split) -> usize {
         }
     }
     let mut roots: HashSet<usize> = HashSet::new();
+    #[allow(clippy::needless_range_loop)] // i is the node index into used and parent
     for i in 0..n {
         if used[i] {
             let r = find(&mut parent, i);
@@ -658,6 +659,7 @@ pub fn fea_check_stage(
     });
     match max_u {
         None => reasons.push("no displacement results in fea.frd".into()),
+        #[allow(clippy::neg_cmp_op_on_partial_ord)] // a NaN displacement fails too, on purpose
         Some(u) if !(u <= p.max_displacement_mm) => reasons.push(format!(
             "max displacement {u:.3e} mm exceeds {} mm (near-singular system)",
             p.max_displacement_mm

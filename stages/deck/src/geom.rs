@@ -62,12 +62,14 @@ pub fn sym_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
             let t = if theta == 0.0 { 1.0 } else { t };
             let c = 1.0 / (t * t + 1.0).sqrt();
             let s = t * c;
+            #[allow(clippy::needless_range_loop)] // k indexes the matrix's rows, then its columns
             for k in 0..3 {
                 let akp = a[k][p];
                 let akq = a[k][q];
                 a[k][p] = c * akp - s * akq;
                 a[k][q] = s * akp + c * akq;
             }
+            #[allow(clippy::needless_range_loop)] // k indexes the matrix's rows, then its columns
             for k in 0..3 {
                 let apk = a[p][k];
                 let aqk = a[q][k];
@@ -106,6 +108,7 @@ pub fn fit_plane(p: &[V3]) -> Option<(V3, V3)> {
     }
     let (vals, vecs) = sym_eigen(m);
     // A plane needs two clearly non-zero spreads.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // a NaN spread is refused too, on purpose
     if !(vals[1] > 1e-12) {
         return None;
     }
@@ -119,6 +122,7 @@ pub fn circumcircle(a: V3, b: V3, c: V3) -> Option<(V3, f64)> {
     let v = sub(c, a);
     let w = cross(u, v);
     let w2 = dot(w, w);
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // a NaN area is refused too, on purpose
     if !(w2 > 1e-18) {
         return None;
     }

@@ -232,12 +232,15 @@ pub fn device_axis(frame: &RootFrame) -> (V3, V3) {
     (frame.origin, add(frame.origin, scale(frame.axis, 10.0)))
 }
 
+/// A node set's name and its transform axis points (a, b), as [`device_axis`] gives them.
+pub type SetAxis = (String, (V3, V3));
+
 /// Transform axes per node set for a heart.
 pub fn transform_axes(
     split: &Split,
     bundle: &Bundle,
     frame: &RootFrame,
-) -> Result<Vec<(String, (V3, V3))>, DeckError> {
+) -> Result<Vec<SetAxis>, DeckError> {
     let mut out = Vec::new();
     for ring in RADIAL_RINGS {
         out.push((

@@ -244,10 +244,11 @@ fn split_fast_path_agrees_with_the_general_path() {
     assert_eq!(fast.ca.nodes, g);
 
     // Both paths refuse the same broken meshes.
-    let broken: Vec<(&str, Box<dyn Fn(&mut tavr_mesh::Mesh)>)> = vec![
+    type Breaker<'a> = Box<dyn Fn(&mut tavr_mesh::Mesh) + 'a>;
+    let broken: Vec<(&str, Breaker<'_>)> = vec![
         (
             "added node reuses a template id",
-            Box::new(|m| *m.node_ids.last_mut().unwrap() = b.mesh.node_ids[3]),
+            Box::new(|m| *m.node_ids.last_mut().expect("a node") = b.mesh.node_ids[3]),
         ),
         (
             "unused added node",
@@ -268,7 +269,7 @@ fn split_fast_path_agrees_with_the_general_path() {
         ("non-finite node", Box::new(|m| m.nodes[5][1] = f64::NAN)),
         (
             "calcification tet in a template component",
-            Box::new(|m| *m.element_component.last_mut().unwrap() = 0),
+            Box::new(|m| *m.element_component.last_mut().expect("an element") = 0),
         ),
     ];
     for (what, f) in broken {

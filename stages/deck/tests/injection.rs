@@ -114,8 +114,7 @@ fn hostile_set_names_in_a_bundle_are_rejected() {
             .unwrap_or_else(|| panic!("{name:?} accepted"));
         assert!(matches!(err, DeckError::BadName { .. }), "{name:?}: {err}");
         let err = template_deck::generate(&b, &TemplateDeckParams::default())
-            .err()
-            .expect("template refuses");
+            .expect_err("template refuses");
         assert!(
             matches!(
                 err,
@@ -128,9 +127,7 @@ fn hostile_set_names_in_a_bundle_are_rejected() {
     let mut b = util::coarse();
     b.mesh.node_sets.insert("lv".into(), vec![0]);
     let m = b.mesh.clone();
-    let err = ccx_deck(&m, &b, &FeaCheckParams::default())
-        .err()
-        .expect("collision refused");
+    let err = ccx_deck(&m, &b, &FeaCheckParams::default()).expect_err("collision refused");
     assert!(matches!(err, DeckError::NameCollision { .. }), "{err}");
 }
 

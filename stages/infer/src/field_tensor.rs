@@ -302,6 +302,7 @@ mod tests {
             );
         }
         // Field gradient at one corner of the first sample (1.3, 2.6, 3.1) → corner (1, 2, 3).
+        #[allow(clippy::identity_op)] // the corner (1, 2, 3) spelled out
         let k = ((1 * n + 2) * n) + 3;
         let (mut a, mut b) = (fv.clone(), fv.clone());
         a[k] += eps;

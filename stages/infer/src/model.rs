@@ -100,7 +100,7 @@ impl ModelFiles {
             reason: format!("bad {INPUT_JSON}: {e}"),
         })?;
         if spec.size < 16
-            || spec.size % 16 != 0
+            || !spec.size.is_multiple_of(16)
             || !(spec.spacing_mm > 0.0 && spec.spacing_mm.is_finite())
         {
             return Err(InferError::Model {
@@ -293,7 +293,7 @@ impl HeartModel {
 }
 
 fn check_input(input: &[f32], n: usize) -> Result<(), InferError> {
-    if n < 16 || n % 16 != 0 {
+    if n < 16 || !n.is_multiple_of(16) {
         return Err(InferError::InputSize {
             n,
             reason: "must be a positive multiple of 16".into(),

@@ -353,11 +353,11 @@ mod tests {
                 }
             }
         }
-        Volume::new([n; 3], data, Affine::scale_translate([h; 3], [o; 3])).unwrap()
+        Volume::new([n; 3], data, Affine::scale_translate([h; 3], [o; 3])).expect("scan")
     }
 
     fn mean_inner_radius(m: &Mesh) -> f64 {
-        let inner = lumen_nodes(m).unwrap();
+        let inner = lumen_nodes(m).expect("lumen nodes");
         let s: f64 = inner
             .iter()
             .map(|&(i, _)| {
@@ -373,14 +373,14 @@ mod tests {
         // The net put the wall 2 mm inside a 13 mm lumen.
         let mut m = tube(11.0);
         let ct = scan(13.0);
-        let rec = refine(&mut m, &ct, &RefineParams::default()).unwrap();
+        let rec = refine(&mut m, &ct, &RefineParams::default()).expect("refine");
         let r = mean_inner_radius(&m);
         assert!((r - 13.0).abs() < 0.25, "inner radius {r} (record {rec:?})");
         assert!(rec.edge_fraction[0] > 0.95, "{rec:?}");
         assert!(scaled_jacobians(&m).iter().all(|&sj| sj >= 0.1));
         // Already on the edge: hardly moves.
         let mut m = tube(13.0);
-        let rec = refine(&mut m, &ct, &RefineParams::default()).unwrap();
+        let rec = refine(&mut m, &ct, &RefineParams::default()).expect("refine");
         assert!(rec.lumen_max_move_mm < 0.25, "{rec:?}");
     }
 
@@ -391,9 +391,9 @@ mod tests {
         let ct = Volume::new([40; 3], vec![40.0; 40 * 40 * 40], {
             Affine::scale_translate([1.0; 3], [-20.0; 3])
         })
-        .unwrap();
+        .expect("scan");
         let before = m.nodes.clone();
-        let rec = refine(&mut m, &ct, &RefineParams::default()).unwrap();
+        let rec = refine(&mut m, &ct, &RefineParams::default()).expect("refine");
         assert_eq!(rec.edge_fraction, vec![0.0]);
         assert_eq!(m.nodes, before);
     }
@@ -404,6 +404,10 @@ mod tests {
             smooth_mm: 0.0,
             ..RefineParams::default()
         };
-        assert!(p.validate().unwrap_err().contains("heart.refine.smooth_mm"));
+        assert!(
+            p.validate()
+                .expect_err("refused")
+                .contains("heart.refine.smooth_mm")
+        );
     }
 }

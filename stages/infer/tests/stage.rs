@@ -106,6 +106,7 @@ fn heart_stage_writes_warped_template_in_world_mm() {
     }
     // Recentring suggestion: the predicted bbox centre, close to the template's placement.
     let r = &s.recentre;
+    #[allow(clippy::needless_range_loop)] // a is an axis of four points at once
     for a in 0..3 {
         assert!((r.centre[a] - 0.5 * (r.bbox_min[a] + r.bbox_max[a])).abs() < 1e-9);
         assert!((r.centre[a] - centre[a]).abs() < 20.0, "{r:?}");

@@ -64,8 +64,8 @@ impl RbfField {
         for b in &self.bumps {
             let d2 = (0..3).map(|i| (x[i] - b.centre[i]).powi(2)).sum::<f64>();
             let w = (-d2 / (2.0 * b.sigma * b.sigma)).exp();
-            for i in 0..3 {
-                u[i] += w * b.amplitude[i];
+            for (ui, ai) in u.iter_mut().zip(&b.amplitude) {
+                *ui += w * ai;
             }
         }
         u
@@ -154,8 +154,8 @@ impl InverseGrid {
                 * (if dj == 1 { f[1] } else { 1.0 - f[1] })
                 * (if dk == 1 { f[2] } else { 1.0 - f[2] });
             let idx = (base[0] + di) + self.n[0] * ((base[1] + dj) + self.n[1] * (base[2] + dk));
-            for a in 0..3 {
-                d[a] += w * self.data[idx][a];
+            for (da, sa) in d.iter_mut().zip(&self.data[idx]) {
+                *da += w * sa;
             }
         }
         [x[0] + d[0], x[1] + d[1], x[2] + d[2]]

@@ -381,7 +381,7 @@ pub fn build(res: Resolution) -> Template {
 /// Builds a template from explicit dimensions, grid and pose.
 pub fn build_with(a: &Anatomy, g: Grid, pose: &Pose, res: Resolution) -> Template {
     assert!(
-        g.n_theta % 3 == 0 && (g.n_theta / 3) % 2 == 0,
+        g.n_theta.is_multiple_of(3) && (g.n_theta / 3).is_multiple_of(2),
         "columns per sector must be even"
     );
     let nt = g.n_theta;

@@ -4,11 +4,14 @@ use tavr_infer::NetConfig;
 fn main() {
     let n: usize = std::env::args()
         .nth(1)
-        .map(|s| s.parse().unwrap())
+        .map(|s| s.parse().expect("first argument (crop size): an integer"))
         .unwrap_or(64);
     let base: usize = std::env::args()
         .nth(2)
-        .map(|s| s.parse().unwrap())
+        .map(|s| {
+            s.parse()
+                .expect("second argument (base channels): an integer")
+        })
         .unwrap_or(8);
     let dev = Device::flex().autodiff();
     dev.seed(1);

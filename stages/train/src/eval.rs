@@ -66,7 +66,7 @@ impl Prepared {
         params: &TrainParams,
     ) -> Result<Prepared, TrainError> {
         let n = params.input_size;
-        if n < 16 || n % 16 != 0 {
+        if n < 16 || !n.is_multiple_of(16) {
             return Err(TrainError::Model(format!(
                 "input size {n} must be a positive multiple of 16"
             )));
