@@ -3,10 +3,10 @@
 # sudo available). Idempotent: re-running it only checks that everything is there.
 set -euo pipefail
 
-# Debian packages: TetGen (linked through FFI by the calcification stage) and Python for the
-# golden-value check scripts (optional at test time); Chromium opens the QC report headless in
-# the end-to-end test.
-PACKAGES=(build-essential pkg-config libtet1.5-dev calculix-ccx slurmctld slurmd slurm-client munge chromium)
+# Debian packages: TetGen (linked through FFI by the calcification stage) and Python (CI's
+# .ci/check-deps; the golden-value check scripts, optional at test time); Chromium opens the QC
+# report headless in the end-to-end test.
+PACKAGES=(build-essential pkg-config libtet1.5-dev calculix-ccx slurmctld slurmd slurm-client munge chromium python3)
 
 missing=()
 for p in "${PACKAGES[@]}"; do
