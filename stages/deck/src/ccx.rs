@@ -384,6 +384,7 @@ pub fn ccx_deck(
 /// Why a converged run's displacements say the system was near-singular (empty when they do
 /// not): `max_u` over every node against `max_any_displacement_mm`, the AORTA and LV sets of
 /// `by_set` against `max_displacement_mm`.
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // a NaN displacement fails too, on purpose
 fn displacement_verdict(max_u: f64, by_set: &[(String, f64)], p: &FeaCheckParams) -> Vec<String> {
     let mut out = Vec::new();
     let nan_max = |a: f64, b: f64| {
@@ -485,6 +486,7 @@ pub fn floating_pieces(bundle: &Bundle, split: &Split) -> usize {
         }
     }
     let mut roots: HashSet<usize> = HashSet::new();
+    #[allow(clippy::needless_range_loop)] // i is the node index into used and parent
     for i in 0..n {
         if used[i] {
             let r = find(&mut parent, i);

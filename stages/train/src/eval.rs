@@ -22,7 +22,7 @@ use crate::geometry::{
     sample_surface,
 };
 use crate::loss::LossConsts;
-use crate::train::TrainParams;
+use crate::params::TrainParams;
 
 /// Logits `[1, 3, N, N, N]` → vertex positions `[Nv, 3]` in crop mm, differentiably: control
 /// points, B-spline velocity, scaling and squaring, trilinear sampling at the template
@@ -66,7 +66,7 @@ impl Prepared {
         params: &TrainParams,
     ) -> Result<Prepared, TrainError> {
         let n = params.input_size;
-        if n < 16 || n % 16 != 0 {
+        if n < 16 || !n.is_multiple_of(16) {
             return Err(TrainError::Model(format!(
                 "input size {n} must be a positive multiple of 16"
             )));
