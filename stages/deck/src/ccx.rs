@@ -65,14 +65,15 @@ pub struct FeaCheckParams {
     /// A converged run whose max |u| over the walls the boundary conditions hold (AORTA and
     /// LV nodes) exceeds this (mm) is judged failed: a near-singular system (e.g. a piece held
     /// only by round-off) "solves" with absurd displacements. 20 mm is about the annulus radius;
-    /// 12 full-size phantoms (`pipeline phantom --size full --seed 777`) reach 0.9–1.7 mm in the
-    /// LV and 3.8–7.9 mm in the aortic wall.
+    /// 40 full-size phantoms (`pipeline phantom --size full`, seeds 777 × 12 and 778 × 28) reach
+    /// 0.7–1.8 mm in the LV and 3.0–9.6 mm in the aortic wall.
     pub max_displacement_mm: f64,
     /// The same bound for every node, the leaflets and calcification included (mm). Leaflets
     /// hang from the root as cantilevers, so their free edges swing with the dilating wall:
-    /// 5.1–14.0 mm on those phantoms, 21.7 mm on one in an earlier run (issue 25, item 8), which
-    /// the 20 mm bound used to fail although its mesh was sound. 100 mm is the size of the
-    /// whole mesh: no node of a connected linear model moves that far under 16 kPa.
+    /// 5.8–15.1 mm on those phantoms (calcium on them up to 11.6 mm), 21.7 mm on one in an
+    /// earlier run (issue 25, item 8), which the 20 mm bound used to fail although its mesh was
+    /// sound. 100 mm is the size of the whole mesh: no node of a connected linear model moves
+    /// that far under 16 kPa.
     pub max_any_displacement_mm: f64,
 }
 
