@@ -312,6 +312,22 @@ pub enum ReadError {
         "a DICOM series was chosen (`series: {series}`), but `{path}` is a file, not a DICOM directory"
     )]
     SeriesForFile { path: PathBuf, series: String },
+    #[error(
+        "a cardiac phase was chosen (`phase: {phase}`), but `{path}` is a file, not a DICOM directory \
+         (hint: a NIfTI file holds one phase; remove `phase:`)"
+    )]
+    PhaseForFile { path: PathBuf, phase: f64 },
+    #[error(
+        "`{dir}` has no CT series at phase {phase} % of the R-R interval (within {tolerance} percentage \
+         points; NominalPercentageOfCardiacPhase (0020,9241) or a percentage in SeriesDescription \
+         (0008,103E) / ImageComments (0020,4000)); candidates: {candidates}"
+    )]
+    DicomPhaseNotFound {
+        dir: PathBuf,
+        phase: f64,
+        tolerance: f64,
+        candidates: String,
+    },
     #[error("`{path}` changed while the series was read: {reason} (hint: re-run)")]
     DicomChanged { path: PathBuf, reason: String },
 }
@@ -369,6 +385,8 @@ impl ReadError {
             ReadError::DicomGantryTilt { .. } => "dicom_gantry_tilt",
             ReadError::DicomChanged { .. } => "dicom_changed",
             ReadError::SeriesForFile { .. } => "series_for_file",
+            ReadError::PhaseForFile { .. } => "phase_for_file",
+            ReadError::DicomPhaseNotFound { .. } => "dicom_phase_not_found",
         }
     }
 

@@ -30,6 +30,12 @@ pub struct ReadOptions {
     /// SeriesNumber; `None` requires the directory to hold exactly one CT series
     /// ([`crate::dicom`]).
     pub series: Option<String>,
+    /// DICOM only: the cardiac phase (percent of the R-R interval) of the series to read,
+    /// matched within `dicom::phase::PHASE_TOLERANCE` percentage points of each CT series'
+    /// phase (read as the `dicom::phase` module docs say); applied before `series`. `None`
+    /// ignores phases.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub phase: Option<f64>,
     /// DICOM only: largest distance (mm) of a slice from the uniform grid between the first
     /// and last slice, and largest lateral offset (gantry tilt), before the series is refused.
     pub slice_tolerance_mm: f64,
@@ -45,6 +51,7 @@ impl Default for ReadOptions {
             nonfinite_fill_hu: -1024.0,
             digest: false,
             series: None,
+            phase: None,
             slice_tolerance_mm: SLICE_TOLERANCE_MM,
         }
     }

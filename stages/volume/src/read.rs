@@ -82,16 +82,22 @@ pub fn read_header(
     Ok((h.dims, h.affine, info))
 }
 
-/// `ReadOptions::series` names a DICOM series; on a file it is a mistake, not something to
-/// ignore.
+/// `ReadOptions::series` names a DICOM series and `ReadOptions::phase` a phase among a
+/// directory's series; on a file either is a mistake, not something to ignore.
 fn series_needs_dir(path: &Path, opts: &ReadOptions) -> Result<(), ReadError> {
-    match &opts.series {
-        Some(s) => Err(ReadError::SeriesForFile {
+    if let Some(s) = &opts.series {
+        return Err(ReadError::SeriesForFile {
             path: path.to_owned(),
             series: s.clone(),
-        }),
-        None => Ok(()),
+        });
     }
+    if let Some(phase) = opts.phase {
+        return Err(ReadError::PhaseForFile {
+            path: path.to_owned(),
+            phase,
+        });
+    }
+    Ok(())
 }
 
 /// File reader that optionally hashes every byte it hands out and remembers whether the

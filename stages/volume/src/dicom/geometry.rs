@@ -290,6 +290,82 @@ pub fn series_geometry(
     })
 }
 
+/// Facts of a stack of slices that hold even where [`series_geometry`] refuses it (for
+/// listings such as `pipeline dicom ls`), from the first slice's orientation and all positions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StackFacts {
+    /// The anatomical direction each voxel axis (column i, row j, slice k) increases towards,
+    /// as [`Affine::axis_codes`] gives it (`"LPS"` for a usual axial series).
+    pub axis_codes: String,
+    /// `axial`, `coronal` or `sagittal` when the slice normal is within about 25° of the
+    /// S, A or L axis (its largest component ≥ 0.9), else `oblique`.
+    pub plane: &'static str,
+    /// Median distance between consecutive slice positions along the normal (mm), over
+    /// distinct positions; `None` with fewer than two.
+    pub median_step_mm: Option<f64>,
+    /// Angle (degrees) between the slice normal and the line from the first to the last
+    /// slice position: 0 for an untilted stack, the gantry tilt for a sheared one.
+    pub tilt_deg: Option<f64>,
+}
+
+/// [`StackFacts`] of `slices` (any order); `None` for no slices.
+pub fn stack_facts(slices: &[SliceGeom]) -> Option<StackFacts> {
+    let first = slices.first()?;
+    let r = [first.iop[0], first.iop[1], first.iop[2]];
+    let c = [first.iop[3], first.iop[4], first.iop[5]];
+    let n = cross(r, c);
+    let nn = norm(n);
+    if !nn.is_finite() || nn < 1e-6 {
+        return None;
+    }
+    let n = [n[0] / nn, n[1] / nn, n[2] / nn];
+    // LPS → RAS as in series_geometry (x and y negated); unit steps suffice for the codes.
+    let m = [
+        [-r[0], -c[0], -n[0], 0.0],
+        [-r[1], -c[1], -n[1], 0.0],
+        [r[2], c[2], n[2], 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
+    let axis_codes = Affine(m).axis_codes();
+    let big = (0..3)
+        .max_by(|&a, &b| n[a].abs().total_cmp(&n[b].abs()))
+        .unwrap_or(2);
+    let plane = match (big, n[big].abs() >= 0.9) {
+        (0, true) => "sagittal",
+        (1, true) => "coronal",
+        (2, true) => "axial",
+        _ => "oblique",
+    };
+    let mut order: Vec<(f64, usize)> = slices
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (dot(s.ipp, n), i))
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut steps: Vec<f64> = order
+        .windows(2)
+        .map(|w| w[1].0 - w[0].0)
+        .filter(|&d| d >= DUPLICATE_TOLERANCE_MM)
+        .collect();
+    steps.sort_by(f64::total_cmp);
+    let median_step_mm = steps.get(steps.len() / 2).copied();
+    let tilt_deg = match (order.first(), order.last()) {
+        (Some(a), Some(b)) if order.len() >= 2 && b.0 - a.0 >= DUPLICATE_TOLERANCE_MM => {
+            let d = sub(slices[b.1].ipp, slices[a.1].ipp);
+            let along = dot(d, n);
+            let lateral = norm(sub(d, [n[0] * along, n[1] * along, n[2] * along]));
+            Some(lateral.atan2(along).to_degrees())
+        }
+        _ => None,
+    };
+    Some(StackFacts {
+        axis_codes,
+        plane,
+        median_step_mm,
+        tilt_deg,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -314,6 +390,21 @@ mod tests {
         assert_eq!(m[0], [-0.7, -0.0, -0.0, 100.0]);
         assert_eq!(m[1], [-0.0, -0.5, -0.0, 120.0]);
         assert_eq!(m[2], [0.0, 0.0, 2.0, 2.0]);
+    }
+
+    #[test]
+    fn stack_facts_of_axial_and_tilted_stacks() {
+        let s = vec![slice("b", 2.0), slice("a", 6.0), slice("c", 4.0)];
+        let f = stack_facts(&s).expect("facts");
+        assert_eq!((f.axis_codes.as_str(), f.plane), ("LPS", "axial"));
+        assert_eq!(f.median_step_mm, Some(2.0));
+        assert_eq!(f.tilt_deg, Some(0.0));
+        let mut s = vec![slice("a", 0.0), slice("b", 1.0), slice("c", 2.0)];
+        for (k, x) in s.iter_mut().enumerate() {
+            x.ipp[1] += k as f64 * 15f64.to_radians().tan();
+        }
+        let t = stack_facts(&s).expect("facts").tilt_deg.expect("tilt");
+        assert!((t - 15.0).abs() < 1e-9, "{t}");
     }
 
     #[test]

@@ -22,6 +22,13 @@
 //! ambiguous). An empty or missing SeriesInstanceUID (anonymised exports) groups those files
 //! together, with a warning.
 //!
+//! [`ReadOptions::phase`] (a study's `phase:`) first keeps only the CT series at that cardiac
+//! phase (percent of the R-R interval, within [`phase::PHASE_TOLERANCE`]; where the phase is
+//! read from: [`phase`]); `series`, if given too, then chooses among those. No series at the
+//! phase is refused listing the candidates with their phases. A series' phase is that of its
+//! first file (in name order). [`survey`] lists every series of a tree with its facts and
+//! what would be refused, for `pipeline dicom ls` and `pipeline cohort import`.
+//!
 //! # Geometry rules ([`geometry`])
 //! - Slices are ordered by ImagePositionPatient (0020,0032) · n, with the slice normal
 //!   n = row cosine × column cosine of ImageOrientationPatient (0020,0037) (PS3.3
@@ -91,6 +98,9 @@
 //! planner computes the same `blake3` from [`series_files`] and its per-file digest cache.
 
 pub mod geometry;
+pub mod phase;
+pub mod survey;
+pub mod write;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -112,6 +122,7 @@ use crate::header::{DataType, Endian, XformSource};
 use crate::options::ReadOptions;
 use crate::volume::{SourceDigest, Volume, VolumeInfo, hex};
 use geometry::SliceGeom;
+use phase::Phase;
 
 // Defined below the readers that share them (options and volume import nothing from them).
 pub use crate::options::SLICE_TOLERANCE_MM;
@@ -127,6 +138,8 @@ pub struct SeriesCandidate {
     pub number: Option<i64>,
     pub description: String,
     pub modality: String,
+    /// The cardiac phase of the first file ([`phase`]).
+    pub phase: Option<Phase>,
     /// Files in name order.
     pub files: Vec<PathBuf>,
 }
@@ -134,11 +147,15 @@ pub struct SeriesCandidate {
 impl SeriesCandidate {
     fn describe(&self) -> String {
         format!(
-            "SeriesInstanceUID {:?}, SeriesNumber {}, {:?}, {} slices",
+            "SeriesInstanceUID {:?}, SeriesNumber {}, {:?}, {}{} slices",
             self.uid,
             self.number
                 .map_or_else(|| "none".to_owned(), |n| n.to_string()),
             self.description,
+            self.phase.map_or_else(String::new, |p| format!(
+                "phase {} %, ",
+                phase::format_percent(p.percent)
+            )),
             self.files.len()
         )
     }
@@ -151,6 +168,7 @@ struct SliceHeader {
     number: Option<i64>,
     description: String,
     modality: String,
+    phase: Option<Phase>,
     ts: String,
     geom: SliceGeom,
     bits_allocated: u16,
@@ -297,6 +315,17 @@ fn parse_error(path: &Path, e: &dyn std::error::Error) -> ReadError {
 
 /// Opens a file's header (everything before PixelData) from disk.
 fn open_header(path: &Path, cap: u64) -> Result<(DefaultDicomObject, u64), ReadError> {
+    open_header_with(path, cap, true).map(|(obj, len, _)| (obj, len))
+}
+
+/// [`open_header`]; with `strict` false, a transfer syntax whose data set dicom-rs can parse
+/// but whose pixels it cannot decode (e.g. JPEG-LS) is returned as the third value instead of
+/// refusing the file, so that [`survey`] can still list the file's series.
+fn open_header_with(
+    path: &Path,
+    cap: u64,
+    strict: bool,
+) -> Result<(DefaultDicomObject, u64, Option<ReadError>), ReadError> {
     let io = |source| ReadError::Io {
         path: path.to_owned(),
         source,
@@ -306,7 +335,18 @@ fn open_header(path: &Path, cap: u64) -> Result<(DefaultDicomObject, u64), ReadE
     file.seek(SeekFrom::Start(128)).map_err(io)?;
     let mut reader = BufReader::new(file);
     let meta = FileMetaTable::from_reader(&mut reader).map_err(|e| parse_error(path, &e))?;
-    let uid = check_ts(path, &meta)?;
+    let (uid, ts_problem) = match check_ts(path, &meta) {
+        Ok(uid) => (uid, None),
+        Err(e)
+            if !strict
+                && TransferSyntaxRegistry
+                    .get(meta.transfer_syntax())
+                    .is_some_and(|ts| ts.can_decode_dataset()) =>
+        {
+            (meta.transfer_syntax().to_owned(), Some(e))
+        }
+        Err(e) => return Err(e),
+    };
     // dicom-parser's decoder reports positions in the reader's coordinates (file offsets here).
     check_lengths(path, &mut reader, len, &uid, cap)?;
     let mut file = reader.into_inner();
@@ -316,7 +356,7 @@ fn open_header(path: &Path, cap: u64) -> Result<(DefaultDicomObject, u64), ReadE
         .read_until(tags::PIXEL_DATA)
         .from_reader(BufReader::new(file))
         .map_err(|e| parse_error(path, &e))?;
-    Ok((obj, len))
+    Ok((obj, len, ts_problem))
 }
 
 /// Refuses an element, item or fragment whose declared length exceeds what follows it in the
@@ -490,6 +530,32 @@ fn uint(
     e.to_int::<u32>().map(Some).map_err(|e| bad(e.to_string()))
 }
 
+/// A text attribute as read, or `None` when absent or unreadable (for optional facts only).
+fn lenient_str(obj: &DefaultDicomObject, tag: dicom_core::Tag) -> Option<String> {
+    let e = obj.element_opt(tag).ok()??;
+    let s = e.to_str().ok()?;
+    Some(
+        s.trim_matches(|c: char| c.is_whitespace() || c == '\0')
+            .to_owned(),
+    )
+}
+
+/// A numeric attribute's first value, or `None` when absent or unreadable.
+fn lenient_f64(obj: &DefaultDicomObject, tag: dicom_core::Tag) -> Option<f64> {
+    let e = obj.element_opt(tag).ok()??;
+    e.to_float64().ok().filter(|v| v.is_finite())
+}
+
+/// The slice's cardiac phase ([`phase`]): optional, so an unreadable or implausible value is
+/// no phase rather than a refused file.
+fn read_phase(obj: &DefaultDicomObject, description: &str) -> Option<Phase> {
+    phase::phase_of(
+        lenient_f64(obj, tags::NOMINAL_PERCENTAGE_OF_CARDIAC_PHASE),
+        description,
+        lenient_str(obj, tags::IMAGE_COMMENTS).as_deref(),
+    )
+}
+
 /// Reads the header values this module uses and applies the per-file rules.
 fn slice_header(
     obj: &DefaultDicomObject,
@@ -515,11 +581,13 @@ fn slice_header(
     )?
     .unwrap_or_default();
     let modality = opt_str(obj, path, tags::MODALITY, "Modality (0008,0060)")?.unwrap_or_default();
+    let phase = read_phase(obj, &description);
     let header = |geom, bits_allocated, signed, slope, intercept| SliceHeader {
         uid: uid.clone(),
         number,
         description: description.clone(),
         modality: modality.clone(),
+        phase,
         ts: ts.clone(),
         geom,
         bits_allocated,
@@ -714,6 +782,7 @@ fn scan(dir: &Path, opts: &ReadOptions) -> Result<(Vec<Group>, Vec<String>), Rea
             number: first.number,
             description: first.description.clone(),
             modality: first.modality.clone(),
+            phase: first.phase,
             files: hs.iter().map(|h| h.geom.path.clone()).collect(),
         };
         if cand.modality == "CT" {
@@ -753,6 +822,23 @@ fn scan_and_choose(dir: &Path, opts: &ReadOptions) -> Result<Chosen, ReadError> 
                 others.join("; ")
             },
         });
+    }
+    if let Some(want) = opts.phase {
+        let at_phase: Vec<Group> = candidates
+            .iter()
+            .filter(|(c, _)| c.phase.is_some_and(|p| phase::matches(p.percent, want)))
+            .cloned()
+            .collect();
+        if at_phase.is_empty() {
+            let all: Vec<&SeriesCandidate> = candidates.iter().map(|(c, _)| c).collect();
+            return Err(ReadError::DicomPhaseNotFound {
+                dir: dir.to_owned(),
+                phase: want,
+                tolerance: phase::PHASE_TOLERANCE,
+                candidates: list(&all),
+            });
+        }
+        candidates = at_phase;
     }
     let all: Vec<&SeriesCandidate> = candidates.iter().map(|(c, _)| c).collect();
     let index = match &opts.series {
