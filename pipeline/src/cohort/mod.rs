@@ -131,6 +131,10 @@ struct RawStudy {
     /// DICOM series of a `ct:` directory: a SeriesInstanceUID (text) or a SeriesNumber.
     #[serde(default)]
     series: Option<SeriesChoice>,
+    /// Cardiac phase (percent of the R-R interval) choosing among the CT series of a `ct:`
+    /// directory (COHORT.md, "DICOM series").
+    #[serde(default)]
+    phase: Option<f64>,
     #[serde(default)]
     truth: Option<RawTruth>,
     #[serde(default, deserialize_with = "de_stage_options")]
@@ -339,6 +343,21 @@ fn resolve(raw: RawCohort, file: &Path, registry: &Registry) -> Result<Cohort, C
             }
             Some(SeriesChoice::Text(t)) => Some(t.trim().to_owned()),
         };
+        if let Some(p) = s.phase
+            && !tavr_volume::dicom::phase::plausible(p)
+        {
+            return Err(invalid(format!(
+                "studies[{i}] ({}): `phase` is {p}, but a cardiac phase is a percentage of the R-R interval from 0 to 100",
+                s.id
+            )));
+        }
+        if s.phase.is_some() && is_nifti_name(&s.ct) {
+            return Err(invalid(format!(
+                "studies[{i}] ({}): `phase` chooses among the DICOM series of a `ct:` directory, but `{}` is a NIfTI file (hint: remove `phase:`)",
+                s.id,
+                s.ct.display()
+            )));
+        }
         studies.push(Study {
             info: StudyInfo {
                 id: s.id,
@@ -347,6 +366,7 @@ fn resolve(raw: RawCohort, file: &Path, registry: &Registry) -> Result<Cohort, C
                 ca_hu_threshold: s.ca_hu_threshold,
                 frame: s.frame,
                 series,
+                phase: s.phase,
             },
             overrides: s.stages,
             truth: s.truth.map(|t| match t {
@@ -388,6 +408,15 @@ fn resolve(raw: RawCohort, file: &Path, registry: &Registry) -> Result<Cohort, C
         resources: raw.resources,
         studies,
     })
+}
+
+/// Whether a `ct:` path names a NIfTI file by its extension (`.nii`, `.nii.gz`).
+fn is_nifti_name(p: &Path) -> bool {
+    let name = p
+        .file_name()
+        .map(|n| n.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    name.ends_with(".nii") || name.ends_with(".nii.gz")
 }
 
 /// A template bundle's folder of default weights (`fea_templates/default-coarse/model/`), used
@@ -687,6 +716,21 @@ studies:
     truth: s001/truth/mesh.vtu
   - { id: s002, ct: /abs/s002.nii, frame: 2, ca_hu_threshold: 600, stages: { b: { scale: 5 } } }
 ";
+
+    #[test]
+    fn phase_is_a_percentage_of_a_dicom_directory() {
+        let text = |ct: &str, phase: &str| {
+            format!("cohort: d\nwork_dir: w\nstudies:\n  - {{ id: a, ct: {ct}, phase: {phase} }}\n")
+        };
+        let c = parse_str(&text("dicom/a", "72.5")).expect("phase");
+        assert_eq!(c.studies[0].info.phase, Some(72.5));
+        let opts = c.studies[0].info.read_options();
+        assert_eq!((opts.phase, opts.series.as_deref()), (Some(72.5), None));
+        let e = parse_str(&text("dicom/a", "140")).expect_err("over 100");
+        assert!(e.to_string().contains("`phase` is 140"), "{e}");
+        let e = parse_str(&text("a.nii.gz", "75")).expect_err("nifti");
+        assert!(e.to_string().contains("is a NIfTI file"), "{e}");
+    }
 
     #[test]
     fn series_is_a_number_or_a_uid() {

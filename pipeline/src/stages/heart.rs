@@ -60,6 +60,7 @@ impl Stage for Heart {
             path: &ctx.study.ct,
             frame: ctx.study.frame,
             series: ctx.study.series.as_deref(),
+            phase: ctx.study.phase,
         };
         let summary = tavr_infer::heart_stage(
             ctx.upstream("crop")?,

@@ -163,6 +163,10 @@ pub struct StudyInfo {
     /// Which DICOM series of a `ct:` directory (SeriesInstanceUID or SeriesNumber).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub series: Option<String>,
+    /// Which cardiac phase (percent of the R-R interval) among the CT series of a `ct:`
+    /// directory (`tavr_volume::ReadOptions::phase`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase: Option<f64>,
 }
 
 impl StudyInfo {
@@ -171,6 +175,7 @@ impl StudyInfo {
     pub fn read_options(&self) -> tavr_volume::ReadOptions {
         tavr_volume::ReadOptions {
             series: self.series.clone(),
+            phase: self.phase,
             ..tavr_volume::ReadOptions::frame(self.frame)
         }
     }

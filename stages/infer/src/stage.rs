@@ -75,6 +75,8 @@ pub struct CtSource<'a> {
     pub frame: Option<usize>,
     /// The DICOM series when `path` is a series directory (`tavr_volume::ReadOptions::series`).
     pub series: Option<&'a str>,
+    /// The cardiac phase among the directory's series (`tavr_volume::ReadOptions::phase`).
+    pub phase: Option<f64>,
 }
 
 /// One pass of the heart net.
@@ -490,6 +492,7 @@ fn read_ct(src: CtSource<'_>) -> Result<tavr_volume::Volume, InferError> {
     let opts = tavr_volume::ReadOptions {
         digest: true,
         series: src.series.map(str::to_owned),
+        phase: src.phase,
         ..tavr_volume::ReadOptions::frame(src.frame)
     };
     tavr_volume::read_volume(src.path, &opts).map_err(|e| InferError::Recrop {

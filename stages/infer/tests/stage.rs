@@ -231,6 +231,7 @@ fn recentring_passes_re_crop_the_ct_around_the_previous_prediction() {
         path: &ct,
         frame: None,
         series: None,
+        phase: None,
     };
     let three = heart_stage(
         &crop_dir,
