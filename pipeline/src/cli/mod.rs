@@ -11,7 +11,9 @@ use crate::exit_codes::PipelineExitCode;
 use crate::stages::registry;
 
 pub mod clean;
+mod cohort;
 mod deck;
+mod dicom;
 mod eval;
 pub mod exec_job;
 mod import_torch;
@@ -65,6 +67,12 @@ pub enum Command {
     /// Worker entry: run one job from a spec file (used by `run` and by Slurm tasks).
     #[command(hide = true)]
     ExecJob(exec_job::ExecJobArgs),
+    /// DICOM tools: `dicom ls DIR` lists a tree's series (headers only).
+    #[command(subcommand)]
+    Dicom(dicom::DicomCmd),
+    /// Cohort tools: `cohort import DIR --out cohort.yaml` writes a cohort from a DICOM tree.
+    #[command(subcommand)]
+    Cohort(cohort::CohortCmd),
     /// Submit the cohort to Slurm: one array per stage group, chained per study.
     Submit(submit::SubmitArgs),
     /// Slurm array-task worker: one study's jobs of one stage group.
@@ -85,6 +93,8 @@ pub fn main() -> ExitCode {
         Command::Clean(args) => clean::run(&args, registry()),
         Command::Template(cmd) => template::run(cmd),
         Command::Phantom(args) => phantom::run(&args),
+        Command::Dicom(cmd) => dicom::run(cmd),
+        Command::Cohort(cmd) => cohort::run(cmd),
         Command::Train(args) => train::run(&args),
         Command::AverageWeights(args) => train::average(&args),
         Command::Eval(args) => eval::run(&args),

@@ -13,6 +13,9 @@ mod failures;
 /// A DICOM series directory as a study's `ct:` (load, crop, cache key).
 mod dicom;
 
+/// `pipeline dicom ls` and `pipeline cohort import` on a two-patient DICOM tree.
+mod dicom_import;
+
 /// `kill -9` at random moments, resume, compare with a clean run.
 mod crash;
 

@@ -3,7 +3,7 @@
 //!
 //! Sources, in this order (the first that gives a value in 0–100 wins):
 //! 1. NominalPercentageOfCardiacPhase (0020,9241) (FL; the standard attribute, defined in
-//!    PS3.3's Cardiac Synchronization functional group macro, C.7.6.16.2.7), read from the top
+//!    PS3.3's Cardiac Synchronization functional group macro, C.7.6.16.2), read from the top
 //!    level of the data set, where classic single-frame CT images carry it when they do. In
 //!    enhanced multi-frame CT it sits inside the per-frame CardiacSynchronizationSequence
 //!    (0018,9118), which is not opened because enhanced CT is refused for now.

@@ -115,7 +115,8 @@ fn unit(v: [f64; 3]) -> [f64; 3] {
 }
 
 /// Writes `data` (HU, x fastest: index i + nx·(j + ny·k)) with `affine` (voxel → RAS mm) as
-/// `dir/IM0001.dcm`, … (one file per slice k, in order); returns the paths.
+/// `dir/<SOPInstanceUID>.dcm` (one file per slice k, in order; unique names, so several
+/// series may share a folder); returns the paths.
 pub fn write_series(
     dir: &Path,
     dims: [usize; 3],
@@ -240,7 +241,7 @@ pub fn write_series(
             VR::OW,
             PrimitiveValue::I16(C::from_vec(values)),
         ));
-        let path = dir.join(format!("IM{:04}.dcm", k + 1));
+        let path = dir.join(format!("{sop_uid}.dcm"));
         let file = obj
             .with_meta(FileMetaTableBuilder::new().transfer_syntax(EXPLICIT_VR_LE))
             .map_err(|e| io(&path, std::io::Error::other(e.to_string())))?;
