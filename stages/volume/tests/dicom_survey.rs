@@ -226,7 +226,7 @@ fn survey_lists_series_facts_and_problems() {
     // Reading agrees with the survey: A/cta reads; B/ refuses because of the stray file.
     assert!(read_volume(&a.dir, &ReadOptions::default()).is_ok());
     assert_eq!(
-        read_volume(&root.join("B"), &ReadOptions::default())
+        read_volume(root.join("B"), &ReadOptions::default())
             .expect_err("stray")
             .kind(),
         "dicom_not_part10"
