@@ -553,3 +553,35 @@ fn import(args: &ImportArgs) -> anyhow::Result<u8> {
     );
     Ok(PipelineExitCode::OK)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn study_ids_are_valid_and_unique() {
+        let mut used = BTreeSet::new();
+        assert_eq!(study_id("P001", "", &mut used), "P001");
+        assert_eq!(study_id("P001", "", &mut used), "P001-2");
+        assert_eq!(study_id("P001", "-p75", &mut used), "P001-p75");
+        assert_eq!(study_id("B 002/x", "", &mut used), "B_002_x");
+        assert_eq!(study_id("..-a..b", "", &mut used), "_-a_b");
+        assert_eq!(study_id("-.x", "", &mut used), "x");
+        assert_eq!(study_id("Müller^Hans", "", &mut used), "M_ller_Hans");
+        assert_eq!(study_id("", "", &mut used), "patient");
+        let long = study_id(&"x".repeat(200), "-p72.5", &mut used);
+        assert!(long.len() <= 64 && long.ends_with("-p72.5"), "{long}");
+        for id in &used {
+            assert!(crate::cohort::validate_study_id(id).is_ok(), "{id}");
+        }
+    }
+
+    #[test]
+    fn phases_argument() {
+        assert_eq!("best".parse::<Phases>(), Ok(Phases::Best));
+        assert_eq!("all".parse::<Phases>(), Ok(Phases::All));
+        assert_eq!("75%".parse::<Phases>(), Ok(Phases::Percent(75.0)));
+        assert!("120".parse::<Phases>().is_err());
+        assert!("most".parse::<Phases>().is_err());
+    }
+}
