@@ -21,11 +21,12 @@
 //! 4. Which tube is the ascending aorta is not decided from the tubes alone: a ventricle's
 //!    cavity in its myocardium, the superior vena cava and the pulmonary trunk are tubes by
 //!    this test too, and the tracks of the aorta often run on through the LVOT into the left
-//!    ventricle. [`guided_centre`] lets the blood-pool atlas decide: every tube of median
-//!    radius ≥ `min_aorta_radius_mm` is a candidate, the atlas is matched among the crop
-//!    centres that put the template's root (`root_offset_mm` from the centre) within
-//!    `tolerance_mm` of the candidate's centre line (extended `below_mm` down its axis, to
-//!    the root under the free-standing part), and the candidate with the best match wins.
+//!    ventricle. [`crate::locator::BloodAtlas::locate_guided`] lets the blood-pool atlas
+//!    decide: every tube of median radius ≥ `min_aorta_radius_mm` is a candidate, the atlas
+//!    is matched among the crop centres that put the template's root (`root_offset_mm` from
+//!    the centre) within `tolerance_mm` of the candidate's centre line (extended `below_mm`
+//!    down its axis, to the root under the free-standing part), and the candidate with the
+//!    best match wins.
 //!
 //! Written here: a slice-wise tube tracker on a coarse grid is ~200 lines, and no crate in
 //! the workspace detects tubular structures.
