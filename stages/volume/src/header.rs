@@ -337,17 +337,44 @@ pub(crate) struct FileFacts<'a> {
 /// be streamed through before the data; 64 MiB is far beyond any real extension block).
 const MAX_VOX_OFFSET: f64 = 64.0 * 1024.0 * 1024.0;
 
-/// Applies the validation rules; see the module docs for the order.
+/// Applies the validation rules; see the module docs for the order (rule 1, sizeof_hdr, is
+/// [`sniff_sizeof`]'s). One function per rule below.
 pub(crate) fn validate(
     h: &RawHeader,
     facts: &FileFacts<'_>,
     opts: &ReadOptions,
 ) -> Result<ValidHeader, ReadError> {
     let path = facts.path;
-    let p = || path.to_owned();
     let mut warnings = Vec::new();
+    check_magic(h, path)?;
+    let dim0 = check_dim0(h, path)?;
+    let [nx, ny, nz, nt] = check_dims(h, dim0, path)?;
+    let datatype = check_datatype(h, path)?;
+    let unit_scale = spatial_unit_scale(h, &mut warnings);
+    check_pixdim(h, unit_scale, opts, path)?;
+    let vox_offset = check_vox_offset(h, facts, &mut warnings)?;
+    let (slope, inter) = check_scaling(h, path, &mut warnings)?;
+    let (affine, xform) = orientation(h, unit_scale, [nx, ny, nz], opts, path, &mut warnings)?;
+    Ok(ValidHeader {
+        version: h.version,
+        endian: h.endian,
+        dims: [nx, ny, nz],
+        frames: nt,
+        datatype,
+        vox_offset,
+        slope,
+        inter,
+        affine,
+        xform,
+        qform_code: h.qform_code,
+        sform_code: h.sform_code,
+        warnings,
+    })
+}
 
-    // 2. Magic.
+/// Rule 2: the magic, NIfTI-1 or -2 single file (not a .hdr/.img pair) as sizeof_hdr says.
+fn check_magic(h: &RawHeader, path: &Path) -> Result<(), ReadError> {
+    let p = || path.to_owned();
     let (single, pair): (&[u8], &[u8]) = if h.version == 1 {
         (b"n+1\0", b"ni1\0")
     } else {
@@ -380,8 +407,12 @@ pub(crate) fn validate(
             reason: "NIfTI-2 eol_check bytes are not 13 10 26 10 (file was mangled by a text-mode transfer)",
         });
     }
+    Ok(())
+}
 
-    // 3. dim[0]: the spec's byte-order test; it must agree with sizeof_hdr's.
+/// Rule 3: dim[0], the spec's byte-order test; it must agree with sizeof_hdr's.
+fn check_dim0(h: &RawHeader, path: &Path) -> Result<usize, ReadError> {
+    let p = || path.to_owned();
     let dim0 = h.dim[0];
     if !(1..=7).contains(&dim0) {
         let swapped = if h.version == 1 {
@@ -404,9 +435,13 @@ pub(crate) fn validate(
     if dim0 < 3 {
         return Err(ReadError::NotAVolume { path: p(), dim0 });
     }
-    let dim0 = dim0 as usize;
+    Ok(dim0 as usize)
+}
 
-    // 4. Dimensions, read signed (the nifti crate reads them unsigned, turning −1 into 65535).
+/// Rule 4: the dimensions, read signed (the nifti crate reads them unsigned, turning −1 into
+/// 65535): `[nx, ny, nz, frames]`.
+fn check_dims(h: &RawHeader, dim0: usize, path: &Path) -> Result<[usize; 4], ReadError> {
+    let p = || path.to_owned();
     for axis in 1..=dim0 {
         if h.dim[axis] < 1 {
             return Err(ReadError::NonPositiveDim {
@@ -439,8 +474,12 @@ pub(crate) fn validate(
             dims: h.dim[1..=dim0].to_vec(),
         });
     };
+    Ok([nx, ny, nz, nt])
+}
 
-    // 5. Datatype and bitpix; sizes come from the datatype, never from bitpix.
+/// Rule 5: datatype and bitpix; sizes come from the datatype, never from bitpix.
+fn check_datatype(h: &RawHeader, path: &Path) -> Result<DataType, ReadError> {
+    let p = || path.to_owned();
     let datatype =
         DataType::from_code(h.datatype).map_err(|name| ReadError::UnsupportedDatatype {
             path: p(),
@@ -456,9 +495,12 @@ pub(crate) fn validate(
             expected: expected_bitpix,
         });
     }
+    Ok(datatype)
+}
 
-    // 6. Voxel sizes, in mm after the spatial unit code.
-    let unit_scale = match h.xyzt_units & 0x07 {
+/// Rule 6, first half: the factor from the spatial unit code to millimetres.
+fn spatial_unit_scale(h: &RawHeader, warnings: &mut Vec<String>) -> f64 {
+    match h.xyzt_units & 0x07 {
         2 => 1.0,
         0 => {
             warnings.push("xyzt_units has no spatial unit; millimetres assumed".to_owned());
@@ -478,7 +520,17 @@ pub(crate) fn validate(
             ));
             1.0
         }
-    };
+    }
+}
+
+/// Rule 6: voxel sizes, in mm after the spatial unit code, in the plausible CT range.
+fn check_pixdim(
+    h: &RawHeader,
+    unit_scale: f64,
+    opts: &ReadOptions,
+    path: &Path,
+) -> Result<(), ReadError> {
+    let p = || path.to_owned();
     let [lo, hi] = opts.pixdim_range_mm;
     for axis in 1..=3 {
         let v = h.pixdim[axis];
@@ -501,8 +553,16 @@ pub(crate) fn validate(
             )));
         }
     }
+    Ok(())
+}
 
-    // 7. vox_offset.
+/// Rule 7: vox_offset.
+fn check_vox_offset(
+    h: &RawHeader,
+    facts: &FileFacts<'_>,
+    warnings: &mut Vec<String>,
+) -> Result<u64, ReadError> {
+    let p = || facts.path.to_owned();
     let hdr_len = if h.version == 1 {
         NIFTI1_HDR
     } else {
@@ -548,8 +608,16 @@ pub(crate) fn validate(
             "vox_offset {vox_offset} is not a multiple of 16 (allowed, but unusual)"
         ));
     }
+    Ok(vox_offset)
+}
 
-    // 8. Scaling: NaN/Inf would silently turn every voxel into NaN.
+/// Rule 8: scaling; NaN/Inf would silently turn every voxel into NaN. `(slope, intercept)`.
+fn check_scaling(
+    h: &RawHeader,
+    path: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<(f64, f64), ReadError> {
+    let p = || path.to_owned();
     if !h.scl_slope.is_finite() {
         return Err(ReadError::BadScaling {
             path: p(),
@@ -576,8 +644,20 @@ pub(crate) fn validate(
     } else {
         (h.scl_slope, h.scl_inter)
     };
+    Ok((slope, inter))
+}
 
-    // 9. Orientation.
+/// Rule 9: orientation: the transform codes, the qform, the sform, the one used (sform, else
+/// qform, else pixdim) checked, and sform/qform agreement.
+fn orientation(
+    h: &RawHeader,
+    unit_scale: f64,
+    [nx, ny, nz]: [usize; 3],
+    opts: &ReadOptions,
+    path: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<(Affine, XformSource), ReadError> {
+    let p = || path.to_owned();
     for (field, value) in [("qform_code", h.qform_code), ("sform_code", h.sform_code)] {
         if !(0..=4).contains(&value) {
             return Err(ReadError::BadXformCode {
@@ -672,22 +752,7 @@ pub(crate) fn validate(
             ));
         }
     }
-
-    Ok(ValidHeader {
-        version: h.version,
-        endian: h.endian,
-        dims: [nx, ny, nz],
-        frames: nt,
-        datatype,
-        vox_offset,
-        slope,
-        inter,
-        affine,
-        xform,
-        qform_code: h.qform_code,
-        sform_code: h.sform_code,
-        warnings,
-    })
+    Ok((affine, xform))
 }
 
 fn check_affine(
