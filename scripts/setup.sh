@@ -24,3 +24,13 @@ command -v cargo >/dev/null || {
     echo "error: cargo not found (hint: install Rust with rustup, https://rustup.rs)" >&2
     exit 1
 }
+# .ci/run lints with rustfmt and clippy; rustup's minimal profile has neither.
+for tool in rustfmt clippy; do
+    sub=$tool; [ "$tool" = rustfmt ] && sub=fmt
+    cargo "$sub" --version >/dev/null 2>&1 || {
+        command -v rustup >/dev/null && rustup component add "$tool" || {
+            echo "error: cargo $sub not found (hint: rustup component add $tool)" >&2
+            exit 1
+        }
+    }
+done

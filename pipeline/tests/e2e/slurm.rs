@@ -829,17 +829,20 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
     )
     .expect("write profile");
 
+    let submit = || {
+        let (code, o, err) = cl.pipeline(&[
+            "submit",
+            cohort_s,
+            "--profile",
+            profile.to_str().expect("utf8"),
+            "--with-abaqus",
+            "--json",
+        ]);
+        assert_eq!(code, 0, "submit failed:\n{o}\n{err}");
+        serde_json::from_str::<serde_json::Value>(&o).expect("jobs json")
+    };
     let t0 = Instant::now();
-    let (code, o, err) = cl.pipeline(&[
-        "submit",
-        cohort_s,
-        "--profile",
-        profile.to_str().expect("utf8"),
-        "--with-abaqus",
-        "--json",
-    ]);
-    assert_eq!(code, 0, "submit failed:\n{o}\n{err}");
-    let jobs: serde_json::Value = serde_json::from_str(&o).expect("jobs json");
+    let jobs = submit();
     let all = ids(&jobs);
     let abaqus = step_id(&jobs, "abaqus_0");
     // The analysis's licence tokens on 1 core: floor(5 * 1^0.422) = 5, asked of Slurm.
@@ -962,18 +965,6 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
     // is not redone; phantom-001's analysis is cancelled (scancel) mid-way ...
     std::fs::write(&fail, "").expect("write");
     std::fs::write(&slow, "phantom-001\n").expect("write");
-    let resubmit = || {
-        let (code, o, err) = cl.pipeline(&[
-            "submit",
-            cohort_s,
-            "--profile",
-            profile.to_str().expect("utf8"),
-            "--with-abaqus",
-            "--json",
-        ]);
-        assert_eq!(code, 0, "resubmit failed:\n{o}\n{err}");
-        serde_json::from_str::<serde_json::Value>(&o).expect("jobs json")
-    };
     let analyses = |s: &str| {
         std::fs::read_to_string(&log)
             .unwrap_or_default()
@@ -981,7 +972,7 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
             .filter(|l| l.starts_with(&format!("{s} restart=0 job=tavr input=")))
             .count()
     };
-    let second = resubmit();
+    let second = submit();
     let t2 = Instant::now();
     while analyses("phantom-001") == 0 {
         assert!(
@@ -999,7 +990,7 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
     // ... and the next submission recovers it from its restart files (a new job, restart 0:
     // the cancelled one is no longer in squeue).
     std::fs::write(&slow, "").expect("write");
-    let third = resubmit();
+    let third = submit();
     cl.wait(&ids(&third), Duration::from_secs(180));
     let text = lines();
     let c0: Vec<&str> = text

@@ -382,19 +382,21 @@ pub fn ccx_deck(
     Ok((w.out, split))
 }
 
+/// `max` that keeps a NaN (`f64::max` drops it, so a NaN displacement would pass a bound).
+fn nan_max(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
 /// Why a converged run's displacements say the system was near-singular (empty when they do
 /// not): `max_u` over every node against `max_any_displacement_mm`, the AORTA and LV sets of
 /// `by_set` against `max_displacement_mm`.
 #[allow(clippy::neg_cmp_op_on_partial_ord)] // a NaN displacement fails too, on purpose
 fn displacement_verdict(max_u: f64, by_set: &[(String, f64)], p: &FeaCheckParams) -> Vec<String> {
     let mut out = Vec::new();
-    let nan_max = |a: f64, b: f64| {
-        if a.is_nan() || b.is_nan() {
-            f64::NAN
-        } else {
-            a.max(b)
-        }
-    };
     let wall = by_set
         .iter()
         .filter(|(n, _)| n == "AORTA" || n == "LV")
@@ -701,14 +703,10 @@ pub fn fea_check_stage(
         reasons.push(format!("step time reached {step_time:?} of {STEP_PERIOD}"));
     }
     let disp = frd_last_block(&frd, "DISP");
-    let max_u = disp.as_ref().map(|d| {
-        d.values()
-            .map(|v| (v.iter().take(3).map(|x| x * x).sum::<f64>()).sqrt())
-            .fold(
-                0.0,
-                |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
-            )
-    });
+    let norm = |v: &Vec<f64>| (v.iter().take(3).map(|x| x * x).sum::<f64>()).sqrt();
+    let max_u = disp
+        .as_ref()
+        .map(|d| d.values().map(norm).fold(0.0, nan_max));
     let t = &bundle.mesh;
     let ca_ids: HashSet<u64> = split
         .ca
@@ -732,19 +730,12 @@ pub fn fea_check_stage(
     if !ca_ids.is_empty() {
         sets.push((CA_ELSET.to_string(), ca_ids.iter().copied().collect()));
     }
-    let norm = |v: &Vec<f64>| (v.iter().take(3).map(|x| x * x).sum::<f64>()).sqrt();
-    let max_of = |block: &HashMap<u64, Vec<f64>>, ids: &[u64], f: &dyn Fn(&Vec<f64>) -> f64| {
-        ids.iter()
-            .filter_map(|id| block.get(id))
-            .map(f)
-            .fold(
-                0.0,
-                |a: f64, b| if b.is_nan() { f64::NAN } else { a.max(b) },
-            )
-    };
     let by_set: Vec<(String, f64)> = disp.as_ref().map_or_else(Vec::new, |d| {
         sets.iter()
-            .map(|(name, ids)| (name.clone(), max_of(d, ids, &norm)))
+            .map(|(name, ids)| {
+                let m = ids.iter().filter_map(|id| d.get(id)).map(norm);
+                (name.clone(), m.fold(0.0, nan_max))
+            })
             .collect()
     });
     match max_u {
@@ -833,5 +824,7 @@ mod tests {
             displacement_verdict(f64::NAN, &sets(f64::NAN, 1.0), &p).len(),
             2
         );
+        // A NaN stays NaN whatever follows it (f64::max alone would let 1.0 win).
+        assert!(nan_max(nan_max(0.0, f64::NAN), 1.0).is_nan());
     }
 }

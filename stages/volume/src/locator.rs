@@ -77,7 +77,7 @@ impl Default for AutoCentreParams {
 }
 
 /// A configured atlas: its file and the BLAKE3 of its bytes (what cache keys see: the planner
-/// drops the `path` of any `{path, blake3}` object from keys, `pipeline::plan::key::without_file_paths`;
+/// drops the `path` of any `{path, blake3}` object from keys, `pipeline::key::without_file_paths`;
 /// the file is checked against the digest when read).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -283,19 +283,9 @@ impl BloodAtlas {
     /// The centre at which the atlas best matches `vol`'s blood mask (module docs).
     pub fn locate(&self, vol: &Volume, p: &AutoCentreParams) -> Result<AtlasMatch, CropError> {
         Ok(self
-            .locate_where(vol, p, None)?
+            .scores(vol, p)?
+            .best(None)
             .expect("an unconstrained search has a best centre"))
-    }
-
-    /// [`BloodAtlas::locate`] among the centres (world RAS mm) that `allowed` accepts: on both
-    /// lattices a centre it refuses scores −∞. `None` when it accepts no coarse centre.
-    pub fn locate_where(
-        &self,
-        vol: &Volume,
-        p: &AutoCentreParams,
-        allowed: Option<&(dyn Fn([f64; 3]) -> bool + Sync)>,
-    ) -> Result<Option<AtlasMatch>, CropError> {
-        Ok(self.scores(vol, p)?.best(allowed))
     }
 
     /// The atlas's centre with the template's aortic root on an ascending aorta
