@@ -68,6 +68,11 @@ pub struct TrainArgs {
     /// jitter is meant for the heart stage's `recentre_passes`.
     #[arg(long, default_value_t = 0.0)]
     pub centre_jitter_mm: f64,
+    /// Scale every crop's HU so that the scan's blood pool lands on this HU before the window
+    /// (per-study intensity normalisation, `tavr_volume::intensity`; 400 is its default target).
+    /// Recorded in the model's input.json, so inference's crop does the same. Off by default.
+    #[arg(long, value_name = "HU")]
+    pub normalise_blood_hu: Option<f64>,
     /// Probability of the B-spline deformation augmentation per step (reference: 0.9).
     #[arg(long, default_value_t = 0.9)]
     pub augment_chance: f64,
@@ -153,6 +158,19 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         centre_jitter_mm: args.centre_jitter_mm,
         ..TrainParams::default()
     };
+    if let Some(hu) = args.normalise_blood_hu {
+        params.normalise = tavr_volume::Normalise {
+            enabled: true,
+            blood_hu: hu,
+            ..tavr_volume::Normalise::default()
+        };
+        if let Some((field, value, reason)) = params.normalise.invalid() {
+            return Err(ExpectedError::Invalid(format!(
+                "--normalise-blood-hu {value}: {field} {reason}"
+            ))
+            .into());
+        }
+    }
     params.augment.chance = args.augment_chance;
     params.loss.lambda = [l0, l1, l2];
     let base = match (args.base_filters, &args.init_from) {

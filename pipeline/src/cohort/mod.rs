@@ -471,6 +471,13 @@ fn model_crop_defaults(
     if let Some(map) = crop.as_object_mut() {
         map.entry("size").or_insert(spec.size.into());
         map.entry("spacing_mm").or_insert(spec.spacing_mm.into());
+        // A model trained on intensity-normalised crops is run on them (tavr_volume::intensity).
+        if spec.normalise.enabled && !map.contains_key("normalise") {
+            map.insert(
+                "normalise".into(),
+                serde_json::to_value(spec.normalise).map_err(|e| e.to_string())?,
+            );
+        }
         // The model's blood-pool atlas centres the automatic crop (tavr_volume::locator);
         // cache keys see its digest.
         let atlas = model.join(tavr_volume::locator::ATLAS_FILE);
@@ -829,6 +836,20 @@ studies:
             !c.stages.contains_key("crop"),
             "an explicit model that is not a folder sets nothing"
         );
+
+        // A model trained on intensity-normalised crops has its crops normalised the same way.
+        let spec =
+            br#"{"size": 64, "spacing_mm": 2.5, "normalise": {"enabled": true, "blood_hu": 380}}"#;
+        std::fs::write(model.join("input.json"), spec).expect("write");
+        let mut stages = BTreeMap::new();
+        model_crop_defaults(&model, &mut stages).expect("defaults");
+        assert_eq!(stages["crop"]["normalise"]["enabled"], true);
+        assert_eq!(stages["crop"]["normalise"]["blood_hu"], 380.0);
+        std::fs::write(
+            model.join("input.json"),
+            br#"{"size": 64, "spacing_mm": 2.5}"#,
+        )
+        .expect("write");
 
         // A model with a locator atlas centres the automatic crop with it (keyed by digest),
         // unless the cohort names an atlas itself.

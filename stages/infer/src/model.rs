@@ -155,6 +155,10 @@ pub const WEIGHTS_PT: &str = "weights.pt";
 pub struct InputSpec {
     pub size: usize,
     pub spacing_mm: f64,
+    /// The intensity normalisation the model was trained with ([`tavr_volume::intensity`]);
+    /// absent (off) in models trained on unscaled crops.
+    #[serde(default, skip_serializing_if = "tavr_volume::Normalise::is_off")]
+    pub normalise: tavr_volume::Normalise,
 }
 
 /// A loaded heart net on a device.

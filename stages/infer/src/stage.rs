@@ -288,6 +288,26 @@ pub fn heart_stage(
     let mut warnings = Vec::new();
     let (want_n, want_s, who) = expected_grid(model, &bundle.manifest)?;
     check_crop_grid(g.size, g.spacing_mm, (want_n, want_s, who))?;
+    let trained_normalised = model.input_spec()?.is_some_and(|s| s.normalise.enabled);
+    if trained_normalised != crop.normalisation.is_some() {
+        return Err(InferError::Mismatch {
+            reason: format!(
+                "the model was trained on crops {} intensity normalisation but the crop was \
+                 made {} it (crop stage `normalise.enabled`; the model's input.json sets it \
+                 unless the cohort overrides it)",
+                if trained_normalised {
+                    "with"
+                } else {
+                    "without"
+                },
+                if crop.normalisation.is_some() {
+                    "with"
+                } else {
+                    "without"
+                },
+            ),
+        });
+    }
     let [lo, hi] = bundle.manifest.hu_window;
     if (crop.window.min_hu as f64 - lo).abs() > 1e-3
         || (crop.window.max_hu as f64 - hi).abs() > 1e-3
@@ -332,15 +352,7 @@ pub fn heart_stage(
             vol = Some(v);
         }
         let Some(v) = vol.as_ref() else { break };
-        let cp = tavr_volume::CropParams {
-            size: geom.size,
-            spacing_mm: geom.spacing_mm,
-            fill_hu: crop.fill_hu,
-            window: crop.window,
-            centre: Some(w.centre),
-            ..tavr_volume::CropParams::default()
-        };
-        let c = tavr_volume::crop(v, &cp).map_err(|e| InferError::Recrop {
+        let c = tavr_volume::crop::recrop(v, &crop, w.centre).map_err(|e| InferError::Recrop {
             path: src.path.to_path_buf(),
             reason: e.to_string(),
         })?;

@@ -173,6 +173,36 @@ fn crop_size_mismatch_is_invalid_input() {
 }
 
 #[test]
+fn a_model_trained_on_normalised_crops_refuses_an_unscaled_crop() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let crop_dir = make_crop(tmp.path(), [0.0; 3]);
+    let weights = tmp.path().join("model/weights.pt");
+    std::fs::create_dir_all(weights.parent().expect("dir")).expect("mkdir");
+    std::fs::copy(checkpoint(), &weights).expect("copy");
+    std::fs::write(
+        weights.with_file_name("input.json"),
+        r#"{"size": 64, "spacing_mm": 2.5, "normalise": {"enabled": true}}"#,
+    )
+    .expect("write");
+    let model = ModelFiles {
+        config: NetConfig::heart(8),
+        weights: Weights::Torch { path: weights },
+    };
+    let err = heart_stage(
+        &crop_dir,
+        None,
+        &coarse_bundle_64(),
+        &model,
+        &HeartParams::default(),
+        &tmp.path().join("o"),
+    )
+    .expect_err("mismatch");
+    assert!(matches!(err, InferError::Mismatch { .. }), "{err}");
+    assert!(err.to_string().contains("normalisation"), "{err}");
+    assert!(!tmp.path().join("o/heart.json").exists());
+}
+
+#[test]
 fn wgpu_without_feature_is_a_clear_error() {
     if BackendKind::Wgpu.is_built() {
         return;

@@ -130,11 +130,12 @@ impl Prepared {
     }
 
     /// The crop the net is trained on (and must be run on): the crop stage's defaults with the
-    /// training size and spacing.
+    /// training size, spacing and intensity normalisation.
     pub fn crop_params(&self) -> CropParams {
         CropParams {
             size: self.n,
             spacing_mm: self.spacing,
+            normalise: self.params.normalise,
             ..CropParams::default()
         }
     }

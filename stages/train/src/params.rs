@@ -45,6 +45,11 @@ pub struct TrainParams {
     /// (`--init-from`, [`train`](crate::train::train)); `None`: the net's own random initialisation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init: Option<String>,
+    /// Per-study intensity normalisation of every crop ([`tavr_volume::intensity`]); written to
+    /// the model's `input.json`, from which inference's crop stage takes it. Off in older
+    /// checkpoints.
+    #[serde(default, skip_serializing_if = "tavr_volume::Normalise::is_off")]
+    pub normalise: tavr_volume::Normalise,
 }
 
 impl Default for TrainParams {
@@ -67,6 +72,7 @@ impl Default for TrainParams {
             centre_jitter_mm: 0.0,
             locator: None,
             init: None,
+            normalise: tavr_volume::Normalise::default(),
         }
     }
 }

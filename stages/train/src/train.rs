@@ -526,6 +526,7 @@ pub fn train_samples(
     let spec = tavr_infer::model::InputSpec {
         size: params.input_size,
         spacing_mm: params.spacing_mm(),
+        normalise: params.normalise,
     };
     write_json(&out.join(tavr_infer::model::INPUT_JSON), &spec)?;
 

@@ -25,7 +25,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::affine::Affine;
+use crate::contrast::ContrastEvidence;
 use crate::error::CropError;
+pub use crate::intensity::{Normalise, NormaliseRecord};
 pub use crate::lattice::resample;
 use crate::lattice::{for_each_neighbour6, resample_counting, world_lattice};
 pub use crate::locator::AutoCentreParams;
@@ -84,6 +86,10 @@ pub struct CropParams {
     /// The check that the scan holds a contrast-filled heart ([`crate::contrast`]; the crop
     /// stage refuses a scan that fails it).
     pub contrast: crate::contrast::ContrastParams,
+    /// Per-study intensity normalisation before the window ([`crate::intensity`]); off by
+    /// default, and left out of the serialised parameters (and so of cache keys) while off.
+    #[serde(skip_serializing_if = "Normalise::is_off")]
+    pub normalise: Normalise,
 }
 
 impl Default for CropParams {
@@ -96,6 +102,7 @@ impl Default for CropParams {
             centre: None,
             auto_centre: AutoCentreParams::default(),
             contrast: crate::contrast::ContrastParams::default(),
+            normalise: Normalise::default(),
         }
     }
 }
@@ -167,6 +174,9 @@ impl CropParams {
             );
         }
         if let Some((field, value, reason)) = a.aorta.invalid() {
+            return bad(field, value, reason);
+        }
+        if let Some((field, value, reason)) = self.normalise.invalid() {
             return bad(field, value, reason);
         }
         Ok(())
@@ -265,6 +275,8 @@ pub struct Crop {
     pub window: HuWindow,
     pub fill_hu: f32,
     pub centre_choice: CentreChoice,
+    /// The intensity normalisation applied before the window (`None`: off).
+    pub normalisation: Option<NormaliseRecord>,
     /// Fraction of crop voxels whose centre lies outside the scan.
     pub outside_fraction: f64,
     pub data: Vec<f32>,
@@ -279,9 +291,52 @@ impl Crop {
 }
 
 /// Crops `vol` per `params`: picks the centre (given or [`auto_centre`]), resamples
-/// trilinearly onto the RAS-aligned grid (module docs) and applies the window.
+/// trilinearly onto the RAS-aligned grid (module docs), normalises the intensity when
+/// `params.normalise` is on ([`crate::intensity`]) and applies the window.
 pub fn crop(vol: &Volume, params: &CropParams) -> Result<Crop, CropError> {
+    crop_measured(vol, params, None)
+}
+
+/// [`crop`] with the scan's contrast evidence already measured with `params.contrast` (the
+/// crop stage measures it for its check; normalisation takes the blood-pool HU from it).
+pub fn crop_measured(
+    vol: &Volume,
+    params: &CropParams,
+    evidence: Option<&ContrastEvidence>,
+) -> Result<Crop, CropError> {
     params.validate()?;
+    let normalisation = if params.normalise.enabled {
+        let blood = match evidence {
+            Some(e) => e.core_median_hu,
+            None => crate::contrast::measure(vol, &params.contrast)?.core_median_hu,
+        };
+        Some(params.normalise.record(blood))
+    } else {
+        None
+    };
+    crop_scaled(vol, params, normalisation)
+}
+
+/// The same crop as `previous` (size, spacing, fill, window and the intensity scale it
+/// applied) around a new `centre`: the heart stage's re-centred passes.
+pub fn recrop(vol: &Volume, previous: &Crop, centre: [f64; 3]) -> Result<Crop, CropError> {
+    let params = CropParams {
+        size: previous.geometry.size,
+        spacing_mm: previous.geometry.spacing_mm,
+        fill_hu: previous.fill_hu,
+        window: previous.window,
+        centre: Some(centre),
+        ..CropParams::default()
+    };
+    params.validate()?;
+    crop_scaled(vol, &params, previous.normalisation)
+}
+
+fn crop_scaled(
+    vol: &Volume,
+    params: &CropParams,
+    normalisation: Option<NormaliseRecord>,
+) -> Result<Crop, CropError> {
     let (centre, centre_choice) = match params.centre {
         Some(c) => (c, CentreChoice::Given),
         None => match &params.auto_centre.atlas {
@@ -297,13 +352,17 @@ pub fn crop(vol: &Volume, params: &CropParams) -> Result<Crop, CropError> {
     let (mut data, outside) =
         resample_counting(vol, &geometry.affine(), [params.size; 3], params.fill_hu)?;
     let w = params.window;
-    data.par_iter_mut().for_each(|v| *v = w.apply(*v));
+    match &normalisation {
+        None => data.par_iter_mut().for_each(|v| *v = w.apply(*v)),
+        Some(r) => data.par_iter_mut().for_each(|v| *v = w.apply(r.apply(*v))),
+    }
     Ok(Crop {
         geometry,
         affine: geometry.affine(),
         window: w,
         fill_hu: params.fill_hu,
         centre_choice,
+        normalisation,
         outside_fraction: outside as f64 / data.len() as f64,
         data,
     })
@@ -568,6 +627,88 @@ mod tests {
         let p: CropParams = serde_json::from_str("{}").expect("defaults");
         assert_eq!(p, CropParams::default());
         assert!(serde_json::from_str::<CropParams>(r#"{"sise": 3}"#).is_err());
+    }
+
+    /// Soft tissue at 50 HU with a 30 mm ball of contrast blood at `blood` HU.
+    fn ball_scan(blood: f32) -> Volume {
+        let dims = [60, 60, 60];
+        let aff = Affine::scale_translate([2.0; 3], [-60.0; 3]);
+        let mut data = Vec::new();
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let p = aff.apply([i as f64, j as f64, k as f64]);
+                    let d = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                    data.push(if d < 30.0 { blood } else { 50.0 });
+                }
+            }
+        }
+        Volume::new(dims, data, aff).expect("valid")
+    }
+
+    #[test]
+    fn normalisation_gives_two_doses_of_contrast_one_crop() {
+        let on = CropParams {
+            size: 32,
+            spacing_mm: 3.0,
+            centre: Some([0.0; 3]),
+            normalise: Normalise {
+                enabled: true,
+                ..Normalise::default()
+            },
+            ..CropParams::default()
+        };
+        // 600 HU blood and 30 HU tissue is 400 HU blood and 20 HU tissue at two thirds the dose.
+        let mut hi = ball_scan(600.0);
+        hi.data
+            .iter_mut()
+            .for_each(|v| *v = if *v > 100.0 { *v } else { 30.0 });
+        let mut lo = ball_scan(400.0);
+        lo.data
+            .iter_mut()
+            .for_each(|v| *v = if *v > 100.0 { *v } else { 20.0 });
+        let a = crop(&hi, &on).expect("crop");
+        let b = crop(&lo, &on).expect("crop");
+        let ra = a.normalisation.expect("recorded");
+        assert!((ra.measured_blood_hu - 600.0).abs() < 1e-3, "{ra:?}");
+        assert!((ra.scale - 2.0 / 3.0).abs() < 1e-9 && !ra.clamped);
+        assert_eq!(b.normalisation.expect("recorded").scale, 1.0);
+        let worst = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-5, "normalised crops differ by {worst}");
+        // Off: the window alone, so the two doses differ.
+        let off = CropParams {
+            normalise: Normalise::default(),
+            ..on.clone()
+        };
+        let c = crop(&hi, &off).expect("crop");
+        assert!(c.normalisation.is_none());
+        assert!(c.data.iter().zip(&b.data).any(|(x, y)| (x - y).abs() > 0.1));
+        // Off is left out of the serialised parameters (and so of cache keys).
+        let text = serde_json::to_string(&off).expect("json");
+        assert!(!text.contains("normalise"), "{text}");
+        assert!(
+            serde_json::to_string(&on)
+                .expect("json")
+                .contains("normalise")
+        );
+        // A re-centred crop keeps the first crop's scale.
+        let r = recrop(&hi, &a, [3.0, 0.0, 0.0]).expect("recrop");
+        assert_eq!(r.normalisation, a.normalisation);
+        assert_eq!(r.geometry.centre, [3.0, 0.0, 0.0]);
+        let again = crop(
+            &hi,
+            &CropParams {
+                centre: Some([3.0, 0.0, 0.0]),
+                ..on.clone()
+            },
+        )
+        .expect("crop");
+        assert_eq!(r.data, again.data);
     }
 
     #[test]

@@ -119,6 +119,7 @@ pub mod crop;
 pub mod dicom;
 pub mod error;
 pub mod header;
+pub mod intensity;
 pub mod lattice;
 pub mod locator;
 mod options;
@@ -130,8 +131,8 @@ pub mod write;
 
 pub use affine::{Affine, Qform};
 pub use crop::{
-    AutoCentreParams, CentreChoice, Crop, CropGeometry, CropParams, HuWindow, auto_centre, crop,
-    crop_hu, resample,
+    AutoCentreParams, CentreChoice, Crop, CropGeometry, CropParams, HuWindow, Normalise,
+    NormaliseRecord, auto_centre, crop, crop_hu, crop_measured, resample,
 };
 pub use error::{CropError, ReadError, VolumeError, WriteError};
 pub use header::{DataType, Endian, XformSource};

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::affine::Affine;
-use crate::crop::{CentreChoice, Crop, CropGeometry, CropParams, HuWindow, crop};
+use crate::crop::{CentreChoice, Crop, CropGeometry, CropParams, HuWindow, crop_measured};
 use crate::error::{CropError, VolumeError};
 use crate::header::{DataType, Endian, XformSource};
 use crate::read::{ReadOptions, SourceDigest, Volume, read_volume};
@@ -106,6 +106,10 @@ pub struct CropSummary {
     /// version 1.
     #[serde(default)]
     pub contrast: Option<crate::contrast::ContrastEvidence>,
+    /// The intensity normalisation applied before the window ([`crate::intensity`]); absent
+    /// when it is off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normalisation: Option<crate::intensity::NormaliseRecord>,
     /// The parameters as given (for provenance; the orchestrator hashes these).
     pub params: CropParams,
     pub source: CropSource,
@@ -257,7 +261,7 @@ pub fn crop_stage_with(
         }
         .into());
     }
-    let c = crop(&vol, params)?;
+    let c = crop_measured(&vol, params, Some(&contrast))?;
     let mut warnings = vol.info.warnings.clone();
     warnings.extend(
         contrast
@@ -294,6 +298,7 @@ pub fn crop_stage_with(
         fill_hu: c.fill_hu,
         outside_fraction: c.outside_fraction,
         contrast: Some(contrast),
+        normalisation: c.normalisation,
         params: params.clone(),
         source: CropSource {
             path: ct_path.to_owned(),
@@ -348,6 +353,7 @@ impl Crop {
             window: s.window,
             fill_hu: s.fill_hu,
             centre_choice: s.centre_choice,
+            normalisation: s.normalisation,
             outside_fraction: s.outside_fraction,
             data: vol.data,
         })
