@@ -396,7 +396,7 @@ fn resolve(raw: RawCohort, file: &Path, registry: &Registry) -> Result<Cohort, C
     };
     let mut stages = raw.stages;
     if let Some(m) = model.as_deref().filter(|m| m.is_dir()) {
-        model_crop_defaults(m, &mut stages).map_err(invalid)?;
+        model_stage_defaults(m, &mut stages).map_err(invalid)?;
     }
     Ok(Cohort {
         file: file.to_owned(),
@@ -452,8 +452,9 @@ fn bundle_model(bundle: &Path) -> Result<Option<PathBuf>, String> {
 /// crop stage's `size` and `spacing_mm` unless the cohort sets them: a 64³ model at 2.5 mm then
 /// runs without the user knowing its grid. Per-study overrides still win (and the heart stage
 /// rejects a crop that does not match the model). Its `locator.nii.gz` (blood-pool atlas,
-/// written by `pipeline train`) becomes the crop's `auto_centre.atlas` the same way.
-fn model_crop_defaults(
+/// written by `pipeline train`) becomes the crop's `auto_centre.atlas` the same way, its
+/// intensity normalisation the crop's `normalise`, and its `recentre_passes` the heart stage's.
+fn model_stage_defaults(
     model: &Path,
     stages: &mut BTreeMap<String, serde_json::Value>,
 ) -> Result<(), String> {
@@ -465,6 +466,15 @@ fn model_crop_defaults(
     else {
         return Ok(());
     };
+    // A model trained on crops placed around the heart is run with re-centring passes.
+    if let Some(n) = spec.recentre_passes {
+        let heart = stages
+            .entry("heart".into())
+            .or_insert_with(|| serde_json::json!({}));
+        if let Some(map) = heart.as_object_mut() {
+            map.entry("recentre_passes").or_insert(n.into());
+        }
+    }
     let crop = stages
         .entry("crop".into())
         .or_insert_with(|| serde_json::json!({}));
@@ -817,7 +827,7 @@ studies:
         // The cohort's own crop settings win (the test registry has no `crop` stage, so the
         // merge is checked on the map), and so does its own model.
         let mut stages = BTreeMap::from([("crop".to_string(), serde_json::json!({"size": 96}))]);
-        model_crop_defaults(&model, &mut stages).expect("defaults");
+        model_stage_defaults(&model, &mut stages).expect("defaults");
         assert_eq!(
             stages["crop"],
             serde_json::json!({"size": 96, "spacing_mm": 2.5})
@@ -842,7 +852,7 @@ studies:
             br#"{"size": 64, "spacing_mm": 2.5, "normalise": {"enabled": true, "blood_hu": 380}}"#;
         std::fs::write(model.join("input.json"), spec).expect("write");
         let mut stages = BTreeMap::new();
-        model_crop_defaults(&model, &mut stages).expect("defaults");
+        model_stage_defaults(&model, &mut stages).expect("defaults");
         assert_eq!(stages["crop"]["normalise"]["enabled"], true);
         assert_eq!(stages["crop"]["normalise"]["blood_hu"], 380.0);
         std::fs::write(
@@ -874,7 +884,7 @@ studies:
             "crop".to_string(),
             serde_json::json!({"auto_centre": {"atlas": {"path": "mine", "blake3": "x"}}}),
         )]);
-        model_crop_defaults(&model, &mut stages).expect("defaults");
+        model_stage_defaults(&model, &mut stages).expect("defaults");
         assert_eq!(stages["crop"]["auto_centre"]["atlas"]["path"], "mine");
         std::fs::remove_file(model.join(tavr_volume::locator::ATLAS_FILE)).expect("rm");
 

@@ -159,6 +159,12 @@ pub struct InputSpec {
     /// absent (off) in models trained on unscaled crops.
     #[serde(default, skip_serializing_if = "tavr_volume::Normalise::is_off")]
     pub normalise: tavr_volume::Normalise,
+    /// The heart stage's re-centring passes the model is meant to be run with
+    /// (`HeartParams::recentre_passes`): a model trained on crops placed around the heart
+    /// (`pipeline train --centre-jitter-mm`) records 1; absent (0) for a model trained on the
+    /// locator's crops, which has learnt the locator's bias.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recentre_passes: Option<u32>,
 }
 
 /// A loaded heart net on a device.

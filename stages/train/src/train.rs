@@ -527,6 +527,7 @@ pub fn train_samples(
         size: params.input_size,
         spacing_mm: params.spacing_mm(),
         normalise: params.normalise,
+        recentre_passes: (params.centre_jitter_mm > 0.0).then_some(1),
     };
     write_json(&out.join(tavr_infer::model::INPUT_JSON), &spec)?;
 

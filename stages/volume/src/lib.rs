@@ -36,7 +36,10 @@
 //!   planner reproduces from [`dicom::series_files`]. `volume.json` then carries a `dicom`
 //!   object ([`dicom::DicomInfo`]).
 //! - [`Volume`] `{ dims: [usize; 3], data: Vec<f32> (HU, i fastest), affine: Affine (voxel → RAS mm), info }`.
-//! - [`crop()`]`(&Volume, &CropParams) -> Result<Crop, CropError>`, [`crop_hu`] (unwindowed),
+//! - [`crop()`]`(&Volume, &CropParams) -> Result<Crop, CropError>` (with
+//!   `CropParams::normalise` on, the crop's HU are scaled to the scan's blood pool first:
+//!   [`intensity`]), [`crop_measured`] (the contrast evidence already measured),
+//!   [`crop::recrop`] (the same crop and scale around a new centre), [`crop_hu`] (unwindowed),
 //!   [`resample`] (any target grid), [`auto_centre`].
 //! - [`Crop::read`]`(dir)` reads a `crop_stage` output back; [`Crop::to_c_order`] gives the
 //!   network's `[D, H, W]` = `[R, A, S]` C-order layout.
