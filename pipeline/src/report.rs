@@ -11,6 +11,7 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use serde::Serialize;
 
+use crate::key::CacheKey;
 use crate::plan::{Action, Job, Plan};
 use crate::stages::StageError;
 use crate::store::Store;
@@ -55,6 +56,43 @@ pub enum ExecEvent<'a> {
 
 /// Version of `plan.json`, `events.jsonl` and `summary.json`.
 pub const RUN_RECORD_FORMAT: u32 = 1;
+
+/// One line of `events.jsonl` (and of `--json` output): `{"event": <name>, "t": <seconds since
+/// the run started>, …}` with the fields below, every name in snake case. The closed set of what
+/// a run reports; `pipeline/src/README.md` documents it, [`RUN_RECORD_FORMAT`] versions it.
+#[derive(Debug, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum RunEvent<'a> {
+    /// The plan is made: how many jobs, how many of them will run.
+    RunStarted {
+        cohort: &'a str,
+        run_id: &'a str,
+        jobs: usize,
+        to_run: usize,
+    },
+    /// One planned job and the planner's decision (`run`, `cached`, …).
+    JobPlanned {
+        study: &'a str,
+        stage: &'a str,
+        key: Option<&'a CacheKey>,
+        decision: String,
+    },
+    /// A job was handed to a worker.
+    JobStarted {
+        study: &'a str,
+        stage: &'a str,
+        key: Option<&'a CacheKey>,
+    },
+    /// A job reached its final state: the [`Outcome`]'s `status`, its fields and `duration_s`.
+    JobFinished {
+        study: &'a str,
+        stage: &'a str,
+        #[serde(flatten)]
+        outcome: &'a Outcome,
+    },
+    /// The run is over: its exit code and job counts.
+    RunFinished { exit_code: u8, jobs: &'a Counts },
+}
 
 /// How much the console says.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -116,10 +154,10 @@ impl RunRecord {
         crate::store::write_atomic(&self.dir.join("plan.json"), &bytes)
     }
 
-    /// Appends one event (`{"t": seconds since start, "event": name, …}`).
-    pub fn event(&mut self, name: &str, mut fields: serde_json::Value) {
+    /// Appends one event ([`RunEvent`]) with its time `t`.
+    pub fn event(&mut self, event: &RunEvent<'_>) {
+        let mut fields = serde_json::to_value(event).unwrap_or_default();
         if let serde_json::Value::Object(m) = &mut fields {
-            m.insert("event".into(), name.into());
             m.insert(
                 "t".into(),
                 serde_json::json!((self.t0.elapsed().as_secs_f64() * 1000.0).round() / 1000.0),
@@ -462,6 +500,85 @@ pub fn rfc3339(secs: u64) -> String {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    /// The keys of each event's line: the `events.jsonl` format as documented in
+    /// `pipeline/src/README.md`, which the closed enum must keep.
+    #[test]
+    fn every_event_serialises_to_its_documented_line() {
+        let key = CacheKey("k1".into());
+        let done = Outcome {
+            status: Status::Done { cached: false },
+            duration_s: Some(1.5),
+        };
+        let failed = Outcome {
+            status: Status::Failed {
+                error: StageError::new(crate::stages::StageErrorKind::InvalidInput, "bad"),
+            },
+            duration_s: None,
+        };
+        let counts = Counts::default();
+        let cases: Vec<(RunEvent, serde_json::Value)> = vec![
+            (
+                RunEvent::RunStarted {
+                    cohort: "c",
+                    run_id: "r",
+                    jobs: 3,
+                    to_run: 2,
+                },
+                serde_json::json!({"event": "run_started", "cohort": "c", "run_id": "r", "jobs": 3, "to_run": 2}),
+            ),
+            (
+                RunEvent::JobPlanned {
+                    study: "s",
+                    stage: "crop",
+                    key: Some(&key),
+                    decision: "run".into(),
+                },
+                serde_json::json!({"event": "job_planned", "study": "s", "stage": "crop", "key": "k1", "decision": "run"}),
+            ),
+            (
+                RunEvent::JobStarted {
+                    study: "s",
+                    stage: "crop",
+                    key: None,
+                },
+                serde_json::json!({"event": "job_started", "study": "s", "stage": "crop", "key": null}),
+            ),
+            (
+                RunEvent::JobFinished {
+                    study: "s",
+                    stage: "crop",
+                    outcome: &done,
+                },
+                serde_json::json!({"event": "job_finished", "study": "s", "stage": "crop", "status": "done", "cached": false, "duration_s": 1.5}),
+            ),
+            (
+                RunEvent::JobFinished {
+                    study: "s",
+                    stage: "crop",
+                    outcome: &failed,
+                },
+                serde_json::json!({"event": "job_finished", "study": "s", "stage": "crop", "status": "failed", "error": {"kind": "invalid_input", "message": "bad"}, "duration_s": null}),
+            ),
+        ];
+        for (event, want) in cases {
+            assert_eq!(
+                serde_json::to_value(&event).expect("json"),
+                want,
+                "{event:?}"
+            );
+        }
+        let fin = serde_json::to_value(RunEvent::RunFinished {
+            exit_code: 100,
+            jobs: &counts,
+        })
+        .expect("json");
+        assert_eq!(fin["event"], "run_finished");
+        assert_eq!(fin["exit_code"], 100);
+        assert_eq!(fin["jobs"], serde_json::to_value(&counts).expect("json"));
+    }
+
     #[test]
     fn rfc3339_matches_known_instants() {
         assert_eq!(super::rfc3339(0), "1970-01-01T00:00:00Z");

@@ -9,7 +9,7 @@ use crate::errors::ExpectedError;
 use crate::exec::{self, ExecEvent, ExecOptions, Status};
 use crate::exit_codes::PipelineExitCode;
 use crate::plan::{self, Action, Plan, PlanOptions};
-use crate::report::{self, Console, OutputMode, RunRecord, Summary};
+use crate::report::{self, Console, OutputMode, RunEvent, RunRecord, Summary};
 use crate::stages::Registry;
 use crate::store::Store;
 use crate::store::digest::DigestCache;
@@ -105,15 +105,20 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
     record
         .write_plan(&plan)
         .context("failed to write plan.json")?;
-    record.event(
-        "run_started",
-        serde_json::json!({ "cohort": cohort.name, "run_id": record.id, "jobs": plan.jobs.len(), "to_run": plan.to_run() }),
-    );
+    let run_id = record.id.clone();
+    record.event(&RunEvent::RunStarted {
+        cohort: &cohort.name,
+        run_id: &run_id,
+        jobs: plan.jobs.len(),
+        to_run: plan.to_run(),
+    });
     for j in &plan.jobs {
-        record.event(
-            "job_planned",
-            serde_json::json!({ "study": j.study, "stage": j.stage, "key": j.key, "decision": j.action.to_string() }),
-        );
+        record.event(&RunEvent::JobPlanned {
+            study: &j.study,
+            stage: j.stage,
+            key: j.key.as_ref(),
+            decision: j.action.to_string(),
+        });
     }
 
     let exec_opts = ExecOptions {
@@ -128,20 +133,16 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
     let outcomes = exec::execute(&plan, registry, &store, &exec_opts, &mut |ev| {
         console.on_event(&ev);
         match ev {
-            ExecEvent::Started { job, .. } => {
-                record.event(
-                    "job_started",
-                    serde_json::json!({ "study": job.study, "stage": job.stage, "key": job.key }),
-                );
-            }
-            ExecEvent::Finished { job, outcome, .. } => {
-                let mut v = serde_json::to_value(outcome).unwrap_or_default();
-                if let serde_json::Value::Object(m) = &mut v {
-                    m.insert("study".into(), job.study.clone().into());
-                    m.insert("stage".into(), job.stage.into());
-                }
-                record.event("job_finished", v);
-            }
+            ExecEvent::Started { job, .. } => record.event(&RunEvent::JobStarted {
+                study: &job.study,
+                stage: job.stage,
+                key: job.key.as_ref(),
+            }),
+            ExecEvent::Finished { job, outcome, .. } => record.event(&RunEvent::JobFinished {
+                study: &job.study,
+                stage: job.stage,
+                outcome,
+            }),
         }
     });
 
@@ -170,10 +171,10 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
         PipelineExitCode::OK
     };
     let summary = report::summarize(&cohort, &plan, &outcomes, &record, exit_code);
-    record.event(
-        "run_finished",
-        serde_json::json!({ "exit_code": exit_code, "jobs": summary.jobs }),
-    );
+    record.event(&RunEvent::RunFinished {
+        exit_code,
+        jobs: &summary.jobs,
+    });
     let run_dir = record.dir.clone();
     let summary_path = record
         .finish(&summary)
