@@ -11,6 +11,13 @@ pub struct Deck;
 
 /// The mesh the FE stages use (heart + calcification), after the heart's QC gates passed.
 pub(super) fn checked_mesh<P>(ctx: &JobContext<'_, P>) -> Result<tavr_mesh::Mesh, StageError> {
+    checked(ctx).map(|(mesh, _)| mesh)
+}
+
+/// [`checked_mesh`] and the QC verdict it obeyed (`qc.json`, typed).
+fn checked<P>(
+    ctx: &JobContext<'_, P>,
+) -> Result<(tavr_mesh::Mesh, tavr_qc::QcVerdict), StageError> {
     let qc_path = ctx.upstream("qc")?.join(tavr_qc::QC_JSON);
     let qc = tavr_qc::read_verdict(&qc_path)
         .map_err(|e| StageError::internal(format!("unreadable `{}`: {e}", qc_path.display())))?;
@@ -26,7 +33,8 @@ pub(super) fn checked_mesh<P>(ctx: &JobContext<'_, P>) -> Result<tavr_mesh::Mesh
     // `ca_mesh`'s merged mesh: the heart unchanged (template node and element ids) plus the
     // calcification tets sharing its contact nodes, empty without calcium.
     let merged = ctx.upstream("ca_mesh")?.join("heart_ca.vtu");
-    tavr_mesh::vtu::read_vtu(&merged).map_err(StageError::invalid_input)
+    let mesh = tavr_mesh::vtu::read_vtu(&merged).map_err(StageError::invalid_input)?;
+    Ok((mesh, qc))
 }
 
 /// The model digest the heart stage recorded (`heart.json` → `model.digest`).
@@ -72,22 +80,14 @@ impl Stage for Deck {
     };
 
     fn run(ctx: &JobContext<'_, Self::Params>, out_dir: &Path) -> Result<(), StageError> {
-        let mesh = checked_mesh(ctx)?;
+        let (mesh, qc) = checked(ctx)?;
         let bundle = tavr_template::bundle::Bundle::load(ctx.require_bundle()?)
             .map_err(StageError::invalid_input)?;
         let prov = provenance(&ctx.study.id, ctx.cohort, Some(model_digest(ctx)?));
         // The device size is chosen from qc's annulus diameter (`qc.json` `annulus`).
-        let qc_path = ctx.upstream("qc")?.join(tavr_qc::QC_JSON);
-        let qc: serde_json::Value = std::fs::read(&qc_path)
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-            .ok_or_else(|| StageError::internal(format!("unreadable `{}`", qc_path.display())))?;
-        let annulus = qc
-            .pointer("/annulus/diameter_mm")
-            .and_then(serde_json::Value::as_f64)
-            .ok_or_else(|| {
-                StageError::internal(format!("`{}` has no annulus diameter", qc_path.display()))
-            })?;
+        let annulus = qc.annulus.and_then(|a| a.diameter_mm).ok_or_else(|| {
+            StageError::internal("`qc/qc.json` has no annulus diameter".to_string())
+        })?;
         tavr_deck::deck::deck_stage_sized(
             &mesh,
             &bundle,

@@ -22,7 +22,9 @@ pub mod stage;
 use std::path::PathBuf;
 
 pub use mesh_checks::circumcircle;
-pub use stage::{QC_JSON, QcParams, QcReport, QcVerdict, VERSION, qc, qc_stage, read_verdict};
+pub use stage::{
+    AnnulusSize, QC_JSON, QcParams, QcReport, QcVerdict, VERSION, qc, qc_stage, read_verdict,
+};
 
 /// Errors of the QC stage.
 #[derive(Debug, thiserror::Error)]

@@ -98,12 +98,23 @@ pub fn qc_stage(
     Ok(report)
 }
 
-/// The verdict of a `qc.json`: what the deck obeys.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+/// The verdict of a `qc.json` and the measurement the deck sizes its device by: what the
+/// deck obeys, typed (the fields of [`QcReport`] of the same names).
+#[derive(Debug, Clone, Deserialize)]
 pub struct QcVerdict {
     pub passed: bool,
     pub failures: Vec<String>,
     pub warnings: Vec<String>,
+    /// `annulus` (absent in records without one).
+    #[serde(default)]
+    pub annulus: Option<AnnulusSize>,
+}
+
+/// The annulus size of a `qc.json` ([`Annulus::diameter_mm`]; `None` where it was not finite,
+/// which `qc.json` stores as `null`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct AnnulusSize {
+    pub diameter_mm: Option<f64>,
 }
 
 /// Reads the verdict of a `qc.json` written by [`qc_stage`]. (Only the verdict: statistics of
@@ -116,4 +127,32 @@ pub fn read_verdict(path: &Path) -> Result<QcVerdict, QcError> {
     };
     let bytes = std::fs::read(path).map_err(|e| rerr(Box::new(e)))?;
     serde_json::from_slice(&bytes).map_err(|e| rerr(Box::new(e)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_verdict_reads_the_annulus_size_and_tolerates_a_missing_one() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join(QC_JSON);
+        let read = |text: &str| {
+            std::fs::write(&p, text).expect("write");
+            read_verdict(&p).expect("verdict")
+        };
+        let v = read(
+            r#"{"passed": true, "failures": [], "warnings": ["w"], "annulus": {"centre": [0, 0, 0], "normal": [0, 0, 1], "diameter_mm": 24.5}}"#,
+        );
+        assert!(v.passed && v.warnings == ["w"]);
+        assert_eq!(v.annulus.and_then(|a| a.diameter_mm), Some(24.5));
+        // Non-finite measurements are written as null.
+        let v = read(
+            r#"{"passed": false, "failures": ["f"], "warnings": [], "annulus": {"centre": [null, null, null], "normal": [null, null, null], "diameter_mm": null}}"#,
+        );
+        assert_eq!(v.failures, ["f"]);
+        assert_eq!(v.annulus.and_then(|a| a.diameter_mm), None);
+        let v = read(r#"{"passed": false, "failures": [], "warnings": []}"#);
+        assert!(v.annulus.is_none());
+    }
 }
