@@ -31,7 +31,7 @@ impl Stage for CaMesh {
             &worker,
             out_dir,
         )
-        .map_err(StageError::numerical)?;
+        .map_err(|e| StageError::classified(e.class(), e))?;
         Ok(())
     }
 }

@@ -36,7 +36,7 @@ impl Stage for CaSegment {
             ctx.params,
             out_dir,
         )
-        .map_err(StageError::invalid_input)?;
+        .map_err(|e| StageError::classified(e.class(), e))?;
         Ok(())
     }
 }

@@ -96,7 +96,7 @@ impl Stage for Deck {
             Some(annulus),
             out_dir,
         )
-        .map_err(StageError::invalid_input)?;
+        .map_err(|e| StageError::classified(e.class(), e))?;
         Ok(())
     }
 }

@@ -25,7 +25,7 @@ impl Stage for FeaCheck {
         let bundle = tavr_template::bundle::Bundle::load(ctx.require_bundle()?)
             .map_err(StageError::invalid_input)?;
         tavr_deck::fea_check_stage(&mesh, &bundle, ctx.params, out_dir)
-            .map_err(StageError::numerical)?;
+            .map_err(|e| StageError::classified(e.class(), e))?;
         Ok(())
     }
 }

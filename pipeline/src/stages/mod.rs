@@ -290,6 +290,18 @@ impl StageError {
         Self::new(StageErrorKind::External, chain(&err))
     }
 
+    /// Wraps an error that classifies itself (the stage crates' `class()`).
+    pub fn classified(class: tavr_mesh::ErrorClass, err: impl std::error::Error) -> Self {
+        use tavr_mesh::ErrorClass as C;
+        let kind = match class {
+            C::Input => StageErrorKind::InvalidInput,
+            C::Numerical => StageErrorKind::Numerical,
+            C::External => StageErrorKind::External,
+            C::Internal => StageErrorKind::Internal,
+        };
+        Self::new(kind, chain(&err))
+    }
+
     /// An orchestrator bug.
     pub fn internal(message: impl Into<String>) -> Self {
         Self::new(StageErrorKind::Internal, message)

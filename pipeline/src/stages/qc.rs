@@ -42,10 +42,7 @@ impl Stage for Qc {
             ctx.params,
             out_dir,
         )
-        .map_err(|e| match e.class() {
-            tavr_qc::ErrorClass::Input => StageError::invalid_input(e),
-            tavr_qc::ErrorClass::External => StageError::external(e),
-        })?;
+        .map_err(|e| StageError::classified(e.class(), e))?;
         Ok(())
     }
 }

@@ -39,3 +39,51 @@ pub enum CalcifyError {
     #[error(transparent)]
     Tetgen(#[from] tavr_tetgen_sys::TetgenError),
 }
+
+impl CalcifyError {
+    /// The failure class ([`tavr_mesh::ErrorClass`]), over every variant.
+    pub fn class(&self) -> tavr_mesh::ErrorClass {
+        use tavr_mesh::ErrorClass as C;
+        match self {
+            CalcifyError::ReadVolume { source, .. } => {
+                if source.is_invalid_input() {
+                    C::Input
+                } else {
+                    C::External
+                }
+            }
+            CalcifyError::ReadMesh { .. }
+            | CalcifyError::NoBandComponents { .. }
+            | CalcifyError::GridMismatch { .. }
+            | CalcifyError::SingularAffine { .. } => C::Input,
+            CalcifyError::Write { .. } => C::External,
+            CalcifyError::BadSurface { .. } | CalcifyError::Tetgen(_) => C::Numerical,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tavr_mesh::ErrorClass;
+
+    #[test]
+    fn errors_classify_themselves() {
+        let write = CalcifyError::Write {
+            path: "a".into(),
+            source: Box::new(std::io::Error::other("disk")),
+        };
+        assert_eq!(write.class(), ErrorClass::External);
+        let surface = CalcifyError::BadSurface {
+            study: "s".into(),
+            what: "w".into(),
+        };
+        assert_eq!(surface.class(), ErrorClass::Numerical);
+        let grid = CalcifyError::GridMismatch {
+            path: "m".into(),
+            mask: [1; 3],
+            ct: [2; 3],
+        };
+        assert_eq!(grid.class(), ErrorClass::Input);
+    }
+}

@@ -91,3 +91,66 @@ pub enum DeckError {
         source: serde_json::Error,
     },
 }
+
+impl DeckError {
+    /// The failure class ([`tavr_mesh::ErrorClass`]), over every variant.
+    pub fn class(&self) -> tavr_mesh::ErrorClass {
+        use tavr_mesh::ErrorClass as C;
+        match self {
+            DeckError::Read { .. } | DeckError::Write { .. } | DeckError::Spawn { .. } => {
+                C::External
+            }
+            DeckError::Template { .. }
+            | DeckError::TemplateLine { .. }
+            | DeckError::MeshMismatch { .. }
+            | DeckError::BadName { .. }
+            | DeckError::NameCollision { .. }
+            | DeckError::IdCollision { .. }
+            | DeckError::Placement { .. }
+            | DeckError::Inp(_)
+            | DeckError::Param { .. } => C::Input,
+            DeckError::NonFinite { .. } | DeckError::NotConverged { .. } => C::Numerical,
+            DeckError::DeckRule { .. } | DeckError::SelfCheck { .. } | DeckError::Json { .. } => {
+                C::Internal
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tavr_mesh::ErrorClass;
+
+    #[test]
+    fn errors_classify_themselves() {
+        let io = || std::io::Error::other("disk");
+        let cases = [
+            (
+                DeckError::Read {
+                    path: "a".into(),
+                    source: io(),
+                },
+                ErrorClass::External,
+            ),
+            (
+                DeckError::MeshMismatch { reason: "r".into() },
+                ErrorClass::Input,
+            ),
+            (
+                DeckError::NotConverged {
+                    dir: "d".into(),
+                    reasons: vec![],
+                },
+                ErrorClass::Numerical,
+            ),
+            (
+                DeckError::SelfCheck { reason: "r".into() },
+                ErrorClass::Internal,
+            ),
+        ];
+        for (e, want) in cases {
+            assert_eq!(e.class(), want, "{e}");
+        }
+    }
+}

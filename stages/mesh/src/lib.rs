@@ -9,11 +9,13 @@
 //! - [`inp`]: Abaqus `.inp` writer and strict reader for flat decks.
 //! - [`inp_text`]: the ≤ 20-character number, id and data-line formatter of every deck writer.
 //! - [`vtu`]: VTK `.vtu` writer and reader (via vtkio) with quality cell data.
+//! - [`error_class`]: [`ErrorClass`], the failure classes every stage error's `class()` gives.
 //! - [`vec3`]: `[f64; 3]` arithmetic (sub, dot, cross, …) for every crate that does geometry.
 //!
 //! All file writes are atomic (temporary file in the same directory, fsync, rename).
 
 pub mod element;
+pub mod error_class;
 pub mod fsutil;
 pub mod inp;
 pub mod inp_text;
@@ -23,4 +25,5 @@ pub mod vec3;
 pub mod vtu;
 
 pub use element::{Element, ElementKind, FaceNodes};
+pub use error_class::ErrorClass;
 pub use mesh::{Component, ComponentKind, Mesh, bbox, hex_thickness};

@@ -47,14 +47,8 @@ pub enum QcError {
     Mesh(String),
 }
 
-/// What kind of failure an error is (the orchestrator's failure classes).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ErrorClass {
-    /// The input (mesh, bundle, CT) is unusable.
-    Input,
-    /// The file system failed.
-    External,
-}
+/// The failure classes of [`QcError::class`] (shared by every stage crate).
+pub use tavr_mesh::ErrorClass;
 
 impl QcError {
     pub fn class(&self) -> ErrorClass {
