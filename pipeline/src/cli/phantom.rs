@@ -5,14 +5,15 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use tavr_phantom::{Appearance, PhantomParams, Size};
+use tavr_phantom::{Appearance, CohortOptions, CtFormat, PhantomParams, Size};
 use tavr_template::Resolution;
 
 use crate::exit_codes::PipelineExitCode;
 
 #[derive(Debug, Args)]
 pub struct PhantomArgs {
-    /// Output directory: `<study>/ct.nii.gz`, `<study>/truth/…` and `cohort.yaml`.
+    /// Output directory: `<study>/ct.nii.gz` (or `<study>/dicom/`), `<study>/truth/…` and
+    /// `cohort.yaml`.
     #[arg(long)]
     pub out: PathBuf,
     /// Number of studies.
@@ -42,6 +43,13 @@ pub struct PhantomArgs {
     /// `cohort-labels.yaml`, whose `truth:` are those label maps (training from label maps).
     #[arg(long)]
     pub labels: bool,
+    /// How each study's CT is written: `nifti` (`<study>/ct.nii.gz`, int16) or `dicom`
+    /// (`<study>/dicom/`, a DICOM CT series of the same int16 HU voxels and geometry: one
+    /// file per slice, PatientID the study id, UIDs derived from the seed, the options and the
+    /// study index, so the files are byte-identical for a seed). cohort.yaml's `ct:` names
+    /// that file or folder; the truth files are the same either way.
+    #[arg(long, default_value = "nifti")]
+    pub format: CtFormat,
     /// Model folder to name in the written cohort.yaml (e.g. fea_templates/default/model); the
     /// crop stage is set to the model's input grid (`input.json`).
     #[arg(long)]
@@ -75,21 +83,19 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
         ),
         None => None,
     };
-    let ids = tavr_phantom::generate_cohort_opts(
-        &args.out,
-        args.count,
-        &params,
-        args.appearance,
-        template.as_deref(),
-        args.labels,
-        &progress,
-    )
-    .with_context(|| {
-        format!(
-            "failed to generate the phantom cohort in `{}`",
-            args.out.display()
-        )
-    })?;
+    let opts = CohortOptions {
+        look: args.appearance,
+        template: template.as_deref(),
+        labels: args.labels,
+        format: args.format,
+    };
+    let ids = tavr_phantom::generate_cohort_opts(&args.out, args.count, &params, &opts, &progress)
+        .with_context(|| {
+            format!(
+                "failed to generate the phantom cohort in `{}`",
+                args.out.display()
+            )
+        })?;
     bar.finish_and_clear();
     if let Some(m) = &args.model {
         add_model(&args.out.join("cohort.yaml"), m)?;

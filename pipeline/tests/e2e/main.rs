@@ -16,6 +16,10 @@ mod dicom;
 /// `pipeline dicom ls` and `pipeline cohort import` on a two-patient DICOM tree.
 mod dicom_import;
 
+/// `pipeline phantom --format dicom`: the same volume and heart mesh as the NIfTI phantom, and
+/// the series still loads shuffled into sub-folders.
+mod phantom_dicom;
+
 /// `kill -9` at random moments, resume, compare with a clean run.
 mod crash;
 

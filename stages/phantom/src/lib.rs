@@ -15,7 +15,8 @@
 //!    around the heart ([`scene`]: body, fat, chest wall, lungs, spine, ribs, sternum, right
 //!    heart, left atrium, pulmonary artery, descending aorta), Gaussian PSF blur and noise.
 //! 3. **Acquisition**: random spacing, field of view, heart position and orientation (RAS, LPS or
-//!    oblique affines), written as int16 NIfTI with sform and qform.
+//!    oblique affines), written as int16 NIfTI with sform and qform, or as a DICOM CT series
+//!    of the same voxels ([`CtFormat::Dicom`], [`dicom`]).
 //!
 //! **Appearance** ([`Appearance`], `pipeline phantom --appearance`): `default` is the above,
 //! unchanged for a seed (the shipped model's data; pinned by a digest test); `realistic`
@@ -32,6 +33,7 @@
 //! Truth meshes and landmarks are in world RAS millimetres, as every stage output is.
 
 pub mod appearance;
+pub mod dicom;
 pub mod field;
 pub mod labels;
 pub mod preview;
@@ -84,6 +86,40 @@ impl std::str::FromStr for Size {
             "full" => Ok(Size::Full),
             other => Err(format!(
                 "unknown size `{other}` (expected `small` or `full`)"
+            )),
+        }
+    }
+}
+
+/// How a study's CT is written (`pipeline phantom --format`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CtFormat {
+    /// `<study>/ct.nii.gz`: int16 NIfTI-1 with sform and qform.
+    #[default]
+    Nifti,
+    /// `<study>/dicom/`: a DICOM CT series, one file per slice ([`dicom`]).
+    Dicom,
+}
+
+impl CtFormat {
+    /// The study's `ct:` path relative to its study directory.
+    pub fn ct_path(self) -> &'static str {
+        match self {
+            CtFormat::Nifti => "ct.nii.gz",
+            CtFormat::Dicom => dicom::DICOM_DIR,
+        }
+    }
+}
+
+impl std::str::FromStr for CtFormat {
+    type Err = String;
+    fn from_str(s: &str) -> Result<CtFormat, String> {
+        match s {
+            "nifti" => Ok(CtFormat::Nifti),
+            "dicom" => Ok(CtFormat::Dicom),
+            other => Err(format!(
+                "unknown format `{other}` (expected `nifti` or `dicom`)"
             )),
         }
     }
@@ -424,12 +460,28 @@ fn werr(path: &Path) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) ->
 /// Writes one study: `dir/ct.nii.gz`, `dir/preview.png` and `dir/truth/{mesh.vtu, landmarks.json,
 /// ca_mask.nii.gz, anatomy.json}`.
 pub fn write_study(dir: &Path, s: &Study) -> Result<(), PhantomError> {
+    write_study_as(dir, s, None)
+}
+
+/// [`write_study`], with the CT written as a DICOM series into `dir/dicom/` instead of
+/// `dir/ct.nii.gz` when `dicom` gives the series' tags ([`dicom::series_tags`]); the truth
+/// files and the preview are the same either way.
+pub fn write_study_as(
+    dir: &Path,
+    s: &Study,
+    dicom: Option<&tavr_volume::dicom::write::SeriesTags>,
+) -> Result<(), PhantomError> {
     let truth = dir.join("truth");
     std::fs::create_dir_all(&truth).map_err(|e| werr(&truth)(Box::new(e)))?;
     let p = &s.params;
-    let ct = dir.join("ct.nii.gz");
-    tavr_volume::write_nifti_i16(&ct, p.dims, &s.ct, &p.affine)
-        .map_err(|e| werr(&ct)(Box::new(e)))?;
+    match dicom {
+        None => {
+            let ct = dir.join("ct.nii.gz");
+            tavr_volume::write_nifti_i16(&ct, p.dims, &s.ct, &p.affine)
+                .map_err(|e| werr(&ct)(Box::new(e)))?;
+        }
+        Some(tags) => dicom::write_ct_dicom(dir, s, tags)?,
+    }
     let mask = truth.join("ca_mask.nii.gz");
     tavr_volume::write_nifti_i16(&mask, p.dims, &s.ca_mask, &p.affine)
         .map_err(|e| werr(&mask)(Box::new(e)))?;
@@ -478,27 +530,45 @@ pub fn generate_cohort_with(
     template: Option<&Path>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Vec<String>, PhantomError> {
-    generate_cohort_opts(out, count, params, look, template, false, progress)
+    let opts = CohortOptions {
+        look,
+        template,
+        ..CohortOptions::default()
+    };
+    generate_cohort_opts(out, count, params, &opts, progress)
 }
 
-/// [`generate_cohort_with`]; with `labels` also each study's `truth/labels.nii.gz`
-/// ([`labels::write_labels`]) and `out/cohort-labels.yaml`, whose truths are those label maps.
+/// What [`generate_cohort_opts`] writes, beyond the studies themselves.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CohortOptions<'a> {
+    /// Appearance of the images.
+    pub look: Appearance,
+    /// Template bundle to name in `cohort.yaml`.
+    pub template: Option<&'a Path>,
+    /// Also each study's `truth/labels.nii.gz` ([`labels::write_labels`]) and
+    /// `out/cohort-labels.yaml`, whose truths are those label maps.
+    pub labels: bool,
+    /// How each study's CT is written; the cohort files' `ct:` name it.
+    pub format: CtFormat,
+}
+
+/// [`generate_cohort_with`] with the options of `pipeline phantom` ([`CohortOptions`]).
 pub fn generate_cohort_opts(
     out: &Path,
     count: usize,
     params: &PhantomParams,
-    look: Appearance,
-    template: Option<&Path>,
-    with_labels: bool,
+    opts: &CohortOptions<'_>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Vec<String>, PhantomError> {
     std::fs::create_dir_all(out).map_err(|e| werr(out)(Box::new(e)))?;
     let mut ids = Vec::with_capacity(count);
     for index in 0..count {
         // Studies one after another: each render already uses every core.
-        let s = generate_study_with(index, params, look)?;
-        write_study(&out.join(&s.id), &s)?;
-        if with_labels {
+        let s = generate_study_with(index, params, opts.look)?;
+        let tags = (opts.format == CtFormat::Dicom)
+            .then(|| dicom::series_tags(params, opts.look, index, &s));
+        write_study_as(&out.join(&s.id), &s, tags.as_ref())?;
+        if opts.labels {
             labels::write_labels(&out.join(&s.id), &s)?;
         }
         progress(&s.id);
@@ -509,19 +579,20 @@ pub fn generate_cohort_opts(
         tavr_volume::write::write_atomic(&path, &mut |w| w.write_all(yaml.as_bytes()))
             .map_err(|e| werr(&path)(Box::new(e)))
     };
-    write("cohort.yaml", cohort_yaml(&ids, template))?;
-    if with_labels {
+    write("cohort.yaml", cohort_yaml(&ids, opts.template, opts.format))?;
+    if opts.labels {
         write(
             "cohort-labels.yaml",
-            labels::labels_cohort_yaml(&ids, template),
+            labels::labels_cohort_yaml(&ids, opts.template, opts.format),
         )?;
     }
     Ok(ids)
 }
 
-/// The cohort file listing the generated studies (paths relative to the cohort file), with
-/// the template bundle to use if one is given.
-pub fn cohort_yaml(ids: &[String], template: Option<&Path>) -> String {
+/// The cohort file listing the generated studies (paths relative to the cohort file; `ct:` is
+/// each study's `ct.nii.gz` or `dicom/` folder, as `format` says), with the template bundle to
+/// use if one is given.
+pub fn cohort_yaml(ids: &[String], template: Option<&Path>, format: CtFormat) -> String {
     let mut s = String::from(
         "# Synthetic cohort written by `pipeline phantom`; ground truth is in <study>/truth/.\n\
          # Schema: pipeline/COHORT.md.\n\
@@ -538,7 +609,8 @@ pub fn cohort_yaml(ids: &[String], template: Option<&Path>) -> String {
     s.push_str("studies:\n");
     for id in ids {
         s.push_str(&format!(
-            "  - id: {id}\n    ct: {id}/ct.nii.gz\n    truth: {id}/truth/mesh.vtu\n"
+            "  - id: {id}\n    ct: {id}/{}\n    truth: {id}/truth/mesh.vtu\n",
+            format.ct_path()
         ));
     }
     s

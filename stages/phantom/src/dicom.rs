@@ -1,0 +1,95 @@
+//! A study's CT as a DICOM series (`pipeline phantom --format dicom`): the same int16 HU
+//! voxels and voxel → world affine as `ct.nii.gz`, written by [`tavr_volume::dicom::write`]
+//! (classic single-frame CT Image Storage, one file per slice, explicit VR little endian) into
+//! `<study>/dicom/`.
+//!
+//! The UIDs are derived from the generator's options, the appearance and the study index (a
+//! BLAKE3 hash turned into a UUID-derived UID, `2.25.<decimal>`, PS3.5 B.2), so the files stay
+//! byte-identical for a seed, and phantoms made with different options never share a UID.
+
+use std::path::Path;
+
+use tavr_volume::dicom::write::{SeriesTags, write_series};
+
+use crate::{Appearance, PhantomError, PhantomParams, Study, werr};
+
+/// Folder of a study's series, relative to the study directory.
+pub const DICOM_DIR: &str = "dicom";
+
+/// A UUID-derived UID (PS3.5 B.2: `2.25.` then the UUID as one decimal integer) whose UUID is
+/// the first 128 bits of BLAKE3 of `what`, marked as a version 8 (custom) RFC 9562 UUID. At
+/// most 44 characters, which leaves the 20 that a SOPInstanceUID's `.<slice>` suffix needs.
+fn uid(what: &str) -> String {
+    let h = blake3::hash(format!("tavr-phantom-uid-v1\n{what}").as_bytes());
+    let mut b = [0u8; 16];
+    b.copy_from_slice(&h.as_bytes()[..16]);
+    b[6] = (b[6] & 0x0f) | 0x80;
+    b[8] = (b[8] & 0x3f) | 0x80;
+    format!("2.25.{}", u128::from_be_bytes(b))
+}
+
+/// The identifying attributes of study `index`'s series: PatientID = the study id,
+/// StudyInstanceUID and SeriesInstanceUID derived from `params`, `look` and `index`,
+/// SeriesNumber 1, SliceThickness = the slice spacing, and the generator's options in
+/// ImageComments.
+pub fn series_tags(
+    params: &PhantomParams,
+    look: Appearance,
+    index: usize,
+    s: &Study,
+) -> SeriesTags {
+    // serde_json of the options: every option that changes the pixels is in the UID.
+    let opts = serde_json::to_string(params).unwrap_or_default();
+    let key = format!("{opts}\n{look:?}\n{index}");
+    let look_name = serde_json::to_value(look)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default();
+    SeriesTags {
+        study_description: "Synthetic cardiac CTA (pipeline phantom)".to_owned(),
+        series_description: format!("Phantom CTA seed {}", params.seed),
+        image_comments: Some(format!(
+            "synthetic phantom: seed {}, study {index}, appearance {look_name}",
+            params.seed
+        )),
+        slice_thickness_mm: Some(s.params.spacing[2]),
+        ..SeriesTags::new(
+            &s.id,
+            &uid(&format!("{key}\nstudy")),
+            &uid(&format!("{key}\nseries")),
+            1,
+        )
+    }
+}
+
+/// Writes `s`'s CT as a DICOM series into `dir/dicom/` (replacing that folder, so a series of
+/// an earlier run with other options cannot linger beside it).
+pub fn write_ct_dicom(dir: &Path, s: &Study, tags: &SeriesTags) -> Result<(), PhantomError> {
+    let out = dir.join(DICOM_DIR);
+    if out.exists() {
+        std::fs::remove_dir_all(&out).map_err(|e| werr(&out)(Box::new(e)))?;
+    }
+    let p = &s.params;
+    let hu: Vec<f32> = s.ct.iter().map(|&v| f32::from(v)).collect();
+    write_series(&out, p.dims, &hu, &p.affine, tags).map_err(|e| werr(&out)(Box::new(e)))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uids_are_uuid_derived_and_leave_room_for_slice_numbers() {
+        for what in ["", "a", "seed 0 study 1"] {
+            let u = uid(what);
+            assert!(u.starts_with("2.25."), "{u}");
+            assert!(u.len() <= 44, "{u}");
+            let digits = &u[5..];
+            assert!(digits.bytes().all(|c| c.is_ascii_digit()), "{u}");
+            assert!(!digits.starts_with('0'), "{u}");
+            assert_eq!(u, uid(what));
+        }
+        assert_ne!(uid("a"), uid("b"));
+    }
+}
