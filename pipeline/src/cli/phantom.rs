@@ -50,6 +50,12 @@ pub struct PhantomArgs {
     /// that file or folder; the truth files are the same either way.
     #[arg(long, default_value = "nifti")]
     pub format: CtFormat,
+    /// With `--format dicom`: N series per study in `<study>/dicom/`, one per cardiac phase
+    /// (NominalPercentageOfCardiacPhase 0, 100/N, … %, to a tenth; the same voxels in each, as
+    /// the phantom does not beat), and cohort.yaml's `phase:` the one nearest 75 %. 1: one
+    /// series without a phase.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=20))]
+    pub phases: u16,
     /// Model folder to name in the written cohort.yaml (e.g. fea_templates/default/model); the
     /// crop stage is set to the model's input grid (`input.json`).
     #[arg(long)]
@@ -57,6 +63,13 @@ pub struct PhantomArgs {
 }
 
 pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
+    if args.phases > 1 && args.format != CtFormat::Dicom {
+        eprintln!(
+            "error: `--phases {}` needs `--format dicom` (a NIfTI file holds one volume)",
+            args.phases
+        );
+        return Ok(PipelineExitCode::USAGE);
+    }
     let params = PhantomParams {
         seed: args.seed,
         size: args.size,
@@ -88,6 +101,7 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
         template: template.as_deref(),
         labels: args.labels,
         format: args.format,
+        phases: usize::from(args.phases),
     };
     let ids = tavr_phantom::generate_cohort_opts(&args.out, args.count, &params, &opts, &progress)
         .with_context(|| {

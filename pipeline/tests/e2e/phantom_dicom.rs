@@ -13,10 +13,11 @@ use crate::util::{json, run};
 const SEED: &str = "6";
 const STUDY: &str = "phantom-000";
 
-/// `pipeline phantom --count 1` with the coarse bundle, in `format`, into `out`.
-fn phantom(out: &Path, format: &str) {
+/// `pipeline phantom --count 1 --seed SEED` with the coarse bundle into `out`, with `extra`
+/// options: (exit code, stderr).
+fn phantom_with(out: &Path, extra: &[&str]) -> (i32, String) {
     let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse");
-    let (code, _, err) = run(&[
+    let mut args = vec![
         "phantom",
         "--out",
         out.to_str().expect("utf8"),
@@ -26,9 +27,15 @@ fn phantom(out: &Path, format: &str) {
         SEED,
         "--template",
         bundle.to_str().expect("utf8"),
-        "--format",
-        format,
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let (code, _, err) = run(&args);
+    (code, err)
+}
+
+/// [`phantom_with`] in `format`, which must succeed.
+fn phantom(out: &Path, format: &str) {
+    let (code, err) = phantom_with(out, &["--format", format]);
     assert_eq!(code, 0, "{err}");
 }
 
@@ -235,4 +242,78 @@ fn phantom_as_dicom_loads_and_meshes_like_its_nifti() {
     }
     // The series digest ignores names and places.
     assert_eq!(load_moved["source"]["digest"], load_dcm["source"]["digest"]);
+}
+
+/// `--phases 4`: four series of the same voxels in one folder at 0, 25, 50 and 75 %, the
+/// cohort names the 75 % one, and `load` reads that one; NIfTI cannot hold phases.
+#[test]
+fn phantom_phases_write_one_series_per_phase() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let (code, err) = phantom_with(&tmp.path().join("nope"), &["--phases", "4"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("`--phases 4` needs `--format dicom`"), "{err}");
+    assert!(!tmp.path().join("nope").exists());
+
+    let out = tmp.path().join("phases");
+    let (code, err) = phantom_with(&out, &["--format", "dicom", "--phases", "4"]);
+    assert_eq!(code, 0, "{err}");
+    let series = out.join(STUDY).join("dicom");
+    let (code, ls, err) = run(&["dicom", "ls", series.to_str().expect("utf8"), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let ls: serde_json::Value = serde_json::from_str(&ls).expect("json");
+    let mut found: Vec<(i64, f64, String)> = ls["series"]
+        .as_array()
+        .expect("series")
+        .iter()
+        .map(|s| {
+            assert_eq!(s["phase"]["source"], "nominal_percentage", "{s}");
+            assert_eq!(s["patient_id"], STUDY);
+            assert_eq!(s["readable"], true, "{s}");
+            (
+                s["series_number"].as_i64().expect("number"),
+                s["phase"]["percent"].as_f64().expect("percent"),
+                s["study_instance_uid"]
+                    .as_str()
+                    .expect("study uid")
+                    .to_owned(),
+            )
+        })
+        .collect();
+    found.sort_by_key(|f| f.0);
+    let numbers_phases: Vec<(i64, f64)> = found.iter().map(|f| (f.0, f.1)).collect();
+    assert_eq!(numbers_phases, [(1, 0.0), (2, 25.0), (3, 50.0), (4, 75.0)]);
+    assert!(
+        found.iter().all(|f| f.2 == found[0].2),
+        "one study: {found:?}"
+    );
+    let cohort = std::fs::read_to_string(out.join("cohort.yaml")).expect("cohort");
+    assert!(
+        cohort.contains(&format!("    ct: {STUDY}/dicom\n    phase: 75\n")),
+        "{cohort}"
+    );
+    let (code, out_run, err) = run(&[
+        "run",
+        out.join("cohort.yaml").to_str().expect("utf8"),
+        "--only",
+        "load",
+        "-q",
+        "--no-report",
+    ]);
+    assert_eq!(code, 0, "{out_run}\n{err}");
+    let vol = json(
+        &out.join("work/studies")
+            .join(STUDY)
+            .join("load/volume.json"),
+    );
+    assert_eq!(vol["dicom"]["series_number"], 4);
+    // Each phase holds the same voxels as the single series `--format dicom` writes.
+    let single = tmp.path().join("single");
+    phantom(&single, "dicom");
+    let one = read(&single.join(STUDY).join("dicom"));
+    let opts = ReadOptions {
+        phase: Some(25.0),
+        ..ReadOptions::default()
+    };
+    let second = read_volume(&series, &opts).expect("the 25 % series");
+    assert_same_volume(&one, &second, "phase 25 % vs the single series");
 }

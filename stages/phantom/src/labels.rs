@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use tavr_volume::affine::Affine;
 
-use crate::{CtFormat, Patient, PhantomError, Study, werr};
+use crate::{CohortOptions, Patient, PhantomError, Study, werr};
 
 /// Label value of each truth component in `truth/labels.nii.gz` (0 is background).
 pub const LABELS: [(&str, i16); 5] = [
@@ -64,8 +64,8 @@ pub fn write_labels(dir: &Path, s: &Study) -> Result<PathBuf, PhantomError> {
 
 /// The cohort file whose studies' `truth:` are their label maps (`cohort-labels.yaml` beside
 /// `cohort.yaml`, which names the truth meshes).
-pub fn labels_cohort_yaml(ids: &[String], template: Option<&Path>, format: CtFormat) -> String {
-    let mesh = crate::cohort_yaml(ids, template, format);
+pub fn labels_cohort_yaml(ids: &[String], opts: &CohortOptions<'_>) -> String {
+    let mesh = crate::cohort_yaml(ids, opts);
     let map = LABELS
         .iter()
         .map(|(n, v)| format!("{n}: {v}"))

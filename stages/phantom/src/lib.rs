@@ -66,6 +66,8 @@ pub enum PhantomError {
     },
     #[error("study {index}: no valid anatomy after {tries} draws (inverted elements)")]
     NoValidAnatomy { index: usize, tries: usize },
+    #[error("invalid options: {0}")]
+    Options(String),
 }
 
 /// Volume size class.
@@ -463,13 +465,13 @@ pub fn write_study(dir: &Path, s: &Study) -> Result<(), PhantomError> {
     write_study_as(dir, s, None)
 }
 
-/// [`write_study`], with the CT written as a DICOM series into `dir/dicom/` instead of
+/// [`write_study`], with the CT written as DICOM series into `dir/dicom/` instead of
 /// `dir/ct.nii.gz` when `dicom` gives the series' tags ([`dicom::series_tags`]); the truth
 /// files and the preview are the same either way.
 pub fn write_study_as(
     dir: &Path,
     s: &Study,
-    dicom: Option<&tavr_volume::dicom::write::SeriesTags>,
+    dicom: Option<&[tavr_volume::dicom::write::SeriesTags]>,
 ) -> Result<(), PhantomError> {
     let truth = dir.join("truth");
     std::fs::create_dir_all(&truth).map_err(|e| werr(&truth)(Box::new(e)))?;
@@ -550,6 +552,9 @@ pub struct CohortOptions<'a> {
     pub labels: bool,
     /// How each study's CT is written; the cohort files' `ct:` name it.
     pub format: CtFormat,
+    /// DICOM only: series per study, one per cardiac phase ([`dicom::series_tags`]), and the
+    /// cohort files' `phase:` ([`dicom::cohort_phase`]); 0 or 1: one series without a phase.
+    pub phases: usize,
 }
 
 /// [`generate_cohort_with`] with the options of `pipeline phantom` ([`CohortOptions`]).
@@ -560,14 +565,20 @@ pub fn generate_cohort_opts(
     opts: &CohortOptions<'_>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Vec<String>, PhantomError> {
+    if opts.phases > 1 && opts.format != CtFormat::Dicom {
+        return Err(PhantomError::Options(format!(
+            "{} phases need the DICOM format (a NIfTI file holds one volume)",
+            opts.phases
+        )));
+    }
     std::fs::create_dir_all(out).map_err(|e| werr(out)(Box::new(e)))?;
     let mut ids = Vec::with_capacity(count);
     for index in 0..count {
         // Studies one after another: each render already uses every core.
         let s = generate_study_with(index, params, opts.look)?;
         let tags = (opts.format == CtFormat::Dicom)
-            .then(|| dicom::series_tags(params, opts.look, index, &s));
-        write_study_as(&out.join(&s.id), &s, tags.as_ref())?;
+            .then(|| dicom::series_tags(params, opts.look, index, &s, opts.phases));
+        write_study_as(&out.join(&s.id), &s, tags.as_deref())?;
         if opts.labels {
             labels::write_labels(&out.join(&s.id), &s)?;
         }
@@ -579,20 +590,18 @@ pub fn generate_cohort_opts(
         tavr_volume::write::write_atomic(&path, &mut |w| w.write_all(yaml.as_bytes()))
             .map_err(|e| werr(&path)(Box::new(e)))
     };
-    write("cohort.yaml", cohort_yaml(&ids, opts.template, opts.format))?;
+    write("cohort.yaml", cohort_yaml(&ids, opts))?;
     if opts.labels {
-        write(
-            "cohort-labels.yaml",
-            labels::labels_cohort_yaml(&ids, opts.template, opts.format),
-        )?;
+        write("cohort-labels.yaml", labels::labels_cohort_yaml(&ids, opts))?;
     }
     Ok(ids)
 }
 
 /// The cohort file listing the generated studies (paths relative to the cohort file; `ct:` is
-/// each study's `ct.nii.gz` or `dicom/` folder, as `format` says), with the template bundle to
-/// use if one is given.
-pub fn cohort_yaml(ids: &[String], template: Option<&Path>, format: CtFormat) -> String {
+/// each study's `ct.nii.gz` or `dicom/` folder, as `opts.format` says, with a `phase:` when
+/// the folder holds several phases), with the template bundle to use if `opts` names one.
+pub fn cohort_yaml(ids: &[String], opts: &CohortOptions<'_>) -> String {
+    let template = opts.template;
     let mut s = String::from(
         "# Synthetic cohort written by `pipeline phantom`; ground truth is in <study>/truth/.\n\
          # Schema: pipeline/COHORT.md.\n\
@@ -609,9 +618,15 @@ pub fn cohort_yaml(ids: &[String], template: Option<&Path>, format: CtFormat) ->
     s.push_str("studies:\n");
     for id in ids {
         s.push_str(&format!(
-            "  - id: {id}\n    ct: {id}/{}\n    truth: {id}/truth/mesh.vtu\n",
-            format.ct_path()
+            "  - id: {id}\n    ct: {id}/{}\n",
+            opts.format.ct_path()
         ));
+        if opts.format == CtFormat::Dicom
+            && let Some(p) = dicom::cohort_phase(opts.phases)
+        {
+            s.push_str(&format!("    phase: {p}\n"));
+        }
+        s.push_str(&format!("    truth: {id}/truth/mesh.vtu\n"));
     }
     s
 }
