@@ -5,14 +5,15 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
-use tavr_phantom::{Appearance, PhantomParams, Size};
+use tavr_phantom::{Appearance, CohortOptions, CtFormat, PhantomParams, Size};
 use tavr_template::Resolution;
 
 use crate::exit_codes::PipelineExitCode;
 
 #[derive(Debug, Args)]
 pub struct PhantomArgs {
-    /// Output directory: `<study>/ct.nii.gz`, `<study>/truth/…` and `cohort.yaml`.
+    /// Output directory: `<study>/ct.nii.gz` (or `<study>/dicom/`), `<study>/truth/…` and
+    /// `cohort.yaml`.
     #[arg(long)]
     pub out: PathBuf,
     /// Number of studies.
@@ -42,6 +43,19 @@ pub struct PhantomArgs {
     /// `cohort-labels.yaml`, whose `truth:` are those label maps (training from label maps).
     #[arg(long)]
     pub labels: bool,
+    /// How each study's CT is written: `nifti` (`<study>/ct.nii.gz`, int16) or `dicom`
+    /// (`<study>/dicom/`, a DICOM CT series of the same int16 HU voxels and geometry: one
+    /// file per slice, PatientID the study id, UIDs derived from the seed, the options and the
+    /// study index, so the files are byte-identical for a seed). cohort.yaml's `ct:` names
+    /// that file or folder; the truth files are the same either way.
+    #[arg(long, default_value = "nifti")]
+    pub format: CtFormat,
+    /// With `--format dicom`: N series per study in `<study>/dicom/`, one per cardiac phase
+    /// (NominalPercentageOfCardiacPhase 0, 100/N, … %, to a tenth; the same voxels in each, as
+    /// the phantom does not beat), and cohort.yaml's `phase:` the one nearest 75 %. 1: one
+    /// series without a phase.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=20))]
+    pub phases: u16,
     /// Model folder to name in the written cohort.yaml (e.g. fea_templates/default/model); the
     /// crop stage is set to the model's input grid (`input.json`).
     #[arg(long)]
@@ -49,6 +63,13 @@ pub struct PhantomArgs {
 }
 
 pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
+    if args.phases > 1 && args.format != CtFormat::Dicom {
+        eprintln!(
+            "error: `--phases {}` needs `--format dicom` (a NIfTI file holds one volume)",
+            args.phases
+        );
+        return Ok(PipelineExitCode::USAGE);
+    }
     let params = PhantomParams {
         seed: args.seed,
         size: args.size,
@@ -75,21 +96,20 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
         ),
         None => None,
     };
-    let ids = tavr_phantom::generate_cohort_opts(
-        &args.out,
-        args.count,
-        &params,
-        args.appearance,
-        template.as_deref(),
-        args.labels,
-        &progress,
-    )
-    .with_context(|| {
-        format!(
-            "failed to generate the phantom cohort in `{}`",
-            args.out.display()
-        )
-    })?;
+    let opts = CohortOptions {
+        look: args.appearance,
+        template: template.as_deref(),
+        labels: args.labels,
+        format: args.format,
+        phases: usize::from(args.phases),
+    };
+    let ids = tavr_phantom::generate_cohort_opts(&args.out, args.count, &params, &opts, &progress)
+        .with_context(|| {
+            format!(
+                "failed to generate the phantom cohort in `{}`",
+                args.out.display()
+            )
+        })?;
     bar.finish_and_clear();
     if let Some(m) = &args.model {
         add_model(&args.out.join("cohort.yaml"), m)?;
