@@ -690,7 +690,8 @@ mod tests {
                 "window",
                 "centre",
                 "auto_centre",
-                "contrast"
+                "contrast",
+                "normalise"
             ]
         );
         assert!(erase::<load::Load>().param_fields().is_empty());
