@@ -18,11 +18,12 @@ pub struct QcParams {
     /// Warn when a thin part's mean relative thickness change (ratio, 0.15 = 15 %) exceeds this.
     pub warn_thickness_change: f64,
     /// Fail when a thin part's mean relative thickness change exceeds this. DeepCarve's
-    /// half-resolution model changes thickness by 0.084 on average (Pak et al., IEEE TMI 2024,
-    /// Table I), the shipped model by 0.065 ± 0.009 on held-out
-    /// phantoms (MODEL.md); 0.3 is four times that and still below the 0.65–1.0 a
-    /// misplaced mesh shows (issue 24): walls and leaflets a third thinner or thicker than
-    /// the template were stretched over the wrong structure.
+    /// half-resolution model changes thickness by 0.084 mm on average (Pak et al., IEEE TMI
+    /// 2024, Table I), the shipped model by 0.125 ± 0.016 mm on held-out phantoms (0.065 before
+    /// session 16; MODEL.md), a few per cent of walls and leaflets 1–2 mm thick; 0.3 is
+    /// several times that and still below the 0.65–1.0 a misplaced mesh shows (issue 24):
+    /// walls and leaflets a third thinner or thicker than the template were stretched over
+    /// the wrong structure.
     pub fail_thickness_change: f64,
     /// Plausible annulus diameter (mm, circumcircle of the hinges). Adult aortic annuli
     /// measured by CT for TAVR lie between about 18 and 30 mm and the self-expanding and
