@@ -20,6 +20,9 @@ mod dicom_import;
 /// the series still loads shuffled into sub-folders.
 mod phantom_dicom;
 
+/// The public real CTA on the shipped defaults: meshed and decked, or refused with reasons.
+mod real_cta;
+
 /// `kill -9` at random moments, resume, compare with a clean run.
 mod crash;
 
