@@ -37,7 +37,7 @@ impl Stage for Export {
         let merged = ctx.upstream("ca_mesh")?.join("heart_ca.vtu");
         let mesh = tavr_mesh::vtu::read_vtu(&merged).map_err(StageError::invalid_input)?;
         tavr_export::export_stage(&vol, &mesh, &bundle.landmark_indices, ctx.params, out_dir)
-            .map_err(StageError::external)?;
+            .map_err(|e| StageError::classified(e.class(), e))?;
         Ok(())
     }
 }

@@ -51,6 +51,16 @@ pub enum ExportError {
     Landmarks(String),
 }
 
+impl ExportError {
+    /// The failure class ([`tavr_mesh::ErrorClass`]), over every variant.
+    pub fn class(&self) -> tavr_mesh::ErrorClass {
+        match self {
+            ExportError::Read { .. } | ExportError::Write { .. } => tavr_mesh::ErrorClass::External,
+            ExportError::Landmarks(_) => tavr_mesh::ErrorClass::Input,
+        }
+    }
+}
+
 /// Picture options (hashed into the export stage's cache key).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
