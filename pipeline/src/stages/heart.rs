@@ -70,13 +70,7 @@ impl Stage for Heart {
             ctx.params,
             out_dir,
         )
-        .map_err(|e| {
-            if e.is_invalid_input() {
-                StageError::invalid_input(e)
-            } else {
-                StageError::external(e)
-            }
-        })?;
+        .map_err(|e| StageError::classified(e.class(), e))?;
         match &summary.ct_blake3 {
             Some(d) => ctx.check_source(d),
             None => Ok(()),

@@ -105,12 +105,31 @@ pub enum InferError {
 }
 
 impl InferError {
+    /// The failure class ([`tavr_mesh::ErrorClass`]), over every variant. The study's data
+    /// (its crop, a crop that does not fit the model) is `Input`; model files, backends and I/O
+    /// are the environment's (`External`), as they fail every study alike.
+    pub fn class(&self) -> tavr_mesh::ErrorClass {
+        use tavr_mesh::ErrorClass as C;
+        match self {
+            InferError::Crop(e) => {
+                if e.is_invalid_input() {
+                    C::Input
+                } else {
+                    C::External
+                }
+            }
+            InferError::Mismatch { .. } | InferError::InputSize { .. } => C::Input,
+            InferError::Recrop { .. }
+            | InferError::Io { .. }
+            | InferError::Model { .. }
+            | InferError::BackendNotBuilt { .. }
+            | InferError::Backend { .. }
+            | InferError::Mesh { .. } => C::External,
+        }
+    }
+
     /// Whether this study's data is at fault (as opposed to the environment or the model).
     pub fn is_invalid_input(&self) -> bool {
-        match self {
-            InferError::Crop(e) => e.is_invalid_input(),
-            InferError::Mismatch { .. } | InferError::InputSize { .. } => true,
-            _ => false,
-        }
+        self.class() == tavr_mesh::ErrorClass::Input
     }
 }
