@@ -855,6 +855,28 @@ studies:
         model_stage_defaults(&model, &mut stages).expect("defaults");
         assert_eq!(stages["crop"]["normalise"]["enabled"], true);
         assert_eq!(stages["crop"]["normalise"]["blood_hu"], 380.0);
+        // One trained on crops placed around the heart is re-centred, unless the cohort says
+        // otherwise.
+        std::fs::write(
+            model.join("input.json"),
+            br#"{"size": 64, "spacing_mm": 2.5, "recentre_passes": 1}"#,
+        )
+        .expect("write");
+        let mut stages = BTreeMap::new();
+        model_stage_defaults(&model, &mut stages).expect("defaults");
+        assert_eq!(stages["heart"]["recentre_passes"], 1);
+        assert!(
+            !stages["crop"]
+                .as_object()
+                .expect("crop")
+                .contains_key("normalise")
+        );
+        let mut stages = BTreeMap::from([(
+            "heart".to_string(),
+            serde_json::json!({"recentre_passes": 0}),
+        )]);
+        model_stage_defaults(&model, &mut stages).expect("defaults");
+        assert_eq!(stages["heart"]["recentre_passes"], 0);
         std::fs::write(
             model.join("input.json"),
             br#"{"size": 64, "spacing_mm": 2.5}"#,
