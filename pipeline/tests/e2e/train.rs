@@ -401,3 +401,87 @@ fn train_from_label_maps() {
         "{err}"
     );
 }
+
+/// `--normalise-blood-hu` and `--centre-jitter-mm` end to end: the trained model's `input.json`
+/// records both, and a cohort naming that model crops with the same normalisation (the scan's
+/// blood pool scaled onto the target) and re-centres once.
+#[test]
+fn a_model_trained_with_normalisation_and_jitter_is_run_with_both() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let root = tmp.path();
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse");
+    let data = root.join("ph");
+    let (code, _, err) = run(&[
+        "phantom",
+        "--out",
+        s(&data),
+        "--count",
+        "2",
+        "--seed",
+        "11",
+        "--template",
+        s(&bundle),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let model = root.join("model");
+    let (code, _, err) = run(&[
+        "train",
+        "--data",
+        s(&data.join("cohort.yaml")),
+        "--bundle",
+        s(&bundle),
+        "--out",
+        s(&model),
+        "--input-size",
+        "64",
+        "--base-filters",
+        "2",
+        "--steps",
+        "1",
+        "--max-points",
+        "300",
+        "--val-fraction",
+        "0.5",
+        "--centre-jitter-mm",
+        "4",
+        "--normalise-blood-hu",
+        "400",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let input = json(&model.join("input.json"));
+    assert_eq!(input["normalise"]["enabled"], true, "{input}");
+    assert_eq!(input["normalise"]["blood_hu"], 400.0, "{input}");
+    assert_eq!(input["recentre_passes"], 1, "{input}");
+
+    let text = std::fs::read_to_string(data.join("cohort.yaml")).expect("cohort");
+    let cohort = data.join("with-model.yaml");
+    std::fs::write(
+        &cohort,
+        text.replace(
+            "work_dir: work",
+            &format!("work_dir: work-m\nmodel: {}", s(&model)),
+        ),
+    )
+    .expect("write");
+    let (code, _, err) = run(&["run", s(&cohort), "--only", "heart", "-q"]);
+    assert_eq!(code, 0, "{err}");
+    let study = data.join("work-m/studies/phantom-000");
+    let crop = json(&study.join("crop/crop.json"));
+    let n = &crop["normalisation"];
+    let measured = n["measured_blood_hu"].as_f64().expect("measured");
+    let truth = json(&data.join("phantom-000/truth/anatomy.json"))["hu"]["blood"]
+        .as_f64()
+        .expect("blood");
+    assert!(
+        (measured - truth).abs() < 20.0,
+        "blood pool {measured} HU, truth {truth}"
+    );
+    let scale = n["scale"].as_f64().expect("scale");
+    assert!((scale - 400.0 / measured).abs() < 1e-9, "{n}");
+    let heart = json(&study.join("heart/heart.json"));
+    assert_eq!(heart["params"]["recentre_passes"], 1, "{heart}");
+    // A second pass is made when the first suggests a move of at least `recentre_tol_mm`.
+    let passes = heart["passes"].as_array().expect("passes");
+    let first = passes[0]["shift_mm"].as_f64().expect("shift");
+    assert_eq!(passes.len(), if first >= 1.0 { 2 } else { 1 }, "{heart}");
+}
