@@ -10,24 +10,35 @@ fn s(p: &Path) -> &str {
     p.to_str().expect("utf8")
 }
 
+/// The coarse template bundle.
+fn coarse_bundle() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse")
+}
+
+/// `pipeline phantom --out out --count count --seed seed` and `extra`, which must succeed.
+fn phantoms(out: &Path, count: u32, seed: u64, extra: &[&str]) {
+    let (count, seed) = (count.to_string(), seed.to_string());
+    let mut args = vec![
+        "phantom",
+        "--out",
+        s(out),
+        "--count",
+        &count,
+        "--seed",
+        &seed,
+    ];
+    args.extend_from_slice(extra);
+    let (code, _, err) = run(&args);
+    assert_eq!(code, 0, "{err}");
+}
+
 #[test]
 fn train_resume_and_eval_on_phantoms() {
     let tmp = tempfile::tempdir().expect("tmp");
     let root = tmp.path();
-    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse");
+    let bundle = coarse_bundle();
     let data = root.join("train");
-    let (code, _, err) = run(&[
-        "phantom",
-        "--out",
-        s(&data),
-        "--count",
-        "3",
-        "--seed",
-        "11",
-        "--template",
-        s(&bundle),
-    ]);
-    assert_eq!(code, 0, "{err}");
+    phantoms(&data, 3, 11, &["--template", s(&bundle)]);
     let model = root.join("model");
     let args = |extra: &[&str]| -> Vec<String> {
         let mut v: Vec<String> = [
@@ -307,19 +318,9 @@ fn train_resume_and_eval_on_phantoms() {
 fn train_from_label_maps() {
     let tmp = tempfile::tempdir().expect("tmp");
     let root = tmp.path();
-    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse");
+    let bundle = coarse_bundle();
     let data = root.join("train");
-    let (code, _, err) = run(&[
-        "phantom",
-        "--out",
-        s(&data),
-        "--count",
-        "2",
-        "--seed",
-        "13",
-        "--labels",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    phantoms(&data, 2, 13, &["--labels"]);
     let labels = data.join("phantom-000/truth/labels.nii.gz");
     let vol =
         tavr_volume::read_volume(&labels, &tavr_volume::ReadOptions::default()).expect("label map");
@@ -409,20 +410,9 @@ fn train_from_label_maps() {
 fn a_model_trained_with_normalisation_and_jitter_is_run_with_both() {
     let tmp = tempfile::tempdir().expect("tmp");
     let root = tmp.path();
-    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fea_templates/default-coarse");
+    let bundle = coarse_bundle();
     let data = root.join("ph");
-    let (code, _, err) = run(&[
-        "phantom",
-        "--out",
-        s(&data),
-        "--count",
-        "2",
-        "--seed",
-        "11",
-        "--template",
-        s(&bundle),
-    ]);
-    assert_eq!(code, 0, "{err}");
+    phantoms(&data, 2, 11, &["--template", s(&bundle)]);
     let model = root.join("model");
     let (code, _, err) = run(&[
         "train",
