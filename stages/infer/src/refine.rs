@@ -2,7 +2,29 @@
 //! scan's contrast edge by a smooth displacement field, which moves every node of the mesh so
 //! that connectivity is kept and no element inverts.
 //!
-//! One iteration:
+//! First, once, a **pre-alignment** (`align_mm`, 0 turns it off): the whole mesh is moved by
+//! the similarity `x ↦ c + s·(x − c) + t` (`c` the lumen surface's centroid, a uniform scale `s`
+//! within `1 ± align_scale`, a translation `t` within `±align_mm` per axis) under which its
+//! aortic lumen surface best matches the scan's contrast edge. The score of `(t, s)` is the mean
+//! over lumen-surface nodes `x` (normal `n`, which a uniform scale keeps) of
+//! `½·clamp((I(y−1.5n) − I(y+3.5n)) / c, 0, 1) + ½·clamp((I(y−0.75n) − I(y+0.75n)) / c, 0, 1)`,
+//! `y` the moved node, `c = edge_contrast_hu`, counted only where the inner sample is contrast
+//! blood (≥ `lumen_min_hu`): the first term is a soft form of the `qc` stage's "wall on the
+//! lumen edge" fraction, sampled at the same depths (1.5 mm in, 3.5 mm out), which is flat
+//! within ~1.5 mm of the edge; the second, sampled across the surface itself, peaks on it. It
+//! is searched coarse to fine (3 mm and 0.05 steps over the whole range, then 1 mm and 0.025,
+//! then 0.5 mm and 0.0125 about the best), with a small cost per mm moved and per unit of
+//! |ln s| ([`ALIGN_COST_PER_MM`], [`ALIGN_COST_PER_LOG_SCALE`]) so that a flat score keeps the
+//! net's placement; the move is applied only when it raises the score by at least
+//! [`ALIGN_MIN_GAIN`]. The aortic wall and leaflets take the similarity, which changes no
+//! element's shape (scaled Jacobians are scale invariant); the LV takes it only near the root
+//! and otherwise the translation it gives the LV–aorta junction ([`apply_alignment`]), and the
+//! move is dropped if that blend pushes an element under the quality floor of step 3. It exists because a net trained on phantoms can place a sound but oversized mesh
+//! beside the root of a real scan (on the public cardiac CTA of the TotalSegmentator test data,
+//! a ~40 mm aortic ring beside a ~27 mm aorta, leaning on the undiluted contrast of the superior
+//! vena cava), further than the per-node search below reaches.
+//!
+//! Then each iteration:
 //! 1. **Edges.** Each node of the aortic wall's lumen surface (the base surface of `AORTA`,
 //!    nodes 1–4 of its base hexes) has a normal `n`, the mean thickness direction of its
 //!    hexes (out of the lumen). The CT is sampled along `x + s·n`, `s ∈ [−search, +search]`,
@@ -32,8 +54,22 @@
 use serde::{Deserialize, Serialize};
 use tavr_mesh::Mesh;
 use tavr_mesh::quality::scaled_jacobian;
-use tavr_mesh::vec3::{add_scaled as add, dist2};
+use tavr_mesh::vec3::{add_scaled as add, dist2, sub};
 use tavr_volume::{Volume, WorldSampler};
+
+/// Pre-alignment: score lost per mm of translation, so that among near-equal scores the
+/// smallest move wins (a 10 mm move must gain 2 % of the lumen surface to beat staying put).
+pub const ALIGN_COST_PER_MM: f64 = 0.002;
+/// Pre-alignment: score lost per unit of |ln s| (a 0.7× scale costs as much as a 9 mm move).
+pub const ALIGN_COST_PER_LOG_SCALE: f64 = 0.05;
+/// Pre-alignment: least rise of the edge score (0–1) for the move to be applied.
+pub const ALIGN_MIN_GAIN: f64 = 0.05;
+/// Pre-alignment sample depths inside and outside the lumen surface (mm): those of the `qc`
+/// stage's image gate (its `LUMEN_DEPTH_MM`, `OUTSIDE_DISTANCE_MM`).
+const ALIGN_IN_MM: f64 = 1.5;
+const ALIGN_OUT_MM: f64 = 3.5;
+/// Pre-alignment: half the gap of the sample pair across the surface itself (mm).
+const ALIGN_NARROW_MM: f64 = 0.75;
 
 /// Spacing of the samples along a node's normal (mm).
 pub const PROFILE_STEP_MM: f64 = 0.25;
@@ -47,6 +83,12 @@ const SIDE_MM: f64 = 1.5;
 pub struct RefineParams {
     /// Run it (default on).
     pub enabled: bool,
+    /// Half-width of the pre-alignment's translation search on each axis (mm; default 12; 0
+    /// turns the pre-alignment off).
+    pub align_mm: f64,
+    /// Largest relative scale change the pre-alignment may apply (default 0.3: 0.7–1.3×; 0 for
+    /// a translation only).
+    pub align_scale: f64,
     /// Passes of edge search + field (default 3).
     pub iterations: u32,
     /// How far along each normal an edge is looked for, either way (mm; default 3).
@@ -66,6 +108,8 @@ impl Default for RefineParams {
     fn default() -> Self {
         RefineParams {
             enabled: true,
+            align_mm: 12.0,
+            align_scale: 0.3,
             iterations: 3,
             search_mm: 3.0,
             smooth_mm: 5.0,
@@ -97,6 +141,18 @@ impl RefineParams {
                 self.min_scaled_jacobian
             ));
         }
+        if !(self.align_mm.is_finite() && (0.0..=30.0).contains(&self.align_mm)) {
+            return Err(format!(
+                "heart.refine.align_mm must be a number from 0 to 30, got {}",
+                self.align_mm
+            ));
+        }
+        if !(self.align_scale.is_finite() && (0.0..=0.5).contains(&self.align_scale)) {
+            return Err(format!(
+                "heart.refine.align_scale must be a number from 0 to 0.5, got {}",
+                self.align_scale
+            ));
+        }
         if !self.lumen_min_hu.is_finite() {
             return Err("heart.refine.lumen_min_hu must be a number".into());
         }
@@ -110,9 +166,29 @@ impl RefineParams {
     }
 }
 
+/// What the rigid pre-alignment found (in `heart.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AlignRecord {
+    /// Edge score (0–1, module docs) where the net put the mesh.
+    pub score_before: f64,
+    /// Edge score at the best translation found.
+    pub score_best: f64,
+    /// The centre `c` of the similarity: the lumen surface's centroid (world mm).
+    pub centre_mm: [f64; 3],
+    /// Its translation `t` (world mm).
+    pub shift_mm: [f64; 3],
+    /// Its scale `s` (1 when `align_scale` is 0).
+    pub scale: f64,
+    /// Whether it was applied (the score rose by at least [`ALIGN_MIN_GAIN`]).
+    pub applied: bool,
+}
+
 /// What the refinement did (in `heart.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RefineRecord {
+    /// The rigid pre-alignment; absent when `align_mm` is 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub align: Option<AlignRecord>,
     /// Lumen-surface nodes of the aortic wall.
     pub lumen_nodes: usize,
     /// Per iteration: the fraction of them with an edge the scan supports.
@@ -187,6 +263,155 @@ fn find_edge(s: &WorldSampler<'_>, x: [f64; 3], n: [f64; 3], p: &RefineParams) -
     (inner >= p.lumen_min_hu && inner - outer >= p.edge_contrast_hu).then_some(t)
 }
 
+/// The pre-alignment (module docs): the best similarity `x ↦ c + s·(x − c) + t` (`c` the lumen
+/// surface's centroid) of the lumen surface onto the scan's contrast edge. `lumen` are the
+/// lumen-surface nodes' positions and normals (a uniform scale keeps the normals).
+fn align(s: &WorldSampler<'_>, lumen: &[([f64; 3], [f64; 3])], p: &RefineParams) -> AlignRecord {
+    use rayon::prelude::*;
+    let n = lumen.len().max(1) as f64;
+    let c = lumen
+        .iter()
+        .fold([0.0; 3], |c, &(x, _)| add(c, x, 1.0))
+        .map(|v| v / n);
+    let soft = |i: Option<f64>, o: Option<f64>| match (i, o) {
+        (Some(i), Some(o)) if i >= p.lumen_min_hu => ((i - o) / p.edge_contrast_hu).clamp(0.0, 1.0),
+        _ => 0.0,
+    };
+    let score = |(t, k): ([f64; 3], f64)| -> f64 {
+        let sum: f64 = lumen
+            .iter()
+            .map(|&(x, nrm)| {
+                let x = add(add(c, sub(x, c), k), t, 1.0);
+                let at = |d: f64| s.at(add(x, nrm, d));
+                0.5 * soft(at(-ALIGN_IN_MM), at(ALIGN_OUT_MM))
+                    + 0.5 * soft(at(-ALIGN_NARROW_MM), at(ALIGN_NARROW_MM))
+            })
+            .sum();
+        sum / n
+    };
+    let objective = |(t, k): ([f64; 3], f64), sc: f64| {
+        sc - ALIGN_COST_PER_MM * dist2(t, [0.0; 3]).sqrt() - ALIGN_COST_PER_LOG_SCALE * k.ln().abs()
+    };
+    let (k_lo, k_hi) = (1.0 - p.align_scale, 1.0 + p.align_scale);
+    // Every (t, s) of a grid about `centre`: translations `±half` in `step`s, scales `±dk` in
+    // `kstep`s, kept inside the allowed scale range.
+    let search = |centre: ([f64; 3], f64), half: f64, step: f64, dk: f64, kstep: f64| {
+        let m = (half / step).round() as i64;
+        let mk = if kstep > 0.0 {
+            (dk / kstep).round() as i64
+        } else {
+            0
+        };
+        let grid: Vec<([f64; 3], f64)> = (-m..=m)
+            .flat_map(|i| (-m..=m).flat_map(move |j| (-m..=m).map(move |l| [i, j, l])))
+            .flat_map(|[i, j, l]| {
+                (-mk..=mk).map(move |q| {
+                    let t = [
+                        centre.0[0] + i as f64 * step,
+                        centre.0[1] + j as f64 * step,
+                        centre.0[2] + l as f64 * step,
+                    ];
+                    (t, (centre.1 + q as f64 * kstep).clamp(k_lo, k_hi))
+                })
+            })
+            .collect();
+        grid.into_par_iter()
+            .map(|g| (g, score(g)))
+            .max_by(|a, b| objective(a.0, a.1).total_cmp(&objective(b.0, b.1)))
+            .expect("a search grid has its centre")
+    };
+    let none = ([0.0; 3], 1.0);
+    let before = score(none);
+    let (coarse, _) = search(none, p.align_mm, 3.0, p.align_scale, 0.05);
+    let (mid, _) = search(coarse, 3.0, 1.0, 0.05, 0.025);
+    let (best, best_score) = search(mid, 1.0, 0.5, 0.025, 0.0125);
+    let ((shift_mm, scale), score_best) = if objective(best, best_score) > before {
+        (best, best_score)
+    } else {
+        (none, before)
+    };
+    AlignRecord {
+        score_before: before,
+        score_best,
+        centre_mm: c,
+        shift_mm,
+        scale,
+        applied: score_best - before >= ALIGN_MIN_GAIN,
+    }
+}
+
+/// Width σ (mm) of the blend by which the LV, away from the aortic root, follows the
+/// pre-alignment's translation of the root rather than its scale (module docs).
+pub const ALIGN_LV_BLEND_MM: f64 = 20.0;
+
+/// Applies the pre-alignment `a` to `mesh`: the similarity to every node of the aortic wall and
+/// leaflets; the LV's own nodes are blended, by `w = exp(−d²/2σ²)` (`d` the distance to the
+/// nearest other node, σ = [`ALIGN_LV_BLEND_MM`]), from the similarity (`w = 1`, at the root)
+/// to the translation the similarity gives the LV–aorta junction's centroid (`w → 0`): the
+/// aortic edge says nothing about the LV's size, so the LV is carried along, not rescaled.
+fn apply_alignment(mesh: &mut Mesh, a: &AlignRecord) {
+    use rayon::prelude::*;
+    let sim = |x: [f64; 3]| {
+        add(
+            add(a.centre_mm, sub(x, a.centre_mm), a.scale),
+            a.shift_mm,
+            1.0,
+        )
+    };
+    let lv = mesh.component_index("LV");
+    let mut in_lv = vec![false; mesh.nodes.len()];
+    let mut in_other = vec![false; mesh.nodes.len()];
+    for (e, el) in mesh.elements.iter().enumerate() {
+        let flag = if Some(mesh.element_component[e]) == lv {
+            &mut in_lv
+        } else {
+            &mut in_other
+        };
+        for &n in el.nodes() {
+            flag[n as usize] = true;
+        }
+    }
+    let other: Vec<[f64; 3]> = (0..mesh.nodes.len())
+        .filter(|&i| in_other[i])
+        .map(|i| mesh.nodes[i])
+        .collect();
+    let junction: Vec<[f64; 3]> = (0..mesh.nodes.len())
+        .filter(|&i| in_lv[i] && in_other[i])
+        .map(|i| mesh.nodes[i])
+        .collect();
+    let carry = if junction.is_empty() || other.is_empty() {
+        None
+    } else {
+        let j = junction
+            .iter()
+            .fold([0.0; 3], |c, &x| add(c, x, 1.0))
+            .map(|v| v / junction.len() as f64);
+        Some(sub(sim(j), j))
+    };
+    let two_s2 = 2.0 * ALIGN_LV_BLEND_MM * ALIGN_LV_BLEND_MM;
+    let moved: Vec<[f64; 3]> = mesh
+        .nodes
+        .par_iter()
+        .enumerate()
+        .map(|(i, &x)| match carry {
+            Some(t) if in_lv[i] && !in_other[i] => {
+                let d2 = other
+                    .iter()
+                    .map(|&o| dist2(x, o))
+                    .fold(f64::INFINITY, f64::min);
+                let w = (-d2 / two_s2).exp();
+                add(add(x, t, 1.0 - w), sub(sim(x), x), w)
+            }
+            _ => sim(x),
+        })
+        .collect();
+    mesh.nodes = moved;
+}
+
+/// Rounding allowance of the quality floor: a similarity leaves every scaled Jacobian the same
+/// up to floating-point error, which must not count as pushing an element under its floor.
+const SJ_TOL: f64 = 1e-9;
+
 /// Scaled Jacobian of every element (NaN for a degenerate one counts as −1).
 fn scaled_jacobians(mesh: &Mesh) -> Vec<f64> {
     mesh.elements
@@ -208,6 +433,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         .map(|sj| sj.min(p.min_scaled_jacobian))
         .collect();
     let mut rec = RefineRecord {
+        align: None,
         lumen_nodes: 0,
         edge_fraction: Vec::new(),
         step: Vec::new(),
@@ -215,6 +441,27 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         lumen_max_move_mm: 0.0,
         max_move_mm: 0.0,
     };
+    if p.align_mm > 0.0 {
+        let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
+        let at: Vec<_> = lumen
+            .iter()
+            .map(|&(i, n)| (mesh.nodes[i as usize], n))
+            .collect();
+        let mut a = align(&sampler, &at, p);
+        if a.applied {
+            let before = mesh.nodes.clone();
+            apply_alignment(mesh, &a);
+            if scaled_jacobians(mesh)
+                .iter()
+                .zip(&floor)
+                .any(|(&sj, &f)| sj < f - SJ_TOL)
+            {
+                mesh.nodes = before;
+                a.applied = false;
+            }
+        }
+        rec.align = Some(a);
+    }
     let two_s2 = 2.0 * p.smooth_mm * p.smooth_mm;
     let cutoff2 = (3.0 * p.smooth_mm).powi(2);
     for _ in 0..p.iterations {
@@ -264,7 +511,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
                 *x = add(*b, *u, step);
             }
             let now = scaled_jacobians(mesh);
-            if now.iter().zip(&floor).all(|(&sj, &f)| sj >= f) {
+            if now.iter().zip(&floor).all(|(&sj, &f)| sj >= f - SJ_TOL) {
                 accepted = true;
                 break;
             }
@@ -385,6 +632,125 @@ mod tests {
     }
 
     #[test]
+    fn a_mesh_beside_the_lumen_is_translated_onto_it() {
+        // The net put a sound wall 7.2 mm beside a 13 mm lumen: too far for the per-node
+        // search (3 mm), found by the rigid pre-alignment.
+        let mut m = tube(13.0);
+        for x in &mut m.nodes {
+            x[0] += 6.0;
+            x[1] -= 4.0;
+        }
+        let sj_before = scaled_jacobians(&m);
+        let ct = scan(13.0);
+        let p = RefineParams {
+            iterations: 0,
+            ..RefineParams::default()
+        };
+        let rec = refine(&mut m, &ct, &p).expect("refine");
+        let a = rec.align.expect("aligned");
+        assert!(a.applied, "{a:?}");
+        assert!(a.score_best > 0.9 && a.score_before < 0.6, "{a:?}");
+        let inner = lumen_nodes(&m).expect("lumen nodes");
+        let c = inner
+            .iter()
+            .fold([0.0; 3], |c, &(i, _)| add(c, m.nodes[i as usize], 1.0));
+        let c = c.map(|v| v / inner.len() as f64);
+        assert!(
+            c[0].hypot(c[1]) < 0.75 && c[2].abs() < 0.5,
+            "centre {c:?} ({a:?})"
+        );
+        // A translation: every element keeps its shape.
+        for (a, b) in scaled_jacobians(&m).iter().zip(&sj_before) {
+            assert!((a - b).abs() < 1e-9);
+        }
+        // Off: not moved.
+        let mut m = tube(13.0);
+        m.nodes.iter_mut().for_each(|x| x[0] += 6.0);
+        let before = m.nodes.clone();
+        let p = RefineParams {
+            align_mm: 0.0,
+            iterations: 0,
+            ..RefineParams::default()
+        };
+        let rec = refine(&mut m, &ct, &p).expect("refine");
+        assert!(rec.align.is_none());
+        assert_eq!(m.nodes, before);
+    }
+
+    #[test]
+    fn an_oversized_mesh_is_scaled_onto_the_lumen() {
+        // A 17 mm ring in a 13 mm lumen: beyond the 3 mm edge search, within the scale range.
+        // The pre-alignment's score is flat within ~1 mm of the edge (both sample pairs see the
+        // whole 360 HU step), so it lands within 1 mm; the edge search then puts it on the edge.
+        let ct = scan(13.0);
+        let mut m = tube(17.0);
+        let p = RefineParams {
+            iterations: 0,
+            ..RefineParams::default()
+        };
+        let rec = refine(&mut m, &ct, &p).expect("refine");
+        let a = rec.align.expect("aligned");
+        assert!(a.applied && a.scale < 0.85, "{a:?}");
+        let r = mean_inner_radius(&m);
+        assert!((r - 13.0).abs() < 1.0, "inner radius {r} ({a:?})");
+        let mut m = tube(17.0);
+        let rec = refine(&mut m, &ct, &RefineParams::default()).expect("refine");
+        let r = mean_inner_radius(&m);
+        assert!((r - 13.0).abs() < 0.25, "inner radius {r} ({rec:?})");
+    }
+
+    #[test]
+    fn the_lv_is_carried_by_the_root_not_rescaled() {
+        // One aortic hex on top of a 60 mm column of LV hexes sharing its bottom face.
+        let mut m = Mesh::new();
+        let aorta = m.add_component("AORTA", ComponentKind::Thin);
+        let lv = m.add_component("LV", ComponentKind::Bulk);
+        let layer = |m: &mut Mesh, z: f64| {
+            [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]].map(|[x, y]| m.add_node([x, y, z]))
+        };
+        let mut below = layer(&mut m, 0.0);
+        let top = layer(&mut m, 1.0);
+        m.add_element(
+            aorta,
+            Element::hex([
+                below[0], below[1], below[2], below[3], top[0], top[1], top[2], top[3],
+            ]),
+        );
+        for k in 1..=60 {
+            let next = layer(&mut m, -(k as f64));
+            m.add_element(
+                lv,
+                Element::hex([
+                    next[0], next[1], next[2], next[3], below[0], below[1], below[2], below[3],
+                ]),
+            );
+            below = next;
+        }
+        let start = m.nodes.clone();
+        let a = AlignRecord {
+            score_before: 0.0,
+            score_best: 1.0,
+            centre_mm: [0.0; 3],
+            shift_mm: [2.0, 0.0, 0.0],
+            scale: 0.5,
+            applied: true,
+        };
+        apply_alignment(&mut m, &a);
+        // The aortic wall takes the similarity exactly.
+        for &n in &top {
+            let x = start[n as usize];
+            let want = [0.5 * x[0] + 2.0, 0.5 * x[1], 0.5 * x[2]];
+            assert!(dist2(m.nodes[n as usize], want) < 1e-18);
+        }
+        // The LV's far end is translated by the junction's move, (0.5,0.5,0) → (2.25,0.25,0),
+        // not pulled 30 mm up by the scale (its weight at 60 mm: exp(−60²/2·20²) ≈ 0.011).
+        for &n in &below {
+            let d = sub(m.nodes[n as usize], start[n as usize]);
+            assert!(dist2(d, [1.75, -0.25, 0.0]).sqrt() < 0.5, "moved {d:?}");
+        }
+    }
+
+    #[test]
     fn no_contrast_no_move() {
         // Tissue everywhere: no edge the scan supports, so the net's mesh stands.
         let mut m = tube(11.0);
@@ -395,6 +761,7 @@ mod tests {
         let before = m.nodes.clone();
         let rec = refine(&mut m, &ct, &RefineParams::default()).expect("refine");
         assert_eq!(rec.edge_fraction, vec![0.0]);
+        assert!(!rec.align.expect("searched").applied);
         assert_eq!(m.nodes, before);
     }
 
