@@ -24,6 +24,15 @@
 //! a ~40 mm aortic ring beside a ~27 mm aorta, leaning on the undiluted contrast of the superior
 //! vena cava), further than the per-node search below reaches.
 //!
+//! Then, once, the **LV fit** (`align_lv`): the aortic edge says nothing about the LV, which
+//! the pre-alignment only carries along. The LV is moved by its own similarity (about the
+//! centroid of its elements, in the same ranges and by the same search), blended to nothing at
+//! the nodes it shares with the root (weight `1 − exp(−d²/2σ²)`, `d` the distance to the
+//! nearest non-LV node, σ = [`ALIGN_LV_BLEND_MM`]), so that most of its element centroids lie
+//! at myocardial HU (`myocardium_hu`, the `qc` stage's bounds; the score counts 1 inside them,
+//! falling to 0 at [`MYO_RAMP_HU`] outside). Applied, like the pre-alignment, only on a gain of
+//! [`ALIGN_MIN_GAIN`] and when no element falls under the quality floor.
+//!
 //! Then each iteration:
 //! 1. **Edges.** Each node of the aortic wall's lumen surface (the base surface of `AORTA`,
 //!    nodes 1–4 of its base hexes) has a normal `n`, the mean thickness direction of its
@@ -62,6 +71,8 @@ use tavr_volume::{Volume, WorldSampler};
 pub const ALIGN_COST_PER_MM: f64 = 0.002;
 /// Pre-alignment: score lost per unit of |ln s| (a 0.7× scale costs as much as a 9 mm move).
 pub const ALIGN_COST_PER_LOG_SCALE: f64 = 0.05;
+/// LV fit: how far outside `myocardium_hu` a centroid's score falls from 1 to 0 (HU).
+const MYO_RAMP_HU: f64 = 50.0;
 /// Pre-alignment: least rise of the edge score (0–1) for the move to be applied.
 pub const ALIGN_MIN_GAIN: f64 = 0.05;
 /// Pre-alignment sample depths inside and outside the lumen surface (mm): those of the `qc`
@@ -89,6 +100,11 @@ pub struct RefineParams {
     /// Largest relative scale change the pre-alignment may apply (default 0.3: 0.7–1.3×; 0 for
     /// a translation only).
     pub align_scale: f64,
+    /// After the pre-alignment, fit the LV on its own (default on; module docs).
+    pub align_lv: bool,
+    /// HU range of LV myocardium the LV fit aims its element centroids at (default 0–250, the
+    /// `qc` stage's myocardium bounds and their source).
+    pub myocardium_hu: [f64; 2],
     /// Passes of edge search + field (default 3).
     pub iterations: u32,
     /// How far along each normal an edge is looked for, either way (mm; default 3).
@@ -110,6 +126,8 @@ impl Default for RefineParams {
             enabled: true,
             align_mm: 12.0,
             align_scale: 0.3,
+            align_lv: true,
+            myocardium_hu: [0.0, 250.0],
             iterations: 3,
             search_mm: 3.0,
             smooth_mm: 5.0,
@@ -153,6 +171,12 @@ impl RefineParams {
                 self.align_scale
             ));
         }
+        let [lo, hi] = self.myocardium_hu;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(format!(
+                "heart.refine.myocardium_hu must be [low, high] with low < high, got [{lo}, {hi}]"
+            ));
+        }
         if !self.lumen_min_hu.is_finite() {
             return Err("heart.refine.lumen_min_hu must be a number".into());
         }
@@ -186,9 +210,13 @@ pub struct AlignRecord {
 /// What the refinement did (in `heart.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RefineRecord {
-    /// The rigid pre-alignment; absent when `align_mm` is 0.
+    /// The pre-alignment; absent when `align_mm` is 0.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub align: Option<AlignRecord>,
+    /// The LV fit (its score: the share of LV element centroids at myocardial HU); absent when
+    /// off or the mesh has no LV.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lv_fit: Option<AlignRecord>,
     /// Lumen-surface nodes of the aortic wall.
     pub lumen_nodes: usize,
     /// Per iteration: the fraction of them with an edge the scan supports.
@@ -267,7 +295,6 @@ fn find_edge(s: &WorldSampler<'_>, x: [f64; 3], n: [f64; 3], p: &RefineParams) -
 /// surface's centroid) of the lumen surface onto the scan's contrast edge. `lumen` are the
 /// lumen-surface nodes' positions and normals (a uniform scale keeps the normals).
 fn align(s: &WorldSampler<'_>, lumen: &[([f64; 3], [f64; 3])], p: &RefineParams) -> AlignRecord {
-    use rayon::prelude::*;
     let n = lumen.len().max(1) as f64;
     let c = lumen
         .iter()
@@ -289,13 +316,24 @@ fn align(s: &WorldSampler<'_>, lumen: &[([f64; 3], [f64; 3])], p: &RefineParams)
             .sum();
         sum / n
     };
+    search_similarity(c, &score, p)
+}
+
+/// The best similarity `(t, s)` for `score` (module docs: coarse to fine, with the costs per mm
+/// and per |ln s|), as a record about `centre`.
+fn search_similarity(
+    centre: [f64; 3],
+    score: &(dyn Fn(([f64; 3], f64)) -> f64 + Sync),
+    p: &RefineParams,
+) -> AlignRecord {
+    use rayon::prelude::*;
     let objective = |(t, k): ([f64; 3], f64), sc: f64| {
         sc - ALIGN_COST_PER_MM * dist2(t, [0.0; 3]).sqrt() - ALIGN_COST_PER_LOG_SCALE * k.ln().abs()
     };
     let (k_lo, k_hi) = (1.0 - p.align_scale, 1.0 + p.align_scale);
-    // Every (t, s) of a grid about `centre`: translations `±half` in `step`s, scales `±dk` in
+    // Every (t, s) of a grid about `at`: translations `±half` in `step`s, scales `±dk` in
     // `kstep`s, kept inside the allowed scale range.
-    let search = |centre: ([f64; 3], f64), half: f64, step: f64, dk: f64, kstep: f64| {
+    let search = |at: ([f64; 3], f64), half: f64, step: f64, dk: f64, kstep: f64| {
         let m = (half / step).round() as i64;
         let mk = if kstep > 0.0 {
             (dk / kstep).round() as i64
@@ -307,11 +345,11 @@ fn align(s: &WorldSampler<'_>, lumen: &[([f64; 3], [f64; 3])], p: &RefineParams)
             .flat_map(|[i, j, l]| {
                 (-mk..=mk).map(move |q| {
                     let t = [
-                        centre.0[0] + i as f64 * step,
-                        centre.0[1] + j as f64 * step,
-                        centre.0[2] + l as f64 * step,
+                        at.0[0] + i as f64 * step,
+                        at.0[1] + j as f64 * step,
+                        at.0[2] + l as f64 * step,
                     ];
-                    (t, (centre.1 + q as f64 * kstep).clamp(k_lo, k_hi))
+                    (t, (at.1 + q as f64 * kstep).clamp(k_lo, k_hi))
                 })
             })
             .collect();
@@ -333,10 +371,152 @@ fn align(s: &WorldSampler<'_>, lumen: &[([f64; 3], [f64; 3])], p: &RefineParams)
     AlignRecord {
         score_before: before,
         score_best,
-        centre_mm: c,
+        centre_mm: centre,
         shift_mm,
         scale,
         applied: score_best - before >= ALIGN_MIN_GAIN,
+    }
+}
+
+/// How each node stands to the LV (for the blends of [`apply_alignment`] and the LV fit).
+struct LvRoles {
+    /// The node belongs to LV elements only.
+    lv_only: Vec<bool>,
+    /// Distance to the nearest node of another component (0 for those; infinite when the mesh
+    /// has no other component).
+    dist_to_other: Vec<f64>,
+    /// Centroid of the nodes the LV shares with other components (the LV–aorta junction).
+    junction: Option<[f64; 3]>,
+}
+
+fn lv_roles(mesh: &Mesh) -> LvRoles {
+    use rayon::prelude::*;
+    let lv = mesh.component_index("LV");
+    let mut in_lv = vec![false; mesh.nodes.len()];
+    let mut in_other = vec![false; mesh.nodes.len()];
+    for (e, el) in mesh.elements.iter().enumerate() {
+        let flag = if Some(mesh.element_component[e]) == lv {
+            &mut in_lv
+        } else {
+            &mut in_other
+        };
+        for &n in el.nodes() {
+            flag[n as usize] = true;
+        }
+    }
+    let other: Vec<[f64; 3]> = (0..mesh.nodes.len())
+        .filter(|&i| in_other[i])
+        .map(|i| mesh.nodes[i])
+        .collect();
+    let dist_to_other = mesh
+        .nodes
+        .par_iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            if in_other[i] {
+                0.0
+            } else {
+                other
+                    .iter()
+                    .map(|&o| dist2(x, o))
+                    .fold(f64::INFINITY, f64::min)
+                    .sqrt()
+            }
+        })
+        .collect();
+    let shared: Vec<[f64; 3]> = (0..mesh.nodes.len())
+        .filter(|&i| in_lv[i] && in_other[i])
+        .map(|i| mesh.nodes[i])
+        .collect();
+    let junction = (!shared.is_empty()).then(|| {
+        shared
+            .iter()
+            .fold([0.0; 3], |c, &x| add(c, x, 1.0))
+            .map(|v| v / shared.len() as f64)
+    });
+    let lv_only = in_lv
+        .iter()
+        .zip(&in_other)
+        .map(|(&a, &b)| a && !b)
+        .collect();
+    LvRoles {
+        lv_only,
+        dist_to_other,
+        junction,
+    }
+}
+
+/// The weight by which an LV node takes the LV fit: 0 where it meets the aortic root (which
+/// the LV fit must not tear), rising to 1 over ~[`ALIGN_LV_BLEND_MM`].
+fn lv_fit_weight(d: f64) -> f64 {
+    1.0 - (-d * d / (2.0 * ALIGN_LV_BLEND_MM * ALIGN_LV_BLEND_MM)).exp()
+}
+
+/// The LV fit (module docs): the similarity of the LV, blended to nothing at the root, that
+/// puts most LV element centroids at myocardial HU (`myocardium_hu`). `None` without an LV.
+fn align_lv(s: &WorldSampler<'_>, mesh: &Mesh, p: &RefineParams) -> Option<AlignRecord> {
+    let lv = mesh.component_index("LV")?;
+    let d = lv_roles(mesh).dist_to_other;
+    let cells: Vec<([f64; 3], f64)> = mesh
+        .component_elements(lv)
+        .map(|e| {
+            let el = &mesh.elements[e as usize];
+            let nodes = el.nodes();
+            let x = nodes
+                .iter()
+                .fold([0.0; 3], |c, &n| add(c, mesh.nodes[n as usize], 1.0))
+                .map(|v| v / nodes.len() as f64);
+            let w = nodes
+                .iter()
+                .map(|&n| lv_fit_weight(d[n as usize]))
+                .sum::<f64>()
+                / nodes.len() as f64;
+            (x, w)
+        })
+        .collect();
+    if cells.is_empty() {
+        return None;
+    }
+    let n = cells.len() as f64;
+    let c = cells
+        .iter()
+        .fold([0.0; 3], |c, &(x, _)| add(c, x, 1.0))
+        .map(|v| v / n);
+    let [lo, hi] = p.myocardium_hu;
+    let soft = |h: Option<f64>| match h {
+        Some(h) if (lo..=hi).contains(&h) => 1.0,
+        Some(h) => (1.0 - (lo - h).max(h - hi) / MYO_RAMP_HU).max(0.0),
+        None => 0.0,
+    };
+    let score = |(t, k): ([f64; 3], f64)| -> f64 {
+        let sum: f64 = cells
+            .iter()
+            .map(|&(x, w)| {
+                let y = add(add(c, sub(x, c), k), t, 1.0);
+                soft(s.at(add(x, sub(y, x), w)))
+            })
+            .sum();
+        sum / n
+    };
+    Some(search_similarity(c, &score, p))
+}
+
+/// Applies the LV fit `a`: every LV-only node moves by [`lv_fit_weight`] of the similarity.
+fn apply_lv_fit(mesh: &mut Mesh, a: &AlignRecord) {
+    let LvRoles {
+        lv_only,
+        dist_to_other: d,
+        ..
+    } = lv_roles(mesh);
+    for (i, x) in mesh.nodes.iter_mut().enumerate() {
+        if lv_only[i] {
+            let y = add(
+                add(a.centre_mm, sub(*x, a.centre_mm), a.scale),
+                a.shift_mm,
+                1.0,
+            );
+            *x = add(*x, sub(y, *x), lv_fit_weight(d[i]));
+        }
     }
 }
 
@@ -358,48 +538,15 @@ fn apply_alignment(mesh: &mut Mesh, a: &AlignRecord) {
             1.0,
         )
     };
-    let lv = mesh.component_index("LV");
-    let mut in_lv = vec![false; mesh.nodes.len()];
-    let mut in_other = vec![false; mesh.nodes.len()];
-    for (e, el) in mesh.elements.iter().enumerate() {
-        let flag = if Some(mesh.element_component[e]) == lv {
-            &mut in_lv
-        } else {
-            &mut in_other
-        };
-        for &n in el.nodes() {
-            flag[n as usize] = true;
-        }
-    }
-    let other: Vec<[f64; 3]> = (0..mesh.nodes.len())
-        .filter(|&i| in_other[i])
-        .map(|i| mesh.nodes[i])
-        .collect();
-    let junction: Vec<[f64; 3]> = (0..mesh.nodes.len())
-        .filter(|&i| in_lv[i] && in_other[i])
-        .map(|i| mesh.nodes[i])
-        .collect();
-    let carry = if junction.is_empty() || other.is_empty() {
-        None
-    } else {
-        let j = junction
-            .iter()
-            .fold([0.0; 3], |c, &x| add(c, x, 1.0))
-            .map(|v| v / junction.len() as f64);
-        Some(sub(sim(j), j))
-    };
-    let two_s2 = 2.0 * ALIGN_LV_BLEND_MM * ALIGN_LV_BLEND_MM;
+    let roles = lv_roles(mesh);
+    let carry = roles.junction.map(|j| sub(sim(j), j));
     let moved: Vec<[f64; 3]> = mesh
         .nodes
         .par_iter()
         .enumerate()
         .map(|(i, &x)| match carry {
-            Some(t) if in_lv[i] && !in_other[i] => {
-                let d2 = other
-                    .iter()
-                    .map(|&o| dist2(x, o))
-                    .fold(f64::INFINITY, f64::min);
-                let w = (-d2 / two_s2).exp();
+            Some(t) if roles.lv_only[i] => {
+                let w = 1.0 - lv_fit_weight(roles.dist_to_other[i]);
                 add(add(x, t, 1.0 - w), sub(sim(x), x), w)
             }
             _ => sim(x),
@@ -434,6 +581,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         .collect();
     let mut rec = RefineRecord {
         align: None,
+        lv_fit: None,
         lumen_nodes: 0,
         edge_fraction: Vec::new(),
         step: Vec::new(),
@@ -461,6 +609,23 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             }
         }
         rec.align = Some(a);
+        if p.align_lv {
+            if let Some(mut a) = align_lv(&sampler, mesh, p) {
+                if a.applied {
+                    let before = mesh.nodes.clone();
+                    apply_lv_fit(mesh, &a);
+                    if scaled_jacobians(mesh)
+                        .iter()
+                        .zip(&floor)
+                        .any(|(&sj, &f)| sj < f - SJ_TOL)
+                    {
+                        mesh.nodes = before;
+                        a.applied = false;
+                    }
+                }
+                rec.lv_fit = Some(a);
+            }
+        }
     }
     let two_s2 = 2.0 * p.smooth_mm * p.smooth_mm;
     let cutoff2 = (3.0 * p.smooth_mm).powi(2);
@@ -699,9 +864,9 @@ mod tests {
         assert!((r - 13.0).abs() < 0.25, "inner radius {r} ({rec:?})");
     }
 
-    #[test]
-    fn the_lv_is_carried_by_the_root_not_rescaled() {
-        // One aortic hex on top of a 60 mm column of LV hexes sharing its bottom face.
+    /// One aortic hex (z 0–1) on a 60 mm column of LV hexes sharing its bottom face; returns
+    /// the mesh, the aortic hex's top nodes and the column's bottom nodes.
+    fn lv_column() -> (Mesh, [u32; 4], [u32; 4]) {
         let mut m = Mesh::new();
         let aorta = m.add_component("AORTA", ComponentKind::Thin);
         let lv = m.add_component("LV", ComponentKind::Bulk);
@@ -726,6 +891,12 @@ mod tests {
             );
             below = next;
         }
+        (m, top, below)
+    }
+
+    #[test]
+    fn the_lv_is_carried_by_the_root_not_rescaled() {
+        let (mut m, top, below) = lv_column();
         let start = m.nodes.clone();
         let a = AlignRecord {
             score_before: 0.0,
@@ -747,6 +918,53 @@ mod tests {
         for &n in &below {
             let d = sub(m.nodes[n as usize], start[n as usize]);
             assert!(dist2(d, [1.75, -0.25, 0.0]).sqrt() < 0.5, "moved {d:?}");
+        }
+    }
+
+    #[test]
+    fn the_lv_is_fitted_onto_myocardium_away_from_the_root() {
+        // Contrast blood (400 HU) everywhere but a slab of myocardium (120 HU) at x 3–7 mm:
+        // the LV column (x 0–1) is moved onto it, except where it meets the aortic hex.
+        let (mut m, _, below) = lv_column();
+        let n = [30usize, 30, 90];
+        let mut data = Vec::with_capacity(n[0] * n[1] * n[2]);
+        for _k in 0..n[2] {
+            for _j in 0..n[1] {
+                for i in 0..n[0] {
+                    let x = -10.0 + i as f64;
+                    data.push(if (3.0..=7.0).contains(&x) {
+                        120.0
+                    } else {
+                        400.0
+                    });
+                }
+            }
+        }
+        let ct = Volume::new(
+            n,
+            data,
+            Affine::scale_translate([1.0; 3], [-10.0, -10.0, -80.0]),
+        )
+        .expect("scan");
+        let start = m.nodes.clone();
+        let p = RefineParams::default();
+        let a = align_lv(&WorldSampler::new(&ct).expect("sampler"), &m, &p).expect("an LV");
+        assert!(
+            a.applied && a.score_before < 0.01 && a.score_best > 0.6,
+            "{a:?}"
+        );
+        apply_lv_fit(&mut m, &a);
+        // (The blend's weight is < 1 near the root, so the search moves further than 3 mm to
+        // bring more of the column in; the far end lands on the slab's far half.)
+        for &i in &below {
+            let dx = m.nodes[i as usize][0] - start[i as usize][0];
+            assert!((2.5..=7.5).contains(&dx), "far end moved {dx} mm ({a:?})");
+        }
+        // The junction (z = 0) stays on the aortic hex.
+        for (x, y) in m.nodes.iter().zip(&start) {
+            if y[2] == 0.0 {
+                assert_eq!(x, y);
+            }
         }
     }
 
