@@ -609,22 +609,22 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             }
         }
         rec.align = Some(a);
-        if p.align_lv {
-            if let Some(mut a) = align_lv(&sampler, mesh, p) {
-                if a.applied {
-                    let before = mesh.nodes.clone();
-                    apply_lv_fit(mesh, &a);
-                    if scaled_jacobians(mesh)
-                        .iter()
-                        .zip(&floor)
-                        .any(|(&sj, &f)| sj < f - SJ_TOL)
-                    {
-                        mesh.nodes = before;
-                        a.applied = false;
-                    }
+        if p.align_lv
+            && let Some(mut a) = align_lv(&sampler, mesh, p)
+        {
+            if a.applied {
+                let before = mesh.nodes.clone();
+                apply_lv_fit(mesh, &a);
+                if scaled_jacobians(mesh)
+                    .iter()
+                    .zip(&floor)
+                    .any(|(&sj, &f)| sj < f - SJ_TOL)
+                {
+                    mesh.nodes = before;
+                    a.applied = false;
                 }
-                rec.lv_fit = Some(a);
             }
+            rec.lv_fit = Some(a);
         }
     }
     let two_s2 = 2.0 * p.smooth_mm * p.smooth_mm;
