@@ -70,7 +70,9 @@ impl Stage for Deck {
     // 5: SFM3D4R crimper, outflow held in release, self-, leaflet-wall and calcium contact.
     // 6: energy, contact-force, SDV and restart output; ANNULUS and LVOT regions.
     // 7: device size chosen from qc's annulus (devices library); deck.json `device`.
-    const VERSION: u32 = 7;
+    // 8: frame meshed 3 × 3 hexes through each strut's width × thickness; deck.json
+    //    `components` (elements and nodes per component) and `frame_mesh`.
+    const VERSION: u32 = 8;
     // `heart` for the model digest of its record (already upstream through ca_mesh and qc).
     const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc", "heart"];
     const READS: Reads = Reads {

@@ -10,7 +10,7 @@
 //! the deck rules with the keyword count of the template plus the inserted keywords, and read
 //! back with tavr-mesh's strict reader.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use rustc_hash::FxHashMap;
@@ -152,6 +152,11 @@ pub struct DeckSummary {
     pub n_ca_nodes: usize,
     pub n_ca_shared_nodes: usize,
     pub n_ca_elements: usize,
+    /// Elements and nodes per component of the deck: the template heart's components, then
+    /// the frame `STENT`, the crimper `CRIMPER` and, with calcification, `CA`.
+    pub components: Vec<ComponentCount>,
+    /// How the frame is meshed.
+    pub frame_mesh: FrameMesh,
     pub bundle_digest: String,
     pub template_deck_digest: String,
     /// blake3 of `tavr.inp`.
@@ -159,6 +164,98 @@ pub struct DeckSummary {
     pub params: DeckParams,
     /// Study, cohort, model digest and generator written into the deck.
     pub provenance: Provenance,
+}
+
+/// Element and node counts of one component of a deck (`deck.json` `components`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ComponentCount {
+    /// Element set name in the deck.
+    pub name: String,
+    /// Elements per Abaqus element type, e.g. `{"C3D8R": 14445}`.
+    pub elements: BTreeMap<String, usize>,
+    pub n_elements: usize,
+    /// Nodes its elements use (a node shared with another component counts in both).
+    pub n_nodes: usize,
+}
+
+/// The frame's mesh (`deck.json` `frame_mesh`): hexes across each strut's width and
+/// thickness and along it ([`crate::stent::StentParams`]).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FrameMesh {
+    pub element_type: String,
+    pub width_divisions: usize,
+    pub thickness_divisions: usize,
+    pub segments_per_strut: usize,
+    pub n_elements: usize,
+    pub n_nodes: usize,
+}
+
+/// Counts per component of a deck: the template heart's components (element types as the
+/// template deck writes them), the frame, the crimper and the calcification.
+pub fn component_counts(
+    bundle: &Bundle,
+    dev: &td::Device,
+    ca: &study::CaPart,
+) -> Result<Vec<ComponentCount>, DeckError> {
+    let t = &bundle.mesh;
+    let mut out: Vec<ComponentCount> = t
+        .components
+        .iter()
+        .map(|c| ComponentCount {
+            name: c.name.clone(),
+            elements: BTreeMap::new(),
+            n_elements: 0,
+            n_nodes: 0,
+        })
+        .collect();
+    let mut used = vec![false; t.nodes.len() * out.len()];
+    for (k, e) in t.elements.iter().enumerate() {
+        let c = t.element_component[k] as usize;
+        let cc = &mut out[c];
+        *cc.elements
+            .entry(td::abaqus_type(e.kind).to_string())
+            .or_default() += 1;
+        cc.n_elements += 1;
+        for &n in e.nodes() {
+            let u = &mut used[c * t.nodes.len() + n as usize];
+            cc.n_nodes += usize::from(!*u);
+            *u = true;
+        }
+    }
+    let one = |name: &str, ty: &str, n_elements: usize, n_nodes: usize| ComponentCount {
+        name: name.to_string(),
+        elements: BTreeMap::from([(ty.to_string(), n_elements)]),
+        n_elements,
+        n_nodes,
+    };
+    out.push(one(
+        "STENT",
+        td::STENT_ELEMENT_TYPE,
+        dev.stent.part.hexes.len(),
+        dev.stent.part.nodes.len(),
+    ));
+    out.push(one(
+        "CRIMPER",
+        "SFM3D4R",
+        dev.crimper.quads.len(),
+        dev.crimper.nodes.len(),
+    ));
+    if !ca.tets.is_empty() {
+        out.push(one(
+            CA_ELSET,
+            "C3D4",
+            ca.tets.len(),
+            ca.nodes.len() + ca.shared_nodes,
+        ));
+    }
+    if out.iter().map(|c| c.n_elements).sum::<usize>()
+        != t.elements.len() + dev.stent.part.hexes.len() + dev.crimper.quads.len() + ca.tets.len()
+    {
+        return Err(DeckError::SelfCheck {
+            reason: "component element counts do not add up".into(),
+        });
+    }
+    Ok(out)
 }
 
 /// Builds the study deck text (no files written). With `TAVR_DECK_PROFILE` set, prints the
@@ -528,6 +625,15 @@ fn build_deck_with<R: Send>(
         n_ca_nodes: ca.nodes.len(),
         n_ca_shared_nodes: ca.shared_nodes,
         n_ca_elements: ca.tets.len(),
+        components: component_counts(bundle, &dev, ca)?,
+        frame_mesh: FrameMesh {
+            element_type: td::STENT_ELEMENT_TYPE.to_string(),
+            width_divisions: dp.stent.width_divisions,
+            thickness_divisions: dp.stent.thickness_divisions,
+            segments_per_strut: dp.stent.segments_per_strut,
+            n_elements: dev.stent.part.hexes.len(),
+            n_nodes: dev.stent.part.nodes.len(),
+        },
         bundle_digest: bundle.digest.clone(),
         template_deck_digest: tpl.manifest.deck_digest.clone(),
         deck_digest: digest.to_hex().to_string(),

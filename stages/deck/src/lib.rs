@@ -11,6 +11,8 @@
 //! - [`devices`]: the device library (`fea_templates/devices/`) and the size choice.
 //! - [`ccx`]: the `fea_check` stage: a linear static CalculiX deck of the same heart +
 //!   calcification mesh, run with a timeout and judged from its outputs.
+//! - [`frame_check`]: the frame-alone CalculiX check of the frame mesh's convergence (radial
+//!   force of the crimped frame, austenite elasticity).
 //! - [`text`]: the deck writer and the rule checks every emitted deck passes.
 //! - [`keywords`]: the strict check against the Abaqus Keywords Reference.
 //!
@@ -20,6 +22,7 @@ pub mod ccx;
 pub mod deck;
 pub mod devices;
 pub mod error;
+pub mod frame_check;
 pub mod geom;
 pub mod keywords;
 pub mod materials;

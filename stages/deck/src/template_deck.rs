@@ -60,12 +60,29 @@ pub const DECK_FILE: &str = "tavr_template.inp";
 pub const MANIFEST_FILE: &str = "template.json";
 /// Manifest format version.
 /// 2: the crimper (SFM3D4R surface elements) replaces the C3D8R sheath.
-pub const FORMAT: u32 = 2;
+/// 3: the frame has several hexes through each strut's width and thickness
+/// (`stent.width_divisions`, `stent.thickness_divisions`).
+pub const FORMAT: u32 = 3;
 
 /// First id of the device blocks. Heart and calcification ids must stay below it; the fine
 /// template has 107,769 nodes, so there is room for 99× that.
 pub const STENT_ID0: u64 = 10_000_000;
 pub const CRIMPER_ID0: u64 = 11_000_000;
+/// Element type of the frame's hexes: reduced integration, with enhanced hourglass control
+/// (`CONTROLS=HG_ENH` on its section), several through each strut's width and thickness
+/// ([`StentParams::width_divisions`], [`StentParams::thickness_divisions`]).
+pub const STENT_ELEMENT_TYPE: &str = "C3D8R";
+
+/// The Abaqus element type the template deck writes for a heart element kind.
+pub fn abaqus_type(kind: ElementKind) -> &'static str {
+    match kind {
+        ElementKind::Hex8 => "C3D8R",
+        ElementKind::Tet4 => "C3D4",
+        ElementKind::Wedge6 => "C3D6",
+        ElementKind::Pyramid5 => "C3D5",
+    }
+}
+
 /// Ids at or above this are reserved for the device.
 pub const RESERVED_FROM: u64 = STENT_ID0 + 1;
 
@@ -432,17 +449,15 @@ pub fn generate(
         &split,
         &device_nodes,
         Some(MARK_CA_NODES),
-        &|k| match k {
-            ElementKind::Hex8 => Ok("C3D8R"),
-            ElementKind::Tet4 => Ok("C3D4"),
-            ElementKind::Wedge6 => Ok("C3D6"),
-            ElementKind::Pyramid5 => Ok("C3D5"),
-        },
+        &|k| Ok(abaqus_type(k)),
     )?;
     w.out.push_str(MARK_CA_ELEMENTS);
     w.out.push('\n');
-    w.comment("stent frame: superelastic Nitinol, C3D8R");
-    w.keyword("*ELEMENT, TYPE=C3D8R, ELSET=STENT");
+    w.comment(&format!(
+        "stent frame: superelastic Nitinol, {STENT_ELEMENT_TYPE}, {} x {} through each strut's width x thickness, {} along it",
+        p.stent.width_divisions, p.stent.thickness_divisions, p.stent.segments_per_strut
+    ));
+    w.keyword(&format!("*ELEMENT, TYPE={STENT_ELEMENT_TYPE}, ELSET=STENT"));
     for (k, h) in dev.stent.part.hexes.iter().enumerate() {
         w.element_line(
             STENT_ID0 + 1 + k as u64,

@@ -109,6 +109,43 @@ fn cohort_decks_match_their_studies_and_solve() {
             let ca = deck.component_index("CA").expect("CA element set");
             assert_eq!(deck.component_elements(ca).count(), n_ca);
         }
+        // deck.json's counts per component agree with the deck as read back (the crimper's
+        // with the element lines counted above).
+        assert_eq!(
+            s.components.iter().map(|c| c.n_elements).sum::<usize>(),
+            s.n_elements
+        );
+        for c in &s.components {
+            assert_eq!(
+                c.elements.values().sum::<usize>(),
+                c.n_elements,
+                "{}",
+                c.name
+            );
+            if c.name == "CRIMPER" {
+                assert_eq!(c.n_elements, n_crimper);
+                continue;
+            }
+            let k = deck.component_index(&c.name).expect("element set");
+            let els: Vec<u32> = deck.component_elements(k).collect();
+            assert_eq!(els.len(), c.n_elements, "{}", c.name);
+            let nodes: std::collections::HashSet<u32> = els
+                .iter()
+                .flat_map(|&e| deck.elements[e as usize].nodes().to_vec())
+                .collect();
+            assert_eq!(nodes.len(), c.n_nodes, "{}", c.name);
+        }
+        let stent = s
+            .components
+            .iter()
+            .find(|c| c.name == "STENT")
+            .expect("STENT");
+        assert_eq!(stent.elements.get("C3D8R"), Some(&m_t.n_stent_elements));
+        let fm = &s.frame_mesh;
+        assert_eq!(
+            (fm.width_divisions, fm.thickness_divisions, fm.n_elements),
+            (3, 3, m_t.n_stent_elements)
+        );
         // Placement, measured independently on the deck: plane through the three hinges.
         let lm = &b.manifest.landmarks;
         let at = |id: u64| by_id[&id];
@@ -313,10 +350,10 @@ fn crimper_is_a_closed_cylinder_facing_outwards() {
 
 #[test]
 fn outflow_tips_are_the_top_crowns() {
-    let st = tavr_deck::stent::StentParams::default()
-        .build()
-        .expect("build");
-    assert_eq!(st.outflow.len(), 30);
+    let p = tavr_deck::stent::StentParams::default();
+    let st = p.build().expect("build");
+    // One node column through the thickness at each of the 15 crown tips.
+    assert_eq!(st.outflow.len(), 15 * (p.thickness_divisions + 1));
     for &i in &st.outflow {
         assert!((st.part.nodes[i as usize][2] - st.length_mm).abs() < 1e-9);
     }
