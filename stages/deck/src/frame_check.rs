@@ -6,8 +6,8 @@
 //! - The frame of [`StentParams`] (C3D8R, as in the Abaqus deck; C3D8I as a reference,
 //!   [`FrameCheckParams::element`]), nothing else.
 //! - **Material: the austenite elasticity of the deck's Nitinol** (E_A, ν_A of
-//!   [`crate::materials::NITINOL`], `*ELASTIC`), not the superelastic model: CalculiX 2.20 has
-//!   no built-in superelastic material (CalculiX 2.20 User's Manual, "Materials"), and a
+//!   [`crate::materials::NITINOL`], `*ELASTIC`), not the superelastic model: none of the
+//!   built-in materials of the CalculiX 2.20 User's Manual is superelastic, and a
 //!   linear elastic frame shows the mesh's bending stiffness without a transformation plateau
 //!   that would hide it. The forces are therefore those of an elastic frame, higher than a
 //!   superelastic one's beyond its transformation strain (≈ 1.3 % at σ_tL^S = 698 MPa and
