@@ -32,7 +32,7 @@ fn checked<P>(
     }
     // `ca_mesh`'s merged mesh: the heart unchanged (template node and element ids) plus the
     // calcification tets sharing its contact nodes, empty without calcium.
-    let merged = ctx.upstream("ca_mesh")?.join("heart_ca.vtu");
+    let merged = ctx.upstream("ca_mesh")?.join(tavr_calcify::HEART_CA_VTU);
     let mesh = tavr_mesh::vtu::read_vtu(&merged).map_err(StageError::invalid_input)?;
     Ok((mesh, qc))
 }
@@ -65,14 +65,7 @@ pub(crate) fn provenance(
 impl Stage for Deck {
     type Params = tavr_deck::DeckParams;
     const ID: &'static str = "deck";
-    // 3: the heading names the study; provenance comments (cohort, digests, params).
-    // 4: Nitinol as Abaqus' superelastic user material with *DEPVAR, frame at 37 °C.
-    // 5: SFM3D4R crimper, outflow held in release, self-, leaflet-wall and calcium contact.
-    // 6: energy, contact-force, SDV and restart output; ANNULUS and LVOT regions.
-    // 7: device size chosen from qc's annulus (devices library); deck.json `device`.
-    // 8: frame meshed 3 × 3 hexes through each strut's width × thickness; deck.json
-    //    `components` (elements and nodes per component) and `frame_mesh`.
-    const VERSION: u32 = 8;
+    const VERSION: u32 = tavr_deck::DECK_VERSION;
     // `heart` for the model digest of its record (already upstream through ca_mesh and qc).
     const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc", "heart"];
     const READS: Reads = Reads {
@@ -90,15 +83,8 @@ impl Stage for Deck {
         let annulus = qc.annulus.and_then(|a| a.diameter_mm).ok_or_else(|| {
             StageError::internal("`qc/qc.json` has no annulus diameter".to_string())
         })?;
-        tavr_deck::deck::deck_stage_sized(
-            &mesh,
-            &bundle,
-            ctx.params,
-            &prov,
-            Some(annulus),
-            out_dir,
-        )
-        .map_err(|e| StageError::classified(e.class(), e))?;
+        tavr_deck::deck_stage_sized(&mesh, &bundle, ctx.params, &prov, Some(annulus), out_dir)
+            .map_err(|e| StageError::classified(e.class(), e))?;
         Ok(())
     }
 }

@@ -17,8 +17,7 @@ pub struct Export;
 impl Stage for Export {
     type Params = tavr_export::ExportParams;
     const ID: &'static str = "export";
-    // 2: Ca contours, 0.1 mm pixels, thick contours, legend and scale bar, `snapshot3d.png`.
-    const VERSION: u32 = 2;
+    const VERSION: u32 = tavr_export::EXPORT_VERSION;
     const UPSTREAM: &'static [&'static str] = &["ca_mesh"];
     // The CT for the pictures; the bundle for the landmark node ids.
     const READS: Reads = Reads {
@@ -34,7 +33,7 @@ impl Stage for Export {
         let bundle = tavr_template::bundle::Bundle::load(ctx.require_bundle()?)
             .map_err(StageError::invalid_input)?;
         // `tavr_calcify::ca_mesh_stage`'s merged mesh.
-        let merged = ctx.upstream("ca_mesh")?.join("heart_ca.vtu");
+        let merged = ctx.upstream("ca_mesh")?.join(tavr_calcify::HEART_CA_VTU);
         let mesh = tavr_mesh::vtu::read_vtu(&merged).map_err(StageError::invalid_input)?;
         tavr_export::export_stage(&vol, &mesh, &bundle.landmark_indices, ctx.params, out_dir)
             .map_err(|e| StageError::classified(e.class(), e))?;

@@ -11,9 +11,7 @@ pub struct FeaCheck;
 impl Stage for FeaCheck {
     type Params = tavr_deck::FeaCheckParams;
     const ID: &'static str = "fea_check";
-    // 3: the 20 mm near-singular bound judges the aortic wall and LV only, a 100 mm one every
-    // node (leaflet free edges swing with the root); `max_displacement_by_set_mm`.
-    const VERSION: u32 = 3;
+    const VERSION: u32 = tavr_deck::FEA_CHECK_VERSION;
     const UPSTREAM: &'static [&'static str] = &["ca_mesh", "qc"];
     const READS: Reads = Reads {
         bundle: true,

@@ -19,13 +19,14 @@ pub mod metrics;
 pub mod remesh;
 pub mod segment;
 pub mod sliver;
+pub mod stage;
 
 pub use error::CalcifyError;
 pub use meshing::{
-    CA_MESH_VERSION, CaComponentReport, CaMeshParams, CaMeshResult, CaMeshSummary, DroppedPiece,
-    ca_mesh, ca_mesh_stage,
+    CaComponentReport, CaMeshParams, CaMeshResult, CaMeshSummary, DroppedPiece, ca_mesh,
 };
-pub use segment::{
-    CA_SEGMENT_VERSION, CaIsland, CaSegmentParams, CaSegmentSummary, ca_segment, ca_segment_stage,
-    ca_segment_stage_with,
+pub use segment::{CaIsland, CaSegmentParams, CaSegmentSummary, ca_segment};
+pub use stage::{
+    CA_MASK_NII, CA_MESH_JSON, CA_MESH_VERSION, CA_SEGMENT_JSON, CA_SEGMENT_VERSION, CA_VTU,
+    HEART_CA_VTU, ca_mesh_stage, ca_segment_stage, ca_segment_stage_with,
 };

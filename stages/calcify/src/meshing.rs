@@ -58,14 +58,12 @@
 //! mesh's ids, so a stitched node carries its heart node id.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tavr_mesh::{ComponentKind, Element, Mesh};
 use tavr_tetgen_sys::{TetInput, TetgenError, WorkerCommand};
-use tavr_volume::{ReadOptions, read_volume};
 
 use crate::bvh::Bvh;
 use crate::error::CalcifyError;
@@ -80,6 +78,7 @@ use crate::march::{march, march_with_inside};
 use crate::remesh::{Surface, compact, insert_targets, pieces, remesh, taubin};
 use crate::segment::index_box;
 
+/// Version of the calcium meshing (part of the cache key with the params).
 pub const CA_MESH_VERSION: u32 = 5;
 
 /// Parameters of `ca_mesh` (serialised into the cache key).
@@ -1409,48 +1408,4 @@ fn upsample(mask: &[i16], ct: &Grid, g: &Grid, lo: [usize; 3], r: usize) -> Vec<
             v >= 0.5
         })
         .collect()
-}
-
-/// The `ca_mesh` stage: reads the heart mesh and `ca_mask_dir/ca_mask.nii.gz`, writes
-/// `out_dir/heart_ca.vtu` (merged), `out_dir/ca.vtu` (calcium only) and `out_dir/ca_mesh.json`,
-/// each atomically. A study without calcium gets an empty `CA` component and a note.
-pub fn ca_mesh_stage(
-    study: &str,
-    heart_vtu: &Path,
-    ca_mask_dir: &Path,
-    params: &CaMeshParams,
-    worker: &WorkerCommand,
-    out_dir: &Path,
-) -> Result<CaMeshSummary, CalcifyError> {
-    let heart = tavr_mesh::vtu::read_vtu(heart_vtu).map_err(|source| CalcifyError::ReadMesh {
-        path: heart_vtu.into(),
-        source,
-    })?;
-    let mp = ca_mask_dir.join("ca_mask.nii.gz");
-    let vol =
-        read_volume(&mp, &ReadOptions::default()).map_err(|source| CalcifyError::ReadVolume {
-            path: mp.clone(),
-            source,
-        })?;
-    let grid = Grid::new(vol.dims, vol.affine)
-        .ok_or_else(|| CalcifyError::SingularAffine { path: mp.clone() })?;
-    let mask: Vec<i16> = vol.data.iter().map(|&v| i16::from(v > 0.5)).collect();
-    let r = ca_mesh(study, &mask, &grid, &heart, params, worker)?;
-    std::fs::create_dir_all(out_dir).map_err(|e| CalcifyError::Write {
-        path: out_dir.into(),
-        source: Box::new(e),
-    })?;
-    for (name, m) in [("heart_ca.vtu", &r.merged), ("ca.vtu", &r.ca)] {
-        let p = out_dir.join(name);
-        tavr_mesh::vtu::write_vtu(m, &p, &[]).map_err(|e| CalcifyError::Write {
-            path: p.clone(),
-            source: Box::new(e),
-        })?;
-    }
-    let jp = out_dir.join("ca_mesh.json");
-    tavr_volume::write::write_json_atomic(&jp, &r.summary).map_err(|e| CalcifyError::Write {
-        path: jp.clone(),
-        source: Box::new(e),
-    })?;
-    Ok(r.summary)
 }

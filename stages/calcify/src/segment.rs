@@ -3,14 +3,11 @@
 //! threshold adapts to the study: seeds above `max(590 HU, blood + 4σ)` measured in the
 //! predicted lumen, each island re-thresholded at its own level (see [`CaSegmentParams`]).
 
-use std::path::Path;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use tavr_mesh::Mesh;
-use tavr_volume::{ReadOptions, read_volume};
 
-use crate::error::CalcifyError;
 use crate::geom::P;
 use crate::grid::{Grid, components, dilate, voxelise_tets};
 
@@ -403,59 +400,4 @@ pub(crate) fn index_box(pts: &[P], g: &Grid, margin_mm: f64) -> Option<([usize; 
         return None;
     }
     Some((lo.map(|x| x as usize), hi.map(|x| x as usize)))
-}
-
-/// The `ca_segment` stage: reads the CT and the predicted heart mesh, writes
-/// `out_dir/ca_mask.nii.gz` (int16 0/1, the CT's grid and affine) and `out_dir/ca_segment.json`
-/// (both atomically).
-pub fn ca_segment_stage(
-    ct_path: &Path,
-    heart_vtu: &Path,
-    params: &CaSegmentParams,
-    out_dir: &Path,
-) -> Result<CaSegmentSummary, CalcifyError> {
-    ca_segment_stage_with(ct_path, &ReadOptions::default(), heart_vtu, params, out_dir)
-}
-
-/// [`ca_segment_stage`] reading the CT with the given options (frame, DICOM series).
-pub fn ca_segment_stage_with(
-    ct_path: &Path,
-    read: &ReadOptions,
-    heart_vtu: &Path,
-    params: &CaSegmentParams,
-    out_dir: &Path,
-) -> Result<CaSegmentSummary, CalcifyError> {
-    let vol = read_volume(ct_path, read).map_err(|source| CalcifyError::ReadVolume {
-        path: ct_path.into(),
-        source,
-    })?;
-    let heart = tavr_mesh::vtu::read_vtu(heart_vtu).map_err(|source| CalcifyError::ReadMesh {
-        path: heart_vtu.into(),
-        source,
-    })?;
-    let grid = Grid::new(vol.dims, vol.affine).ok_or_else(|| CalcifyError::SingularAffine {
-        path: ct_path.into(),
-    })?;
-    let (mask, summary) = ca_segment(&vol.data, &grid, &heart, params).map_err(|wanted| {
-        CalcifyError::NoBandComponents {
-            path: heart_vtu.into(),
-            wanted,
-        }
-    })?;
-    let werr = |path: &Path| {
-        let path = path.to_path_buf();
-        move |e: tavr_volume::WriteError| CalcifyError::Write {
-            path,
-            source: Box::new(e),
-        }
-    };
-    std::fs::create_dir_all(out_dir).map_err(|e| CalcifyError::Write {
-        path: out_dir.into(),
-        source: Box::new(e),
-    })?;
-    let mp = out_dir.join("ca_mask.nii.gz");
-    tavr_volume::write_nifti_i16(&mp, vol.dims, &mask, &vol.affine).map_err(werr(&mp))?;
-    let jp = out_dir.join("ca_segment.json");
-    tavr_volume::write::write_json_atomic(&jp, &summary).map_err(werr(&jp))?;
-    Ok(summary)
 }

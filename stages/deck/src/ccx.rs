@@ -614,6 +614,11 @@ fn von_mises(s: &[f64]) -> f64 {
         .sqrt()
 }
 
+/// `fea_check` writes: the CalculiX deck it solves (also copied into the `ccx/` work folder).
+pub const FEA_INP: &str = "fea.inp";
+/// `fea_check` writes: its summary ([`FeaSummary`]), last.
+pub const FEA_SUMMARY_JSON: &str = "summary.json";
+
 /// The FEA-check stage: writes `fea.inp`, runs ccx in `out_dir/ccx/`, writes `summary.json`
 /// (last, atomically). A run passes only when ccx exits 0, prints `Job finished` and no `*ERROR`,
 /// prints neither `Card image cannot be interpreted` nor `parameter not recognized` (ccx skips
@@ -632,7 +637,7 @@ pub fn fea_check_stage(
         tavr_mesh::fsutil::atomic_write(&path, bytes)
             .map_err(|source| DeckError::Write { path, source })
     };
-    wr(out_dir.join("fea.inp"), text.as_bytes())?;
+    wr(out_dir.join(FEA_INP), text.as_bytes())?;
     let work = out_dir.join("ccx");
     if work.exists() {
         std::fs::remove_dir_all(&work).map_err(|source| DeckError::Write {
@@ -644,7 +649,7 @@ pub fn fea_check_stage(
         path: work.clone(),
         source,
     })?;
-    wr(work.join("fea.inp"), text.as_bytes())?;
+    wr(work.join(FEA_INP), text.as_bytes())?;
 
     let mut reasons = Vec::new();
     let floating = floating_pieces(bundle, &split);
@@ -771,7 +776,7 @@ pub fn fea_check_stage(
         step_period: STEP_PERIOD,
         params: p.clone(),
     };
-    let path = out_dir.join("summary.json");
+    let path = out_dir.join(FEA_SUMMARY_JSON);
     let json = serde_json::to_vec_pretty(&summary).map_err(|source| DeckError::Json {
         path: path.clone(),
         source,

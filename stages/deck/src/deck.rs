@@ -11,7 +11,6 @@
 //! back with tavr-mesh's strict reader.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::Path;
 
 use rustc_hash::FxHashMap;
 
@@ -290,7 +289,7 @@ pub fn build_deck_sized(
 /// [`build_deck`], running `side` on the finished text in its own thread while the text is
 /// checked (the deck stage writes and fsyncs its temporary file there); `side`'s result is
 /// returned when they pass (and dropped, with the text, when they fail).
-fn build_deck_with<R: Send>(
+pub(crate) fn build_deck_with<R: Send>(
     mesh: &Mesh,
     bundle: &Bundle,
     tpl: &TemplateDeck,
@@ -800,58 +799,4 @@ fn node_run<'t>(
         out.push_str(p);
     }
     Ok(to - from)
-}
-
-/// The deck stage: writes `tavr.inp` and then `deck.json` into `out_dir`, each atomically.
-pub fn deck_stage(
-    mesh: &Mesh,
-    bundle: &Bundle,
-    p: &DeckParams,
-    prov: &Provenance,
-    out_dir: &Path,
-) -> Result<DeckSummary, DeckError> {
-    deck_stage_sized(mesh, bundle, p, prov, None, out_dir)
-}
-
-/// [`deck_stage`] with the annulus diameter the device size is chosen from (the `qc` stage's;
-/// `None`: measured on the mesh, the same circle through the hinges).
-pub fn deck_stage_sized(
-    mesh: &Mesh,
-    bundle: &Bundle,
-    p: &DeckParams,
-    prov: &Provenance,
-    annulus_mm: Option<f64>,
-    out_dir: &Path,
-) -> Result<DeckSummary, DeckError> {
-    let t0 = std::time::Instant::now();
-    let tpl = td::load(bundle)?;
-    if std::env::var_os("TAVR_DECK_PROFILE").is_some() {
-        eprintln!(
-            "deck profile: template load {:.3} s",
-            t0.elapsed().as_secs_f64()
-        );
-    }
-    // `tavr.inp` is written and fsynced while it is checked, and published only if the checks
-    // pass (an uncommitted temporary file is removed when dropped).
-    let deck = out_dir.join("tavr.inp");
-    let (_, summary, pending) = build_deck_with(mesh, bundle, &tpl, p, prov, annulus_mm, |text| {
-        tavr_mesh::fsutil::write_pending(&deck, text.as_bytes())
-    })?;
-    let wr = |path: std::path::PathBuf, bytes: &[u8]| {
-        tavr_mesh::fsutil::atomic_write(&path, bytes)
-            .map_err(|source| DeckError::Write { path, source })
-    };
-    pending
-        .and_then(|w| w.commit())
-        .map_err(|source| DeckError::Write {
-            path: deck.clone(),
-            source,
-        })?;
-    let path = out_dir.join("deck.json");
-    let json = serde_json::to_vec_pretty(&summary).map_err(|source| DeckError::Json {
-        path: path.clone(),
-        source,
-    })?;
-    wr(path, &json)?;
-    Ok(summary)
 }

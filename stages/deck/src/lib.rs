@@ -26,12 +26,16 @@ pub mod frame_check;
 pub mod geom;
 pub mod keywords;
 pub mod materials;
+pub mod stage;
 pub mod stent;
 pub mod study;
 pub mod template_deck;
 pub mod text;
 
-pub use ccx::{FeaCheckParams, FeaSummary, fea_check_stage};
-pub use deck::{DeckParams, DeckSummary, Provenance, deck_stage};
 pub use error::DeckError;
+pub use stage::{
+    DECK_JSON, DECK_VERSION, DeckParams, DeckSummary, FEA_CHECK_VERSION, FEA_INP, FEA_SUMMARY_JSON,
+    FeaCheckParams, FeaSummary, Provenance, TAVR_INP, deck_stage, deck_stage_sized,
+    fea_check_stage,
+};
 pub use template_deck::TemplateDeckParams;

@@ -587,6 +587,14 @@ fn encode_png(img: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
     Ok(buf)
 }
 
+/// Version of the export stage (part of its jobs' cache key with the params).
+// 2: Ca contours, 0.1 mm pixels, thick contours, legend and scale bar, `snapshot3d.png`.
+pub const EXPORT_VERSION: u32 = 2;
+/// `export` writes: the mesh with component ids and quality per cell, for ParaView / Slicer.
+pub const MESH_VTU: &str = "mesh.vtu";
+/// `export` writes: its summary ([`ExportSummary`]).
+pub const EXPORT_JSON: &str = "export.json";
+
 /// The export stage: `out_dir/{annulus,commissural,axial,coronal,sagittal,snapshot3d}.png`
 /// (and `calcium.png`, [`ValveFrame::calcium_view`], when there is calcification),
 /// `mesh.vtu` (component ids and quality per cell) and `export.json`. `mesh` has the template's
@@ -635,7 +643,7 @@ pub fn export_stage(
         tavr_mesh::fsutil::atomic_write(&path, &buf).map_err(|e| werr(&path)(Box::new(e)))?;
         pictures.push((name.to_string(), file));
     }
-    let vtu = out_dir.join("mesh.vtu");
+    let vtu = out_dir.join(MESH_VTU);
     tavr_mesh::vtu::write_vtu(mesh, &vtu, &[]).map_err(|e| werr(&vtu)(Box::new(e)))?;
     let ca_elements = mesh
         .component_index("CA")
@@ -647,10 +655,10 @@ pub fn export_stage(
         scale_bar_mm: SCALE_BAR_MM,
         snapshot_pixel_mm: shot.pixel_mm,
         ca_elements,
-        mesh: "mesh.vtu".into(),
+        mesh: MESH_VTU.into(),
         params: params.clone(),
     };
-    let json = out_dir.join("export.json");
+    let json = out_dir.join(EXPORT_JSON);
     let text = serde_json::to_vec_pretty(&summary).map_err(|e| werr(&json)(Box::new(e)))?;
     tavr_mesh::fsutil::atomic_write(&json, &text).map_err(|e| werr(&json)(Box::new(e)))?;
     Ok(summary)

@@ -329,7 +329,7 @@ pub fn collect(s: &StudyInput, opts: &ChamferOptions) -> StudyFacts {
         }
     }
     if let Some(dir) = done("export") {
-        match read_json(&dir.join("export.json")) {
+        match read_json(&dir.join(tavr_export::EXPORT_JSON)) {
             Ok(v) => {
                 for p in v
                     .get("pictures")
