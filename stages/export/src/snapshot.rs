@@ -13,7 +13,9 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::{Part, cross, dot, draw_legend_and_scale, normalize, sub};
+use tavr_mesh::vec3::{cross, dot, sub};
+
+use crate::slice::{Part, draw_legend_and_scale, normalize};
 use tavr_mesh::Mesh;
 
 /// Background of the snapshot (dark, so the light Ca colour reads).
@@ -86,7 +88,7 @@ pub fn render(mesh: &Mesh, parts: &[Part], view: &View, size: u32) -> Snapshot {
     let mut depth = vec![f64::NEG_INFINITY; len];
     let mut buf = RgbImage::from_pixel(n, n, BACKGROUND);
     for part in parts {
-        let cut = view.cut && !crate::is_ca(&part.name);
+        let cut = view.cut && !crate::slice::is_ca(&part.name);
         let c = part.colour.0.map(f64::from);
         for t in &part.tris {
             let x = t.map(|i| mesh.nodes[i as usize]);
@@ -213,7 +215,7 @@ mod tests {
         assert!(aorta > 1000 && ca > 1000, "aorta {aorta}, ca {ca}");
         assert!(other < (aorta + ca) / 5, "{other} pixels of neither colour");
         // The legend: one swatch per component, left to right, in mesh order.
-        let (s, gap) = crate::swatch_size(200);
+        let (s, gap) = crate::slice::swatch_size(200);
         assert_eq!(
             *img.get_pixel(2 * gap + s / 2, 2 * gap + s / 2),
             component_colour("AORTA")
