@@ -225,6 +225,15 @@ pub fn expected_grid(
     model: &ModelFiles,
     bundle: &tavr_template::bundle::Manifest,
 ) -> Result<(usize, f64, &'static str), InferError> {
+    expected_grid_with(model, model.input_spec()?.as_ref(), bundle)
+}
+
+/// [`expected_grid`] with the model's `input.json` already read (`spec`).
+fn expected_grid_with(
+    model: &ModelFiles,
+    spec: Option<&crate::model::InputSpec>,
+    bundle: &tavr_template::bundle::Manifest,
+) -> Result<(usize, f64, &'static str), InferError> {
     if model.config.n_in != 1 || model.config.n_out != 3 {
         return Err(InferError::Mismatch {
             reason: format!(
@@ -234,7 +243,7 @@ pub fn expected_grid(
         });
     }
     let bc = &bundle.crop;
-    let (want_n, want_s, who) = match model.input_spec()? {
+    let (want_n, want_s, who) = match spec {
         Some(i) => (i.size, i.spacing_mm, "the model"),
         None => (bc.size, bc.spacing_mm, "the template bundle"),
     };
@@ -286,9 +295,11 @@ pub fn heart_stage(
     let read_s = t_all.elapsed().as_secs_f64();
     let g = crop.geometry;
     let mut warnings = Vec::new();
-    let (want_n, want_s, who) = expected_grid(model, &bundle.manifest)?;
+    // `input.json` read once for the grid and the normalisation check.
+    let spec = model.input_spec()?;
+    let (want_n, want_s, who) = expected_grid_with(model, spec.as_ref(), &bundle.manifest)?;
     check_crop_grid(g.size, g.spacing_mm, (want_n, want_s, who))?;
-    let trained_normalised = model.input_spec()?.is_some_and(|s| s.normalise.enabled);
+    let trained_normalised = spec.as_ref().is_some_and(|s| s.normalise.enabled);
     if trained_normalised != crop.normalisation.is_some() {
         return Err(InferError::Mismatch {
             reason: format!(
