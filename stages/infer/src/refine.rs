@@ -19,8 +19,9 @@
 //! [`ALIGN_MIN_GAIN`]. The aortic wall and leaflets take the similarity, which changes no
 //! element's shape (scaled Jacobians are scale invariant); the LV takes it only near the root
 //! and otherwise the translation it gives the LV–aorta junction ([`apply_alignment`]), and the
-//! move is dropped if that blend pushes an element under the quality floor of step 3. It exists because a net trained on phantoms can place a sound but oversized mesh
-//! beside the root of a real scan (on the public cardiac CTA of the TotalSegmentator test data,
+//! move is dropped if that blend pushes an element under the quality floor of step 3. It
+//! exists because a net trained on phantoms can place a sound but oversized mesh beside the
+//! root of a real scan (on the public cardiac CTA of the TotalSegmentator test data,
 //! a ~40 mm aortic ring beside a ~27 mm aorta, leaning on the undiluted contrast of the superior
 //! vena cava), further than the per-node search below reaches.
 //!
@@ -66,14 +67,14 @@ use tavr_mesh::quality::scaled_jacobian;
 use tavr_mesh::vec3::{add_scaled as add, dist2, sub};
 use tavr_volume::{Volume, WorldSampler};
 
-/// Pre-alignment: score lost per mm of translation, so that among near-equal scores the
+/// Pre-alignment and LV fit: score lost per mm of translation, so that among near-equal scores the
 /// smallest move wins (a 10 mm move must gain 2 % of the lumen surface to beat staying put).
 pub const ALIGN_COST_PER_MM: f64 = 0.002;
-/// Pre-alignment: score lost per unit of |ln s| (a 0.7× scale costs as much as a 9 mm move).
+/// Pre-alignment and LV fit: score lost per unit of |ln s| (a 0.7× scale costs as much as a 9 mm move).
 pub const ALIGN_COST_PER_LOG_SCALE: f64 = 0.05;
 /// LV fit: how far outside `myocardium_hu` a centroid's score falls from 1 to 0 (HU).
 const MYO_RAMP_HU: f64 = 50.0;
-/// Pre-alignment: least rise of the edge score (0–1) for the move to be applied.
+/// Pre-alignment and LV fit: least rise of the score (0–1) for the move to be applied.
 pub const ALIGN_MIN_GAIN: f64 = 0.05;
 /// Pre-alignment sample depths inside and outside the lumen surface (mm): those of the `qc`
 /// stage's image gate (its `LUMEN_DEPTH_MM`, `OUTSIDE_DISTANCE_MM`).
@@ -190,12 +191,12 @@ impl RefineParams {
     }
 }
 
-/// What the rigid pre-alignment found (in `heart.json`).
+/// What the pre-alignment or the LV fit found (in `heart.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AlignRecord {
-    /// Edge score (0–1, module docs) where the net put the mesh.
+    /// Score (0–1, module docs) where the mesh was.
     pub score_before: f64,
-    /// Edge score at the best translation found.
+    /// Score at the best similarity found.
     pub score_best: f64,
     /// The centre `c` of the similarity: the lumen surface's centroid (world mm).
     pub centre_mm: [f64; 3],
@@ -203,7 +204,8 @@ pub struct AlignRecord {
     pub shift_mm: [f64; 3],
     /// Its scale `s` (1 when `align_scale` is 0).
     pub scale: f64,
-    /// Whether it was applied (the score rose by at least [`ALIGN_MIN_GAIN`]).
+    /// Whether it was applied (the score rose by at least [`ALIGN_MIN_GAIN`] and no element
+    /// fell under the quality floor).
     pub applied: bool,
 }
 
