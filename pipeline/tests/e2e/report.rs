@@ -81,19 +81,19 @@ fn report_flags_failed_studies_and_renders_in_chromium() {
     let (code, stdout, err) = run(&["report", cohort.to_str().expect("utf8")]);
     assert_eq!(code, 0, "{err}");
     // Flagged: every study whose row shows a red ✖ or an amber ⚠ — the two failed ones, and
-    // the good one if its mesh drew a warning (the untrained test model's mesh may or may not,
-    // depending on how far the refinement brings it onto the phantom).
+    // the good one when its own section shows a warning (the untrained test model's mesh may
+    // or may not draw one, depending on how far the refinement brings it onto the phantom):
+    // the count must agree with the rows.
     let page = out.join("work/runs/latest/report.html");
     let html = std::fs::read_to_string(&page).expect("report.html");
-    let amber = html.contains("3 flagged</span> (2 ✖, 1 ⚠ only)");
-    let (n, summary) = if amber {
-        (3, "3 studies, 3 flagged")
-    } else {
-        (2, "3 studies, 2 flagged")
-    };
-    assert!(stdout.contains(summary), "{stdout}");
+    let amber = usize::from(section(&html, "phantom-000").contains("⚠"));
+    let n = 2 + amber;
     assert!(
-        html.contains(&format!("{n} flagged</span> (2 ✖, {} ⚠ only)", n - 2)),
+        stdout.contains(&format!("3 studies, {n} flagged")),
+        "{stdout}"
+    );
+    assert!(
+        html.contains(&format!("{n} flagged</span> (2 ✖, {amber} ⚠ only)")),
         "{html}"
     );
 

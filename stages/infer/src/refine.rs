@@ -456,9 +456,14 @@ fn lv_fit_weight(d: f64) -> f64 {
 
 /// The LV fit (module docs): the similarity of the LV, blended to nothing at the root, that
 /// puts most LV element centroids at myocardial HU (`myocardium_hu`). `None` without an LV.
-fn align_lv(s: &WorldSampler<'_>, mesh: &Mesh, p: &RefineParams) -> Option<AlignRecord> {
+fn align_lv(
+    s: &WorldSampler<'_>,
+    mesh: &Mesh,
+    roles: &LvRoles,
+    p: &RefineParams,
+) -> Option<AlignRecord> {
     let lv = mesh.component_index("LV")?;
-    let d = lv_roles(mesh).dist_to_other;
+    let d = &roles.dist_to_other;
     let cells: Vec<([f64; 3], f64)> = mesh
         .component_elements(lv)
         .map(|e| {
@@ -504,14 +509,10 @@ fn align_lv(s: &WorldSampler<'_>, mesh: &Mesh, p: &RefineParams) -> Option<Align
 }
 
 /// Applies the LV fit `a`: every LV-only node moves by [`lv_fit_weight`] of the similarity.
-fn apply_lv_fit(mesh: &mut Mesh, a: &AlignRecord) {
-    let LvRoles {
-        lv_only,
-        dist_to_other: d,
-        ..
-    } = lv_roles(mesh);
+fn apply_lv_fit(mesh: &mut Mesh, roles: &LvRoles, a: &AlignRecord) {
+    let d = &roles.dist_to_other;
     for (i, x) in mesh.nodes.iter_mut().enumerate() {
-        if lv_only[i] {
+        if roles.lv_only[i] {
             let y = add(
                 add(a.centre_mm, sub(*x, a.centre_mm), a.scale),
                 a.shift_mm,
@@ -561,6 +562,26 @@ fn apply_alignment(mesh: &mut Mesh, a: &AlignRecord) {
 /// up to floating-point error, which must not count as pushing an element under its floor.
 const SJ_TOL: f64 = 1e-9;
 
+/// Whether every element's scaled Jacobian is at or above its floor (up to [`SJ_TOL`]).
+fn above_floor(mesh: &Mesh, floor: &[f64]) -> bool {
+    scaled_jacobians(mesh)
+        .iter()
+        .zip(floor)
+        .all(|(&sj, &f)| sj >= f - SJ_TOL)
+}
+
+/// Applies `moved` to `mesh` and keeps it only if no element falls under its floor; returns
+/// whether it was kept.
+fn apply_checked(mesh: &mut Mesh, floor: &[f64], moved: impl FnOnce(&mut Mesh)) -> bool {
+    let before = mesh.nodes.clone();
+    moved(mesh);
+    let kept = above_floor(mesh, floor);
+    if !kept {
+        mesh.nodes = before;
+    }
+    kept
+}
+
 /// Scaled Jacobian of every element (NaN for a degenerate one counts as −1).
 fn scaled_jacobians(mesh: &Mesh) -> Vec<f64> {
     mesh.elements
@@ -599,34 +620,19 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             .collect();
         let mut a = align(&sampler, &at, p);
         if a.applied {
-            let before = mesh.nodes.clone();
-            apply_alignment(mesh, &a);
-            if scaled_jacobians(mesh)
-                .iter()
-                .zip(&floor)
-                .any(|(&sj, &f)| sj < f - SJ_TOL)
-            {
-                mesh.nodes = before;
-                a.applied = false;
-            }
+            a.applied = apply_checked(mesh, &floor, |m| apply_alignment(m, &a));
         }
         rec.align = Some(a);
-        if p.align_lv
-            && let Some(mut a) = align_lv(&sampler, mesh, p)
-        {
-            if a.applied {
-                let before = mesh.nodes.clone();
-                apply_lv_fit(mesh, &a);
-                if scaled_jacobians(mesh)
-                    .iter()
-                    .zip(&floor)
-                    .any(|(&sj, &f)| sj < f - SJ_TOL)
-                {
-                    mesh.nodes = before;
-                    a.applied = false;
+        if p.align_lv {
+            // One look at the topology and distances for the fit's score and its application
+            // (the mesh does not move in between).
+            let roles = lv_roles(mesh);
+            if let Some(mut a) = align_lv(&sampler, mesh, &roles, p) {
+                if a.applied {
+                    a.applied = apply_checked(mesh, &floor, |m| apply_lv_fit(m, &roles, &a));
                 }
+                rec.lv_fit = Some(a);
             }
-            rec.lv_fit = Some(a);
         }
     }
     let two_s2 = 2.0 * p.smooth_mm * p.smooth_mm;
@@ -677,8 +683,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             for (x, (b, u)) in mesh.nodes.iter_mut().zip(before.iter().zip(&field)) {
                 *x = add(*b, *u, step);
             }
-            let now = scaled_jacobians(mesh);
-            if now.iter().zip(&floor).all(|(&sj, &f)| sj >= f - SJ_TOL) {
+            if above_floor(mesh, &floor) {
                 accepted = true;
                 break;
             }
@@ -950,12 +955,13 @@ mod tests {
         .expect("scan");
         let start = m.nodes.clone();
         let p = RefineParams::default();
-        let a = align_lv(&WorldSampler::new(&ct).expect("sampler"), &m, &p).expect("an LV");
+        let roles = lv_roles(&m);
+        let a = align_lv(&WorldSampler::new(&ct).expect("sampler"), &m, &roles, &p).expect("an LV");
         assert!(
             a.applied && a.score_before < 0.01 && a.score_best > 0.6,
             "{a:?}"
         );
-        apply_lv_fit(&mut m, &a);
+        apply_lv_fit(&mut m, &roles, &a);
         // (The blend's weight is < 1 near the root, so the search moves further than 3 mm to
         // bring more of the column in; the far end lands on the slab's far half.)
         for &i in &below {
