@@ -12,7 +12,7 @@ use crate::geom::P;
 use crate::grid::{Grid, components, dilate, voxelise_tets};
 
 /// Version of the segmentation algorithm (part of the cache key with the params).
-pub const CA_SEGMENT_VERSION: u32 = 2;
+pub const CA_SEGMENT_VERSION: u32 = 3;
 
 /// Parameters of `ca_segment` (serialised into the cache key).
 ///
@@ -48,6 +48,11 @@ pub struct CaSegmentParams {
     pub band_components: Vec<String>,
     /// Drop 26-connected islands with fewer voxels than this.
     pub min_island_voxels: usize,
+    /// Drop an island when more than this share (0–1) of the bright region it belongs to
+    /// (26-connected voxels at or above its own faintest HU, looked for up to
+    /// [`VESSEL_REACH_MM`] beyond the band) lies outside the band; `None` keeps every island.
+    /// See [`ContinuesOutside`].
+    pub max_outside_share: Option<f32>,
 }
 
 impl Default for CaSegmentParams {
@@ -63,6 +68,7 @@ impl Default for CaSegmentParams {
                 .map(String::from)
                 .to_vec(),
             min_island_voxels: 5,
+            max_outside_share: Some(MAX_OUTSIDE_SHARE),
         }
     }
 }
@@ -78,6 +84,34 @@ pub const BLOOD_K_SIGMA: f32 = 4.0;
 /// 0.5, 0.878 at 0.4, 0.893 at 0.35, 0.887 at 0.3 and 0.862 at 0.25 (0.843 with the seed
 /// islands alone). Calibrated on phantoms, so a cohort of real scans may want its own value.
 pub const ISLAND_LEVEL: f32 = 0.35;
+/// Default [`CaSegmentParams::max_outside_share`]: an island is dropped when most of its bright
+/// region lies outside the band. Calcification of the valve and root is a deposit *in* the
+/// leaflets and the wall (Pak et al., IEEE TMI 2024, §IV-D segment it there), which the band
+/// holds with 4 mm to spare; a bright region that goes on well beyond it is something else cut
+/// by the band: undiluted contrast in the superior vena cava or right atrium beside the
+/// ascending aorta (on the public cardiac CTA of the TotalSegmentator test data, a 63 cm³
+/// region at ≥ 650 HU of which 1.2 cm³ fell inside the band and was taken for calcium), or the
+/// calcium of a neighbour (mitral annulus, a coronary artery), which the template does not mesh.
+pub const MAX_OUTSIDE_SHARE: f32 = 0.5;
+/// How far beyond the band (mm) an island's bright region is followed: far enough to tell a
+/// vessel of 10–25 mm from a nodule that bulges out of the band by a millimetre or two.
+pub const VESSEL_REACH_MM: f64 = 10.0;
+
+/// An island left out because its bright region continues outside the band
+/// ([`CaSegmentParams::max_outside_share`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ContinuesOutside {
+    /// The island inside the band.
+    pub voxels: usize,
+    pub volume_mm3: f64,
+    /// World RAS mm.
+    pub centroid: [f64; 3],
+    /// Its bright region's voxels outside the band, up to [`VESSEL_REACH_MM`] beyond it.
+    pub outside_voxels: usize,
+    /// Its faintest HU, the level its bright region was followed at.
+    pub level_hu: f32,
+}
+
 /// Default growth floor over blood (σ).
 pub const GROW_K_SIGMA: f32 = 2.5;
 
@@ -121,6 +155,9 @@ pub struct CaSegmentSummary {
     pub islands: Vec<CaIsland>,
     pub removed_islands: usize,
     pub removed_island_voxels: usize,
+    /// Islands left out because their bright region continues outside the band.
+    #[serde(default)]
+    pub continues_outside: Vec<ContinuesOutside>,
     /// Set when the study has no calcium after segmentation.
     pub note: Option<String>,
     pub seconds: f64,
@@ -227,6 +264,7 @@ pub fn ca_segment(
     let mut blood = None;
     let mut t_seed = params.hu_lower;
     let mut islands = Vec::new();
+    let mut continues_outside = Vec::new();
     let (mut removed, mut removed_vox) = (0, 0);
     if let Some((lo, hi)) = index_box(&band_pts, grid, params.band_mm + 1.0) {
         let sub = grid.refined_box(lo, hi, 1);
@@ -260,6 +298,25 @@ pub fn ca_segment(
             n_grown = rethreshold_islands(&mut sel, &band, &sub, &hu, &level, upper);
         }
         let (label, sizes) = components(&sel, &sub);
+        let outside = match params.max_outside_share {
+            Some(share) => {
+                let mut level = vec![f32::INFINITY; sizes.len()];
+                for (n, &l) in label.iter().enumerate() {
+                    if l > 0 {
+                        level[l as usize - 1] = level[l as usize - 1].min(hu(n));
+                    }
+                }
+                let out = outside_voxels(ct, grid, lo, &sub, &band, &label, &level, upper);
+                (0..sizes.len())
+                    .map(|i| {
+                        let (inside, outside) = out[i];
+                        let cut = f64::from(share) * (inside + outside) as f64;
+                        (outside as f64 > cut).then_some((outside, level[i]))
+                    })
+                    .collect()
+            }
+            None => vec![None; sizes.len()],
+        };
         let vv = grid.voxel_volume();
         let mut sums = vec![[0.0f64; 3]; sizes.len()];
         #[allow(clippy::needless_range_loop)] // n is the voxel index of `sub` (ijk, label)
@@ -269,7 +326,8 @@ pub fn ca_segment(
                 continue;
             }
             let [i, j, k] = sub.ijk(n);
-            if sizes[l as usize - 1] < params.min_island_voxels {
+            if sizes[l as usize - 1] < params.min_island_voxels || outside[l as usize - 1].is_some()
+            {
                 continue;
             }
             mask[grid.idx(lo[0] + i, lo[1] + j, lo[2] + k)] = 1;
@@ -277,10 +335,27 @@ pub fn ca_segment(
             let s = &mut sums[l as usize - 1];
             *s = [s[0] + w[0], s[1] + w[1], s[2] + w[2]];
         }
-        for (s, sum) in sizes.iter().zip(&sums) {
+        // The centroids of dropped islands too (the mask loop above skips them).
+        for (n, &l) in label.iter().enumerate() {
+            if l > 0 && outside[l as usize - 1].is_some() {
+                let [i, j, k] = sub.ijk(n);
+                let w = sub.world([i as f64, j as f64, k as f64]);
+                let s = &mut sums[l as usize - 1];
+                *s = [s[0] + w[0], s[1] + w[1], s[2] + w[2]];
+            }
+        }
+        for ((s, sum), out) in sizes.iter().zip(&sums).zip(&outside) {
             if *s < params.min_island_voxels {
                 removed += 1;
                 removed_vox += s;
+            } else if let Some((outside_voxels, level_hu)) = *out {
+                continues_outside.push(ContinuesOutside {
+                    voxels: *s,
+                    volume_mm3: *s as f64 * vv,
+                    centroid: sum.map(|x| x / *s as f64),
+                    outside_voxels,
+                    level_hu,
+                });
             } else {
                 islands.push(CaIsland {
                     voxels: *s,
@@ -297,11 +372,12 @@ pub fn ca_segment(
     let n_voxels = islands.iter().map(|i| i.voxels).sum::<usize>();
     let note = (n_voxels == 0).then(|| {
         format!(
-            "no calcium: {n_window} voxels in [{t_seed}, {}] HU, {n_band} within {} mm of {:?}, none left after removing islands < {} voxels",
+            "no calcium: {n_window} voxels in [{t_seed}, {}] HU, {n_band} within {} mm of {:?}, none left after removing islands < {} voxels and {} whose bright region continues outside the band",
             params.hu_upper.map_or("max".to_string(), |u| u.to_string()),
             params.band_mm,
             params.band_components,
-            params.min_island_voxels
+            params.min_island_voxels,
+            continues_outside.len()
         )
     });
     let summary = CaSegmentSummary {
@@ -317,6 +393,7 @@ pub fn ca_segment(
         islands,
         removed_islands: removed,
         removed_island_voxels: removed_vox,
+        continues_outside,
         note,
         seconds: t0.elapsed().as_secs_f64(),
     };
@@ -378,6 +455,107 @@ fn rethreshold_islands(
     }
     sel.iter().filter(|b| **b).count() as isize - before
 }
+
+/// Upper bound on the voxels followed per island by [`outside_voxels`] (a 20 cm³ region at
+/// 0.5 mm): enough to pass any share bound, and a bound on the time a huge region costs.
+const MAX_FLOOD_VOXELS: usize = 160_000;
+
+/// For each island `l` of `label` (on `sub`, whose voxel (0,0,0) is CT voxel `lo`): the voxels
+/// (inside the band, outside it) of its bright region, the 26-connected CT voxels in
+/// `[level[l], upper]` reached from it within [`VESSEL_REACH_MM`] of the band's box, stopping
+/// at [`MAX_FLOOD_VOXELS`].
+#[allow(clippy::too_many_arguments)] // the band's grid, mask and offset travel together
+fn outside_voxels(
+    ct: &[f32],
+    grid: &Grid,
+    lo: [usize; 3],
+    sub: &Grid,
+    band: &[bool],
+    label: &[u32],
+    level: &[f32],
+    upper: f32,
+) -> Vec<(usize, usize)> {
+    let r = grid.spacing.map(|s| (VESSEL_REACH_MM / s).ceil() as usize);
+    let elo = [0, 1, 2].map(|a| lo[a].saturating_sub(r[a]));
+    let ehi = [0, 1, 2].map(|a| (lo[a] + sub.dims[a] - 1 + r[a]).min(grid.dims[a] - 1));
+    let ed = [0, 1, 2].map(|a| ehi[a] - elo[a] + 1);
+    let eidx =
+        |g: [usize; 3]| ((g[2] - elo[2]) * ed[1] + (g[1] - elo[1])) * ed[0] + (g[0] - elo[0]);
+    let in_band = |g: [usize; 3]| {
+        (0..3).all(|a| g[a] >= lo[a] && g[a] < lo[a] + sub.dims[a])
+            && band[sub.idx(g[0] - lo[0], g[1] - lo[1], g[2] - lo[2])]
+    };
+    let mut stamp = vec![0u32; ed[0] * ed[1] * ed[2]];
+    let mut seeds: Vec<Vec<[usize; 3]>> = vec![Vec::new(); level.len()];
+    for (n, &l) in label.iter().enumerate() {
+        if l > 0 {
+            let [i, j, k] = sub.ijk(n);
+            seeds[l as usize - 1].push([lo[0] + i, lo[1] + j, lo[2] + k]);
+        }
+    }
+    let mut out = Vec::with_capacity(level.len());
+    let mut stack = Vec::new();
+    for (l, seed) in seeds.into_iter().enumerate() {
+        let mark = l as u32 + 1;
+        let (mut inside, mut outside) = (0usize, 0usize);
+        for g in seed {
+            stamp[eidx(g)] = mark;
+            stack.push(g);
+        }
+        while let Some(g) = stack.pop() {
+            if in_band(g) {
+                inside += 1;
+            } else {
+                outside += 1;
+            }
+            if inside + outside >= MAX_FLOOD_VOXELS {
+                stack.clear();
+                break;
+            }
+            for d in NEIGHBOURS_26 {
+                let q = [0, 1, 2].map(|a| g[a] as i64 + d[a]);
+                if (0..3).any(|a| q[a] < elo[a] as i64 || q[a] > ehi[a] as i64) {
+                    continue;
+                }
+                let q = q.map(|x| x as usize);
+                let e = eidx(q);
+                if stamp[e] == mark {
+                    continue;
+                }
+                let v = ct[grid.idx(q[0], q[1], q[2])];
+                if v >= level[l] && v <= upper {
+                    stamp[e] = mark;
+                    stack.push(q);
+                }
+            }
+        }
+        out.push((inside, outside));
+    }
+    out
+}
+
+/// The 26 neighbour offsets of a voxel.
+const NEIGHBOURS_26: [[i64; 3]; 26] = {
+    let mut n = [[0i64; 3]; 26];
+    let mut c = 0;
+    let mut k = -1;
+    while k <= 1 {
+        let mut j = -1;
+        while j <= 1 {
+            let mut i = -1;
+            while i <= 1 {
+                if !(i == 0 && j == 0 && k == 0) {
+                    n[c] = [i, j, k];
+                    c += 1;
+                }
+                i += 1;
+            }
+            j += 1;
+        }
+        k += 1;
+    }
+    n
+};
 
 /// CT index box containing `pts` grown by `margin_mm`, clamped to the grid.
 pub(crate) fn index_box(pts: &[P], g: &Grid, margin_mm: f64) -> Option<([usize; 3], [usize; 3])> {

@@ -414,3 +414,69 @@ fn a_piece_that_cannot_be_meshed_is_left_out_and_listed() {
     }
     assert!(v["dropped_volume_mm3"].as_f64().is_some_and(|x| x > 0.0));
 }
+
+/// A bright vessel beside the aortic wall (undiluted contrast in the superior vena cava, as on
+/// the public real CTA) is cut by the band into a "calcium" island unless the island's bright
+/// region is followed outside the band: then it is left out, listed, and the true calcium
+/// stays as it was.
+#[test]
+fn a_bright_vessel_beside_the_wall_is_not_calcium() {
+    let s = common::study(7);
+    let g = Grid::new(s.params.dims, s.params.affine).expect("grid");
+    let mut ct: Vec<f32> = s.ct.iter().map(|&v| f32::from(v)).collect();
+    let params = CaSegmentParams::default();
+    let (m_clean, s_clean) =
+        tavr_calcify::ca_segment(&ct, &g, &s.patient.mesh, &params).expect("seg");
+    assert!(
+        s_clean.continues_outside.is_empty(),
+        "{:?}",
+        s_clean.continues_outside
+    );
+    // A 1200 HU ball of radius 9 mm whose near side reaches 1 mm outside the wall's outermost
+    // node on +x: inside the 4 mm band there, mostly outside it.
+    let mesh = &s.patient.mesh;
+    let aorta = mesh.component_index("AORTA").expect("AORTA");
+    let far = mesh
+        .component_nodes(aorta)
+        .into_iter()
+        .map(|n| mesh.nodes[n as usize])
+        .max_by(|a, b| a[0].total_cmp(&b[0]))
+        .expect("node");
+    let c = [far[0] + 10.0, far[1], far[2]];
+    let mut painted = 0;
+    for n in 0..ct.len() {
+        let [i, j, k] = g.ijk(n);
+        let w = g.world([i as f64, j as f64, k as f64]);
+        if (0..3).map(|a| (w[a] - c[a]).powi(2)).sum::<f64>() < 81.0 {
+            ct[n] = 1200.0;
+            painted += 1;
+        }
+    }
+    assert!(painted > 1000, "the ball lies in the CT: {painted} voxels");
+    let (_, s_kept) = tavr_calcify::ca_segment(
+        &ct,
+        &g,
+        mesh,
+        &CaSegmentParams {
+            max_outside_share: None,
+            ..Default::default()
+        },
+    )
+    .expect("seg");
+    assert!(
+        s_kept.n_voxels > s_clean.n_voxels + 20,
+        "without the rule the vessel's cut becomes calcium: {} vs {}",
+        s_kept.n_voxels,
+        s_clean.n_voxels
+    );
+    let (m, summary) = tavr_calcify::ca_segment(&ct, &g, mesh, &params).expect("seg");
+    assert_eq!(
+        summary.continues_outside.len(),
+        1,
+        "{:?}",
+        summary.continues_outside
+    );
+    let v = &summary.continues_outside[0];
+    assert!(v.outside_voxels > v.voxels, "{v:?}");
+    assert_eq!(m, m_clean, "the true calcium is kept exactly");
+}

@@ -27,6 +27,8 @@
 //! - [`stage`]: the `heart` stage and `heart.json`.
 //! - [`refine`]: image-driven refinement after the net (the aortic wall onto the scan's
 //!   contrast edge by a smooth field; `heart.refine`).
+//! - [`thickness`]: the leaflets set back to the template's thickness after the warp
+//!   (`heart.keep_leaflet_thickness`).
 //! - [`train_ops`]: differentiable host ops for training on autodiff flex (3×3×3 conv,
 //!   InstanceNorm + LReLU, LReLU) as a burn backend extension; [`net`] uses them there.
 //!
@@ -54,6 +56,7 @@ pub mod model;
 pub mod net;
 pub mod refine;
 pub mod stage;
+pub mod thickness;
 pub mod train_ops;
 
 use std::path::PathBuf;

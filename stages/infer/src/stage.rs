@@ -29,9 +29,10 @@ use crate::field::{self, SCALING_STEPS};
 use crate::model::{HeartModel, ModelFiles};
 use crate::net::NetConfig;
 use crate::refine::{RefineParams, RefineRecord};
+use crate::thickness::ComponentThickness;
 
 /// Bump when the stage's outputs change for the same inputs (enters cache keys).
-pub const HEART_STAGE_VERSION: u32 = 2;
+pub const HEART_STAGE_VERSION: u32 = 3;
 /// `heart.json` format version.
 pub const HEART_RECORD_FORMAT: u32 = 1;
 
@@ -54,6 +55,9 @@ pub struct HeartParams {
     pub recentre_tol_mm: f64,
     /// Image-driven refinement of the aortic wall after the net ([`crate::refine`]).
     pub refine: RefineParams,
+    /// Set the leaflets back to the template's thickness after the warp and the refinement
+    /// ([`crate::thickness`]; default on).
+    pub keep_leaflet_thickness: bool,
 }
 
 impl Default for HeartParams {
@@ -64,6 +68,7 @@ impl Default for HeartParams {
             recentre_passes: 0,
             recentre_tol_mm: 1.0,
             refine: RefineParams::default(),
+            keep_leaflet_thickness: true,
         }
     }
 }
@@ -156,7 +161,8 @@ pub struct Timings {
     pub net_s: f64,
     pub field_s: f64,
     pub warp_s: f64,
-    /// Image-driven refinement ([`crate::refine`]); 0 when off.
+    /// Image-driven refinement ([`crate::refine`]) and the leaflets' thickness
+    /// ([`crate::thickness`]).
     #[serde(default)]
     pub refine_s: f64,
     pub write_s: f64,
@@ -195,6 +201,10 @@ pub struct HeartSummary {
     /// What the image-driven refinement did; absent when it is off or had no CT.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refine: Option<RefineRecord>,
+    /// What setting the leaflets back to the template's thickness did, per leaflet; absent
+    /// when off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thickness: Option<Vec<ComponentThickness>>,
     pub n_nodes: usize,
     pub n_elements: usize,
     pub displacement: DisplacementStats,
@@ -428,6 +438,17 @@ pub fn heart_stage(
             }
         }
     }
+    let thickness = params
+        .keep_leaflet_thickness
+        .then(|| {
+            crate::thickness::keep_template_thickness(
+                &mut mesh,
+                &bundle.mesh,
+                params.refine.min_scaled_jacobian,
+            )
+        })
+        .flatten();
+    warnings.extend(thickness.iter().flatten().filter_map(thickness_warning));
     let refine_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -466,6 +487,7 @@ pub fn heart_stage(
         },
         params: params.clone(),
         refine,
+        thickness,
         n_nodes: mesh.nodes.len(),
         n_elements: mesh.elements.len(),
         displacement: DisplacementStats {
@@ -508,6 +530,36 @@ pub fn heart_stage(
         source,
     })?;
     Ok(summary)
+}
+
+/// Mean thickness change (0–1) of a leaflet before [`crate::thickness`] from which
+/// `heart.json` says so: the `qc` stage's warning bound (`QcParams::warn_thickness_change`).
+const THICKNESS_WARN_CHANGE: f64 = 0.15;
+
+/// A warning for a leaflet the warp thickened or thinned markedly, or that could not be set
+/// back everywhere.
+fn thickness_warning(c: &ComponentThickness) -> Option<String> {
+    let mut w = Vec::new();
+    if c.change_before >= THICKNESS_WARN_CHANGE {
+        w.push(format!(
+            "{}: the warp changed its mean thickness by {:.0} % ({:.2} mm); set back to the \
+             template's {:.2} mm",
+            c.component,
+            100.0 * c.change_before,
+            c.mean_mm_before,
+            c.template_mean_mm
+        ));
+    }
+    if c.nodes_kept > 0 {
+        w.push(format!(
+            "{}: {} of {} top nodes kept where the warp put them (the template thickness \
+             would push an element under the quality floor)",
+            c.component,
+            c.nodes_kept,
+            c.nodes_kept + c.nodes_restored
+        ));
+    }
+    (!w.is_empty()).then(|| w.join("; "))
 }
 
 /// Reads the CT a heart stage re-crops or refines against.
