@@ -227,6 +227,10 @@ pub fn frame_deck(p: &FrameCheckParams) -> Result<FrameDeck, DeckError> {
         // prints the last increment, which ccx always prints).
         w.keyword("*NODE PRINT, NSET=OUTER, GLOBAL=YES, FREQUENCY=10000");
         w.data("RF, U");
+        // The same in the `.frd` results file, which the Abaqus metric code's tests read
+        // (workflows/abaqus/test_tavr_metrics.py): another output route of the same solve.
+        w.keyword("*NODE FILE, NSET=OUTER, GLOBAL=YES, FREQUENCY=10000");
+        w.data("RF, U");
         w.keyword("*END STEP");
     }
     Ok(FrameDeck {

@@ -17,3 +17,6 @@ mod keywords;
 
 /// Deck-injection tests: hostile names, numbers and ids.
 mod injection;
+
+/// The Abaqus metric code of `workflows/abaqus/` on hand-built cases and a CalculiX frame check.
+mod abaqus_metrics;

@@ -79,6 +79,9 @@ pub struct StudyFacts {
     pub pictures: Vec<(String, PathBuf)>,
     /// The viewer mesh (`export/mesh.vtu`).
     pub viewer_mesh: Option<PathBuf>,
+    /// The Abaqus analyses' metrics, when `pipeline submit --with-abaqus` ran them
+    /// ([`crate::abaqus`]).
+    pub abaqus: Vec<crate::abaqus::AbaqusJob>,
     /// Per stage: id, state, time.
     pub stages: Vec<(String, StageState, Option<f64>)>,
     /// Sum of the recorded stage times.
@@ -132,6 +135,7 @@ pub fn collect(s: &StudyInput, opts: &ChamferOptions) -> StudyFacts {
         flags: Vec::new(),
         pictures: Vec::new(),
         viewer_mesh: None,
+        abaqus: Vec::new(),
         stages: s
             .stages
             .iter()

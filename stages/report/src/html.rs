@@ -207,6 +207,19 @@ fn study_section(f: &StudyFacts, assets: &mut Assets, lazy: bool) -> Result<Mark
                     }
                 }
             }
+            @if !f.abaqus.is_empty() {
+                table.abaqus {
+                    thead { tr { th.l { "Abaqus analysis" } @for (_, label) in crate::abaqus::METRICS { th { (label.trim_start_matches("Abaqus: ")) } } } }
+                    tbody {
+                        @for j in &f.abaqus {
+                            tr {
+                                td.l { @if j.variant.is_empty() { "deck" } @else { (j.variant) } }
+                                @for v in &j.values { td { (num(*v, 3).0) } }
+                            }
+                        }
+                    }
+                }
+            }
             @if let Some(m) = &f.viewer_mesh {
                 p.meta { "Viewer mesh (component ids, quality per cell): " code { (m.display()) } }
             }

@@ -6,7 +6,8 @@
 //! - a sortable cohort table, one row per study: status, time per stage, Chamfer distance to
 //!   the ground truth when the study has one, min scaled Jacobian, inverted elements,
 //!   calcification volume, annulus diameter, the `fea_check` verdict;
-//! - plots as SVG images (per-study quality metrics, time per stage, annulus diameters);
+//! - plots as SVG images (per-study quality metrics, time per stage, annulus diameters, and
+//!   the Abaqus analyses' metrics when there are any);
 //! - a section per study with its export pictures, its flags (failed gates and failed stages
 //!   in red, warnings in amber) and each stage's status, time and error.
 //!
@@ -19,9 +20,11 @@
 //! The outputs read, per stage directory (the layout documented in `pipeline/COHORT.md`):
 //! `heart/heart.vtu` (Chamfer distance), `heart/heart.json` (warnings), `export/export.json`
 //! and its PNGs, `qc/qc.json`, `ca_mesh/ca_mesh.json`, `deck/deck.json`,
-//! `fea_check/summary.json`. They are read as loose JSON (a missing or renamed field shows as
+//! `fea_check/summary.json`, and the Abaqus metrics `<work_dir>/abaqus/<study>/**/tavr_metrics.json`
+//! ([`abaqus`]). They are read as loose JSON (a missing or renamed field shows as
 //! "—" instead of failing the report; NaN statistics are stored as `null`).
 
+pub mod abaqus;
 pub mod chamfer;
 mod facts;
 mod html;
@@ -225,7 +228,12 @@ pub fn write_report(
         input
             .studies
             .par_iter()
-            .map(|s| facts::collect(s, &opts.chamfer))
+            .map(|s| {
+                let mut f = facts::collect(s, &opts.chamfer);
+                f.abaqus = abaqus::read_jobs(&input.work_dir, &s.id, &mut f.flags);
+                f.flags.sort_by_key(|g| g.level);
+                f
+            })
             .collect()
     };
     let stem = out_html
@@ -425,5 +433,36 @@ mod tests {
             6,
             "5 plots + 1 picture"
         );
+    }
+
+    #[test]
+    fn abaqus_metrics_are_listed_plotted_and_a_dynamic_run_is_flagged() {
+        let d = tempfile::tempdir().expect("tmp");
+        let input = cohort(d.path());
+        json(
+            &d.path().join("abaqus/good"),
+            abaqus::METRICS_JSON,
+            serde_json::json!({ "format": 1, "ke_ie_ratio_max": 0.32, "ke_ie_ratio_final": 0.01,
+            "frame_radial_force_n": 38.25, "paravalvular_gap_area_mm2": 4.5 }),
+        );
+        let out = d.path().join("run/report.html");
+        let r = write_report(&input, &out, &ReportOptions::default()).expect("report");
+        let html = std::fs::read_to_string(&out).expect("read");
+        assert_eq!(
+            r.flagged, 2,
+            "the good study is flagged for its kinetic energy"
+        );
+        assert!(html.contains("kinetic energy reached 32 % of the internal energy"));
+        assert!(html.contains("<td>38.250</td>"), "{html}");
+        let files = d.path().join("run/report_files/plots");
+        for p in [
+            "ke_ie_ratio_max",
+            "ke_ie_ratio_final",
+            "frame_radial_force_n",
+            "paravalvular_gap_area_mm2",
+        ] {
+            assert!(files.join(format!("{p}.svg")).is_file(), "{p}");
+        }
+        assert!(!files.join("max_contact_pressure_lvot_mpa.svg").exists());
     }
 }

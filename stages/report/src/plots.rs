@@ -230,6 +230,15 @@ pub fn cohort_plots(
     if !cd.is_empty() {
         specs.push(("chamfer", "Chamfer distance to truth (mm)".into(), cd));
     }
+    for (key, title) in crate::abaqus::METRICS {
+        let v: Vec<f64> = facts
+            .iter()
+            .flat_map(|f| f.abaqus.iter().filter_map(|j| j.get(key)))
+            .collect();
+        if !v.is_empty() {
+            specs.push((key, title.to_string(), v));
+        }
+    }
     let mut out = Vec::new();
     for (name, title, values) in specs {
         let x = title
