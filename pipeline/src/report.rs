@@ -74,6 +74,9 @@ pub enum RunEvent<'a> {
     JobPlanned {
         study: &'a str,
         stage: &'a str,
+        /// The job's variant (`deck/<variant>` jobs only).
+        #[serde(skip_serializing_if = "Option::is_none")]
+        variant: Option<&'a str>,
         key: Option<&'a CacheKey>,
         decision: String,
     },
@@ -81,12 +84,18 @@ pub enum RunEvent<'a> {
     JobStarted {
         study: &'a str,
         stage: &'a str,
+        /// The job's variant (`deck/<variant>` jobs only).
+        #[serde(skip_serializing_if = "Option::is_none")]
+        variant: Option<&'a str>,
         key: Option<&'a CacheKey>,
     },
     /// A job reached its final state: the [`Outcome`]'s `status`, its fields and `duration_s`.
     JobFinished {
         study: &'a str,
         stage: &'a str,
+        /// The job's variant (`deck/<variant>` jobs only).
+        #[serde(skip_serializing_if = "Option::is_none")]
+        variant: Option<&'a str>,
         #[serde(flatten)]
         outcome: &'a Outcome,
     },
@@ -251,6 +260,9 @@ pub struct StudySummary {
 pub struct StageSummary {
     /// Stage id.
     pub stage: &'static str,
+    /// The variant a `deck/<variant>` job builds (COHORT.md, "Study variants").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub variant: Option<String>,
     /// `done`, `failed` or `skipped`.
     pub status: &'static str,
     /// Done without running (already in the store).
@@ -334,6 +346,7 @@ pub fn summarize(
         }
         st.stages.push(StageSummary {
             stage: job.stage,
+            variant: job.variant.clone(),
             status,
             cached,
             reason: if cached { None } else { reason },
@@ -341,7 +354,7 @@ pub fn summarize(
             error_kind,
             duration_s: o.duration_s.map(|d| (d * 1000.0).round() / 1000.0),
             key: job.key.as_ref().map(|k| k.0.clone()),
-            output: (status == "done").then(|| format!("studies/{}/{}", job.study, job.stage)),
+            output: (status == "done").then(|| format!("studies/{}/{}", job.study, job.name())),
         });
     }
     Summary {
@@ -416,7 +429,7 @@ impl Console {
                     s.started.get_or_insert_with(Instant::now);
                 }
                 if let Some(bar) = &self.bar {
-                    bar.set_message(format!("{}/{}", job.study, job.stage));
+                    bar.set_message(format!("{}/{}", job.study, job.name()));
                 }
             }
             ExecEvent::Finished { job, outcome, .. } => {
@@ -431,7 +444,7 @@ impl Console {
                 s.ran += usize::from(ran);
                 if let Status::Failed { error } = &outcome.status {
                     s.failure
-                        .get_or_insert_with(|| format!("{}: {}", job.stage, error.message));
+                        .get_or_insert_with(|| format!("{}: {}", job.name(), error.message));
                 }
                 if s.pending == 0 && (s.ran > 0 || s.failure.is_some()) {
                     let secs = s.started.map(|t| t.elapsed().as_secs_f64()).unwrap_or(0.0);
@@ -532,6 +545,7 @@ mod tests {
                 RunEvent::JobPlanned {
                     study: "s",
                     stage: "crop",
+                    variant: None,
                     key: Some(&key),
                     decision: "run".into(),
                 },
@@ -541,6 +555,7 @@ mod tests {
                 RunEvent::JobStarted {
                     study: "s",
                     stage: "crop",
+                    variant: None,
                     key: None,
                 },
                 serde_json::json!({"event": "job_started", "study": "s", "stage": "crop", "key": null}),
@@ -549,6 +564,7 @@ mod tests {
                 RunEvent::JobFinished {
                     study: "s",
                     stage: "crop",
+                    variant: None,
                     outcome: &done,
                 },
                 serde_json::json!({"event": "job_finished", "study": "s", "stage": "crop", "status": "done", "cached": false, "duration_s": 1.5}),
@@ -557,6 +573,7 @@ mod tests {
                 RunEvent::JobFinished {
                     study: "s",
                     stage: "crop",
+                    variant: None,
                     outcome: &failed,
                 },
                 serde_json::json!({"event": "job_finished", "study": "s", "stage": "crop", "status": "failed", "error": {"kind": "invalid_input", "message": "bad"}, "duration_s": null}),

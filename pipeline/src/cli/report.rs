@@ -111,12 +111,9 @@ pub fn write(
     let plan = plan::plan(cohort, registry, &store, &digests, &PlanOptions::default())
         .map_err(ExpectedError::from)?;
     let durations = recorded_durations(&store);
-    let stage_ids: Vec<String> = registry
-        .ids()
-        .into_iter()
-        .filter(|id| plan.jobs.iter().any(|j| j.stage == *id))
-        .map(str::to_string)
-        .collect();
+    // A stage's variants are columns of their own (`deck/d3-auto`); the report reads the
+    // summaries of a stage by its id, so a study with deck variants shows no `deck` figures.
+    let stage_ids: Vec<String> = plan.columns(registry);
 
     // Study-major, stages topological: a job's upstream jobs have their state already.
     let mut states: Vec<Option<tavr_report::StageState>> = Vec::with_capacity(plan.jobs.len());
@@ -135,7 +132,7 @@ pub fn write(
                 error: format!("blocked: {error}"),
             }),
             Action::Run { .. } if upstream_bad.is_some() => {
-                let up = upstream_bad.map_or("", |&d| plan.jobs[d].stage);
+                let up = upstream_bad.map_or(String::new(), |&d| plan.jobs[d].name());
                 Some(S::Skipped {
                     reason: format!("upstream `{up}` did not finish"),
                 })
@@ -175,7 +172,7 @@ pub fn write(
                             .copied()
                     });
                     st.clone().map(|state| tavr_report::StageInput {
-                        stage: j.stage.to_string(),
+                        stage: j.name(),
                         state,
                         duration_s,
                     })

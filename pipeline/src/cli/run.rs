@@ -116,6 +116,7 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
         record.event(&RunEvent::JobPlanned {
             study: &j.study,
             stage: j.stage,
+            variant: j.variant.as_deref(),
             key: j.key.as_ref(),
             decision: j.action.to_string(),
         });
@@ -136,11 +137,13 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
             ExecEvent::Started { job, .. } => record.event(&RunEvent::JobStarted {
                 study: &job.study,
                 stage: job.stage,
+                variant: job.variant.as_deref(),
                 key: job.key.as_ref(),
             }),
             ExecEvent::Finished { job, outcome, .. } => record.event(&RunEvent::JobFinished {
                 study: &job.study,
                 stage: job.stage,
+                variant: job.variant.as_deref(),
                 outcome,
             }),
         }
@@ -149,13 +152,15 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
     // Keep `studies/<id>/<stage>` true: done jobs link to their entry, anything else has no
     // link (an old one would show outputs that no longer match the cohort).
     for (job, o) in plan.jobs.iter().zip(&outcomes) {
+        let name = job.name();
         let linked = match (&o.status, &job.key) {
-            (Status::Done { .. }, Some(key)) => store.link_study(&job.study, job.stage, key),
-            _ => store.unlink_study(&job.study, job.stage),
+            (Status::Done { .. }, Some(key)) => store.link_study(&job.study, &name, key),
+            _ => store.unlink_study(&job.study, &name),
         };
-        linked
-            .with_context(|| format!("failed to update the link of {}/{}", job.study, job.stage))?;
+        linked.with_context(|| format!("failed to update the link of {}/{name}", job.study))?;
     }
+    exec::prune_variant_links(&store, &plan)
+        .context("failed to remove the links of variants the cohort no longer asks for")?;
 
     let failed = outcomes
         .iter()

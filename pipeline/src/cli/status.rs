@@ -40,11 +40,7 @@ pub fn run(args: &StatusArgs, registry: &'static Registry) -> anyhow::Result<u8>
         println!("note: {note}");
     }
     // Columns: the stages this cohort plans (unconfigured ones are left out, see the notes).
-    let stages: Vec<&str> = registry
-        .ids()
-        .into_iter()
-        .filter(|id| plan.jobs.iter().any(|j| j.stage == *id))
-        .collect();
+    let stages: Vec<String> = plan.columns(registry);
     let width = cohort
         .studies
         .iter()
@@ -59,11 +55,16 @@ pub fn run(args: &StatusArgs, registry: &'static Registry) -> anyhow::Result<u8>
         .collect();
     println!("{:<width$}  {}", "study", header.join("  ").trim_end());
     for study in &cohort.studies {
-        let cells: Vec<String> = plan
-            .jobs
+        let cells: Vec<String> = stages
             .iter()
-            .filter(|j| j.study == study.info.id)
-            .map(|j| {
+            .map(|name| {
+                let Some(j) = plan
+                    .jobs
+                    .iter()
+                    .find(|j| j.study == study.info.id && j.name() == *name)
+                else {
+                    return format!("{:<w$}", "-", w = name.len().max(7));
+                };
                 let cell = match &j.action {
                     Action::Fresh => {
                         done += 1;
@@ -75,7 +76,7 @@ pub fn run(args: &StatusArgs, registry: &'static Registry) -> anyhow::Result<u8>
                     | Action::Blocked { .. } => "FAILED",
                     _ => "pending",
                 };
-                format!("{cell:<w$}", w = j.stage.len().max(7))
+                format!("{cell:<w$}", w = name.len().max(7))
             })
             .collect();
         println!("{:<width$}  {}", study.info.id, cells.join("  ").trim_end());
@@ -91,7 +92,7 @@ pub fn run(args: &StatusArgs, registry: &'static Registry) -> anyhow::Result<u8>
         println!("\n{done}/{} jobs done; to run next:", plan.jobs.len());
     }
     for j in pending {
-        println!("  {}/{}: {}", j.study, j.stage, j.action);
+        println!("  {}/{}: {}", j.study, j.name(), j.action);
     }
     if let Ok(target) = std::fs::read_link(store.runs_dir().join("latest")) {
         println!(

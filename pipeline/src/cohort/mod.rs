@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use serde::de::{DeserializeSeed, Error as _, MapAccess, Visitor};
 use serde::{Deserialize, Deserializer};
 
-use crate::stages::{Registry, StudyInfo};
+use crate::stages::{Registry, StudyInfo, VariantGrid};
 use tavr_train::labels::Truth;
 
 /// A loaded, validated cohort. Every path is absolute.
@@ -537,8 +537,26 @@ pub fn validate_study_id(id: &str) -> Result<(), &'static str> {
 }
 
 impl Cohort {
-    /// Cohort options for `stage` merged with the study's overrides (shallow, per field).
+    /// Cohort options for `stage` merged with the study's overrides (shallow, per field),
+    /// without the stage's `variants` grid ([`Cohort::variants_for`]).
     pub fn options_for(&self, study: &Study, stage: &str) -> serde_json::Value {
+        let mut merged = self.merged_options(study, stage);
+        merged.remove(VARIANTS);
+        serde_json::Value::Object(merged)
+    }
+
+    /// The `variants` grid of `stage` for `study`: the study's own, else the cohort's (a
+    /// study's `variants` replaces the cohort's whole grid); `None` without one.
+    pub fn variants_for(&self, study: &Study, stage: &str) -> Option<VariantGrid> {
+        let grid = self.merged_options(study, stage).remove(VARIANTS)?;
+        serde_json::from_value(grid).ok()
+    }
+
+    fn merged_options(
+        &self,
+        study: &Study,
+        stage: &str,
+    ) -> serde_json::Map<String, serde_json::Value> {
         let mut merged = match self.stages.get(stage) {
             Some(serde_json::Value::Object(m)) => m.clone(),
             _ => serde_json::Map::new(),
@@ -548,7 +566,7 @@ impl Cohort {
                 merged.insert(k.clone(), v.clone());
             }
         }
-        serde_json::Value::Object(merged)
+        merged
     }
 }
 
@@ -617,6 +635,21 @@ impl<'de> Visitor<'de> for OptionsSeed<'_> {
         let fields = self.stage.param_fields();
         let mut out = serde_json::Map::new();
         while let Some(key) = map.next_key::<String>()? {
+            if key == VARIANTS && self.stage.takes_variants() {
+                let grid: BTreeMap<String, Vec<RawScalar>> = map.next_value()?;
+                let grid: VariantGrid = grid
+                    .into_iter()
+                    .map(|(axis, v)| (axis, v.into_iter().map(|s| s.0).collect()))
+                    .collect();
+                // Checked now, while the YAML position points at it; the planner expands it
+                // again over the study's merged options.
+                self.stage
+                    .variants(&serde_json::Value::Object(out.clone()), &grid)
+                    .map_err(|e| A::Error::custom(format!("stage `{}` {e}", self.stage.id())))?;
+                let grid = serde_json::to_value(&grid).map_err(A::Error::custom)?;
+                out.insert(key, grid);
+                continue;
+            }
             if !fields.contains(&key.as_str()) {
                 return Err(A::Error::unknown_field(&key, fields));
             }
@@ -631,6 +664,30 @@ impl<'de> Visitor<'de> for OptionsSeed<'_> {
             out.insert(key, value);
         }
         Ok(serde_json::Value::Object(out))
+    }
+}
+
+/// The stage option holding a variant grid (`stages.deck.variants`).
+pub const VARIANTS: &str = "variants";
+
+/// A scalar as written: YAML reads a plain `+1` as the number 1, but a variant grid's
+/// `device_size: +1` is a step, so its values are taken as their text (`deserialize_str`
+/// yields a plain scalar's text whatever type it resolves to).
+struct RawScalar(String);
+
+impl<'de> Deserialize<'de> for RawScalar {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<RawScalar, D::Error> {
+        struct Text;
+        impl Visitor<'_> for Text {
+            type Value = RawScalar;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a number or a word")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<RawScalar, E> {
+                Ok(RawScalar(v.to_owned()))
+            }
+        }
+        d.deserialize_str(Text)
     }
 }
 

@@ -7,7 +7,7 @@
 //! unless `--fail-fast`.
 
 use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+use std::collections::{BTreeMap, BinaryHeap};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -176,7 +176,7 @@ pub fn execute(
                 let worker_tx = tx.clone();
                 let store = store.clone();
                 let spawned = std::thread::Builder::new()
-                    .name(format!("{}/{}", job.study, job.stage))
+                    .name(format!("{}/{}", job.study, job.name()))
                     .spawn_scoped(scope, move || {
                         let t0 = Instant::now();
                         let result = run_job(registry, &store, job);
@@ -331,18 +331,37 @@ fn attempt(registry: &Registry, store: &Store, job: &Job) -> Result<(), StageErr
         let _ = std::fs::remove_dir_all(&tmp);
         StageError::external(e).context("cannot publish the job's outputs")
     })?;
+    let name = job.name();
     store
-        .link_study(&job.study, job.stage, key)
+        .link_study(&job.study, &name, key)
         .map_err(io("cannot link studies/<id>/<stage>"))?;
     store
-        .record_last_key(&job.study, job.stage, parts, None)
+        .record_last_key(&job.study, &name, parts, None)
         .map_err(io("cannot write the last-key record"))?;
     Ok(())
 }
 
 fn record_failure(store: &Store, job: &Job, error: &StageError) {
+    let name = job.name();
     if let Some(parts) = &job.parts {
-        let _ = store.record_last_key(&job.study, job.stage, parts, Some(error.message.clone()));
+        let _ = store.record_last_key(&job.study, &name, parts, Some(error.message.clone()));
     }
-    let _ = store.unlink_study(&job.study, job.stage);
+    let _ = store.unlink_study(&job.study, &name);
+}
+
+/// Removes the `studies/<id>/<stage>/<variant>` links of variants `plan` no longer has (for
+/// every study × stage with variant jobs in it).
+pub fn prune_variant_links(store: &Store, plan: &Plan) -> std::io::Result<()> {
+    let mut keep: BTreeMap<(&str, &str), std::collections::BTreeSet<&str>> = BTreeMap::new();
+    for j in &plan.jobs {
+        if let Some(v) = &j.variant {
+            keep.entry((j.study.as_str(), j.stage))
+                .or_default()
+                .insert(v);
+        }
+    }
+    for ((study, stage), names) in &keep {
+        store.prune_variant_links(study, stage, names)?;
+    }
+    Ok(())
 }

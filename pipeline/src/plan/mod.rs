@@ -41,6 +41,10 @@ pub struct Job {
     pub study: String,
     /// Stage id.
     pub stage: &'static str,
+    /// The variant of the stage's `variants` grid this job builds (COHORT.md, "Study
+    /// variants"); `None` for the stage's one job.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub variant: Option<String>,
     /// Cache key, when it could be computed.
     pub key: Option<CacheKey>,
     /// Its parts.
@@ -58,6 +62,22 @@ pub struct Job {
     /// What a worker needs, for jobs that run.
     #[serde(skip)]
     pub spec: Option<JobSpec>,
+}
+
+impl Job {
+    /// The job's name within its study: the stage id, or `<stage>/<variant>` (`deck/d3-auto`).
+    /// Its `studies/<id>/<name>` link and `state/<id>/<name>.json` record are keyed by it.
+    pub fn name(&self) -> String {
+        job_name(self.stage, self.variant.as_deref())
+    }
+}
+
+/// `stage`, or `stage/variant`: [`Job::name`].
+pub fn job_name(stage: &str, variant: Option<&str>) -> String {
+    match variant {
+        Some(v) => format!("{stage}/{v}"),
+        None => stage.to_string(),
+    }
 }
 
 /// The decision for one job.
@@ -260,7 +280,17 @@ pub fn plan(
         &model_file_is_read,
     )?;
 
-    let force_process = cohort.resources.isolation == IsolationChoice::Process;
+    let ctx = PlanContext {
+        cohort,
+        store,
+        digests,
+        selected: &selected,
+        forced: &forced,
+        force: &opts.force,
+        bundle: bundle.as_ref(),
+        weights: weights.as_ref(),
+        force_process: cohort.resources.isolation == IsolationChoice::Process,
+    };
     let mut jobs: Vec<Job> = Vec::new();
     for (si, study) in cohort.studies.iter().enumerate() {
         let mut source: Option<Result<SourceKey, String>> = None;
@@ -276,162 +306,222 @@ pub fn plan(
                 .iter()
                 .filter_map(|u| by_stage.get(u).copied())
                 .collect();
-            let isolation = if force_process {
-                Isolation::Process
-            } else {
-                stage.isolation()
-            };
-            let mut job = Job {
-                study_index: si,
-                study: study.info.id.clone(),
-                stage: id,
-                key: None,
-                parts: None,
-                deps: deps.clone(),
-                resources: stage.resources(),
-                isolation,
-                action: Action::NotSelected,
-                spec: None,
-            };
             by_stage.insert(id, jobs.len());
-            let params = stage
-                .bind(&cohort.options_for(study, id), Some(&study.info))
-                .map_err(|message| PlanError::Params {
-                    study: study.info.id.clone(),
-                    stage: id,
-                    message,
-                })?;
-            let params = key::canonical(&params);
-            let src = if stage.reads().ct {
-                let s = source.get_or_insert_with(|| {
-                    digests
-                        .ct(&study.info.ct, &study.info.read_options())
-                        .map(|blake3| SourceKey {
-                            blake3,
-                            frame: study.info.frame,
-                        })
-                        .map_err(|e| format!("cannot read CT `{}`: {e}", study.info.ct.display()))
-                });
-                match s {
-                    Ok(s) => Some(s.clone()),
-                    Err(e) => {
-                        if selected.contains(id) {
-                            job.action = Action::Blocked { error: e.clone() };
-                        }
-                        jobs.push(job);
-                        continue;
-                    }
-                }
-            } else {
-                None
-            };
-            let mut upstream = BTreeMap::new();
-            let mut upstream_blocked = None;
-            for &d in &deps {
-                match &jobs[d].key {
-                    Some(k) => {
-                        upstream.insert(jobs[d].stage.to_string(), k.clone());
-                    }
-                    None => upstream_blocked = Some(jobs[d].stage),
-                }
-            }
-            if let Some(up) = upstream_blocked {
-                if selected.contains(id) {
-                    job.action = Action::Blocked {
-                        error: format!("upstream `{up}` cannot run"),
-                    };
-                }
+            for (variant, params) in bound_params(cohort, registry, study, stage)? {
+                let job = ctx.job(si, study, stage, variant, params, &deps, &mut source, &jobs);
                 jobs.push(job);
-                continue;
             }
-            let parts = KeyParts {
-                key_format: KEY_FORMAT,
-                stage: id.to_string(),
-                stage_version: stage.version(),
-                study: study.info.id.clone(),
-                params: key::without_file_paths(&params),
-                source: src,
-                bundle: if stage.reads().bundle {
-                    bundle.as_ref().map(|b| b.1.clone())
-                } else {
-                    None
-                },
-                weights: if stage.reads().weights {
-                    weights.as_ref().map(|w| w.1.clone())
-                } else {
-                    None
-                },
-                cohort: stage.reads().cohort.then(|| cohort.name.clone()),
-                upstream,
-            };
-            let key = parts.key();
-            let upstream_forced = deps
-                .iter()
-                .map(|&d| &jobs[d])
-                .find(|j| forced.contains(j.stage))
-                .map(|j| j.stage);
-            let lookup = store.lookup(&key);
-            job.action = if !selected.contains(id) {
-                if matches!(lookup, Lookup::Done(_)) {
-                    Action::Fresh
-                } else {
-                    Action::NotSelected
-                }
-            } else if opts.force.iter().any(|f| f == id) {
-                Action::Run {
-                    reason: Reason::Forced,
-                }
-            } else if let Some(up) = upstream_forced {
-                Action::Run {
-                    reason: Reason::UpstreamForced {
-                        stage: up.to_string(),
-                    },
-                }
-            } else {
-                match lookup {
-                    Lookup::Done(_) => Action::Fresh,
-                    Lookup::Corrupt(detail) => Action::Run {
-                        reason: Reason::RecordCorrupt { detail },
-                    },
-                    Lookup::Absent => Action::Run {
-                        reason: why_absent(store, &study.info.id, id, &parts, &key),
-                    },
-                }
-            };
-            if matches!(job.action, Action::Run { .. }) {
-                job.spec = Some(JobSpec {
-                    stage: id.to_string(),
-                    study: study.info.clone(),
-                    params,
-                    upstream: deps
-                        .iter()
-                        .filter_map(|&d| {
-                            jobs[d]
-                                .key
-                                .as_ref()
-                                .map(|k| (jobs[d].stage.to_string(), store.out_dir(k)))
-                        })
-                        .collect(),
-                    bundle: if stage.reads().bundle {
-                        bundle.as_ref().map(|b| b.0.clone())
-                    } else {
-                        None
-                    },
-                    weights: if stage.reads().weights {
-                        weights.as_ref().map(|w| w.0.clone())
-                    } else {
-                        None
-                    },
-                    cohort: parts.cohort.clone(),
-                    source_blake3: parts.source.as_ref().map(|s| s.blake3.clone()),
-                });
-            }
-            job.key = Some(key);
-            job.parts = Some(parts);
-            jobs.push(job);
         }
     }
     Ok(Plan { jobs, notes })
+}
+
+/// What every job of a plan is planned against.
+struct PlanContext<'a> {
+    cohort: &'a Cohort,
+    store: &'a Store,
+    digests: &'a DigestCache,
+    selected: &'a std::collections::BTreeSet<&'static str>,
+    forced: &'a std::collections::BTreeSet<&'static str>,
+    force: &'a [String],
+    bundle: Option<&'a (PathBuf, String)>,
+    weights: Option<&'a (PathBuf, String)>,
+    force_process: bool,
+}
+
+/// The canonical params of a study × stage's jobs: one job, or with a `variants` grid one per
+/// variant (with its name), in the grid's order.
+fn bound_params(
+    cohort: &Cohort,
+    registry: &Registry,
+    study: &crate::cohort::Study,
+    stage: &dyn crate::stages::ErasedStage,
+) -> Result<Vec<(Option<String>, serde_json::Value)>, PlanError> {
+    let id = stage.id();
+    let err = |message: String| PlanError::Params {
+        study: study.info.id.clone(),
+        stage: id,
+        message,
+    };
+    let options = cohort.options_for(study, id);
+    let options: Vec<(Option<String>, serde_json::Value)> = match cohort.variants_for(study, id) {
+        None => vec![(None, options)],
+        Some(grid) => {
+            if let Some(down) = registry.stages().find(|s| s.upstream().contains(&id)) {
+                return Err(err(format!(
+                    "`variants`: stage `{}` reads this stage's output, so it cannot have variants",
+                    down.id()
+                )));
+            }
+            stage
+                .variants(&options, &grid)
+                .map_err(&err)?
+                .into_iter()
+                .map(|v| (Some(v.name), v.options))
+                .collect()
+        }
+    };
+    options
+        .into_iter()
+        .map(|(variant, o)| {
+            let params = stage
+                .bind(&o, Some(&study.info))
+                .map_err(|m| match &variant {
+                    Some(v) => err(format!("variant `{v}`: {m}")),
+                    None => err(m),
+                })?;
+            Ok((variant, key::canonical(&params)))
+        })
+        .collect()
+}
+
+impl PlanContext<'_> {
+    /// Plans one job: its key from its params, source, shared inputs and upstream keys, and
+    /// what to do about it.
+    #[allow(clippy::too_many_arguments)]
+    fn job(
+        &self,
+        si: usize,
+        study: &crate::cohort::Study,
+        stage: &dyn crate::stages::ErasedStage,
+        variant: Option<String>,
+        params: serde_json::Value,
+        deps: &[usize],
+        source: &mut Option<Result<SourceKey, String>>,
+        jobs: &[Job],
+    ) -> Job {
+        let id = stage.id();
+        let mut job = Job {
+            study_index: si,
+            study: study.info.id.clone(),
+            stage: id,
+            variant,
+            key: None,
+            parts: None,
+            deps: deps.to_vec(),
+            resources: stage.resources(),
+            isolation: if self.force_process {
+                Isolation::Process
+            } else {
+                stage.isolation()
+            },
+            action: Action::NotSelected,
+            spec: None,
+        };
+        let selected = self.selected.contains(id);
+        let src = if stage.reads().ct {
+            let s = source.get_or_insert_with(|| {
+                self.digests
+                    .ct(&study.info.ct, &study.info.read_options())
+                    .map(|blake3| SourceKey {
+                        blake3,
+                        frame: study.info.frame,
+                    })
+                    .map_err(|e| format!("cannot read CT `{}`: {e}", study.info.ct.display()))
+            });
+            match s {
+                Ok(s) => Some(s.clone()),
+                Err(e) => {
+                    if selected {
+                        job.action = Action::Blocked { error: e.clone() };
+                    }
+                    return job;
+                }
+            }
+        } else {
+            None
+        };
+        // The last upstream job without a key is the one named.
+        if let Some(&d) = deps.iter().rev().find(|&&d| jobs[d].key.is_none()) {
+            if selected {
+                job.action = Action::Blocked {
+                    error: format!("upstream `{}` cannot run", jobs[d].stage),
+                };
+            }
+            return job;
+        }
+        let upstream: BTreeMap<String, CacheKey> = deps
+            .iter()
+            .filter_map(|&d| jobs[d].key.clone().map(|k| (jobs[d].stage.to_string(), k)))
+            .collect();
+        let reads = stage.reads();
+        let parts = KeyParts {
+            key_format: KEY_FORMAT,
+            stage: id.to_string(),
+            stage_version: stage.version(),
+            study: study.info.id.clone(),
+            params: key::without_file_paths(&params),
+            source: src,
+            bundle: self.bundle.filter(|_| reads.bundle).map(|b| b.1.clone()),
+            weights: self.weights.filter(|_| reads.weights).map(|w| w.1.clone()),
+            cohort: reads.cohort.then(|| self.cohort.name.clone()),
+            upstream,
+        };
+        let key = parts.key();
+        job.action = self.action(&job, &parts, &key, jobs);
+        if matches!(job.action, Action::Run { .. }) {
+            job.spec = Some(JobSpec {
+                stage: id.to_string(),
+                study: study.info.clone(),
+                params,
+                upstream: deps
+                    .iter()
+                    .filter_map(|&d| {
+                        jobs[d]
+                            .key
+                            .as_ref()
+                            .map(|k| (jobs[d].stage.to_string(), self.store.out_dir(k)))
+                    })
+                    .collect(),
+                bundle: self.bundle.filter(|_| reads.bundle).map(|b| b.0.clone()),
+                weights: self.weights.filter(|_| reads.weights).map(|w| w.0.clone()),
+                cohort: parts.cohort.clone(),
+                source_blake3: parts.source.as_ref().map(|s| s.blake3.clone()),
+            });
+        }
+        job.key = Some(key);
+        job.parts = Some(parts);
+        job
+    }
+
+    /// Fresh, or why the job runs (`--only`, `--force`, the store and the last record).
+    fn action(&self, job: &Job, parts: &KeyParts, key: &CacheKey, jobs: &[Job]) -> Action {
+        let id = job.stage;
+        let upstream_forced = job
+            .deps
+            .iter()
+            .map(|&d| &jobs[d])
+            .find(|j| self.forced.contains(j.stage))
+            .map(|j| j.stage);
+        let lookup = self.store.lookup(key);
+        if !self.selected.contains(id) {
+            if matches!(lookup, Lookup::Done(_)) {
+                Action::Fresh
+            } else {
+                Action::NotSelected
+            }
+        } else if self.force.iter().any(|f| f == id) {
+            Action::Run {
+                reason: Reason::Forced,
+            }
+        } else if let Some(up) = upstream_forced {
+            Action::Run {
+                reason: Reason::UpstreamForced {
+                    stage: up.to_string(),
+                },
+            }
+        } else {
+            match lookup {
+                Lookup::Done(_) => Action::Fresh,
+                Lookup::Corrupt(detail) => Action::Run {
+                    reason: Reason::RecordCorrupt { detail },
+                },
+                Lookup::Absent => Action::Run {
+                    reason: why_absent(self.store, &job.study, &job.name(), parts, key),
+                },
+            }
+        }
+    }
 }
 
 /// Whether a file of the template bundle (path relative to it) enters its digest: all but the
@@ -481,17 +571,33 @@ impl Plan {
             .count()
     }
 
+    /// The job names the plan has, stage by stage in `registry` order, each stage's variants
+    /// in plan order: the columns of `status` and of the report (without variants, the ids of
+    /// the planned stages).
+    pub fn columns(&self, registry: &Registry) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for id in registry.ids() {
+            for j in self.jobs.iter().filter(|j| j.stage == id) {
+                let name = j.name();
+                if !out.contains(&name) {
+                    out.push(name);
+                }
+            }
+        }
+        out
+    }
+
     /// The human `--explain` text: one line per job.
     pub fn explain(&self) -> String {
         let width = self
             .jobs
             .iter()
-            .map(|j| j.study.len() + j.stage.len() + 1)
+            .map(|j| j.study.len() + j.name().len() + 1)
             .max()
             .unwrap_or(0);
         let mut out = String::new();
         for j in &self.jobs {
-            let name = format!("{}/{}", j.study, j.stage);
+            let name = format!("{}/{}", j.study, j.name());
             let mut line = j.action.to_string();
             // Say when a changed upstream is itself re-running in this plan.
             if let Action::Run {

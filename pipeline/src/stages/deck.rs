@@ -4,7 +4,9 @@
 
 use std::path::Path;
 
-use super::{JobContext, Reads, Stage, StageError, StageErrorKind};
+use super::{JobContext, Reads, Stage, StageError, StageErrorKind, Variant, VariantGrid};
+
+mod variants;
 
 /// The `deck` stage.
 pub struct Deck;
@@ -73,6 +75,15 @@ impl Stage for Deck {
         cohort: true,
         ..Reads::NONE
     };
+
+    // `deck.variants`: a grid of depths and device sizes per study (`variants.rs`).
+    const VARIANTS: bool = true;
+
+    fn variants(options: &serde_json::Value, grid: &VariantGrid) -> Result<Vec<Variant>, String> {
+        let v = variants::expand(options, grid)?;
+        variants::check_devices(&v)?;
+        Ok(v)
+    }
 
     fn run(ctx: &JobContext<'_, Self::Params>, out_dir: &Path) -> Result<(), StageError> {
         let (mesh, qc) = checked(ctx)?;

@@ -143,8 +143,34 @@ pub trait Stage: Send + Sync + 'static {
     /// params. Runs at plan time, so whatever it sets is part of the cache key.
     fn apply_study(_params: &mut Self::Params, _study: &StudyInfo) {}
 
+    /// Whether the stage takes a `variants:` grid in its options (COHORT.md, "Study
+    /// variants"): one job per variant, each with its own params and cache key, published as
+    /// `studies/<id>/<stage>/<variant>`. Only a stage no other stage reads can take one.
+    const VARIANTS: bool = false;
+
+    /// The variants of `grid` with their options: `options` (the study's merged options,
+    /// without `variants`) with each variant's values applied. Called only when
+    /// [`Stage::VARIANTS`] is set; errors name the axis and value.
+    fn variants(_options: &serde_json::Value, _grid: &VariantGrid) -> Result<Vec<Variant>, String> {
+        Err(format!("stage `{}` takes no `variants`", Self::ID))
+    }
+
     /// Runs one job, writing only into `out_dir` (which exists and is empty).
     fn run(ctx: &JobContext<'_, Self::Params>, out_dir: &Path) -> Result<(), StageError>;
+}
+
+/// A `variants:` grid as written: axis → its values, each the scalar's text as written in the
+/// cohort file (`+1` stays `+1`; YAML would read it as the number 1).
+pub type VariantGrid = BTreeMap<String, Vec<String>>;
+
+/// One variant of a stage's grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Variant {
+    /// Its name, a directory name (`d3-auto`): the job's output is
+    /// `studies/<id>/<stage>/<name>`.
+    pub name: String,
+    /// The stage's options for it (bound to params by the planner like any options).
+    pub options: serde_json::Value,
 }
 
 /// What a stage may know about its study. Serializable: it crosses into `exec-job`.
@@ -368,6 +394,14 @@ pub trait ErasedStage: Send + Sync {
     fn isolation(&self) -> Isolation;
     /// Field names of the params struct (for cohort-file errors).
     fn param_fields(&self) -> &'static [&'static str];
+    /// [`Stage::VARIANTS`].
+    fn takes_variants(&self) -> bool;
+    /// [`Stage::variants`].
+    fn variants(
+        &self,
+        options: &serde_json::Value,
+        grid: &VariantGrid,
+    ) -> Result<Vec<Variant>, String>;
     /// Deserializes `value` (a possibly partial object) as params, applies the study and
     /// returns the canonical JSON of the result.
     fn bind(
@@ -407,6 +441,19 @@ impl<S: Stage> ErasedStage for Erased<S> {
     }
     fn param_fields(&self) -> &'static [&'static str] {
         fields::struct_fields::<S::Params>()
+    }
+    fn takes_variants(&self) -> bool {
+        S::VARIANTS
+    }
+    fn variants(
+        &self,
+        options: &serde_json::Value,
+        grid: &VariantGrid,
+    ) -> Result<Vec<Variant>, String> {
+        if !S::VARIANTS {
+            return Err(format!("stage `{}` takes no `variants`", S::ID));
+        }
+        S::variants(options, grid)
     }
     fn bind(
         &self,

@@ -92,12 +92,12 @@ impl Store {
         self.root.join("store").join(".tmp")
     }
 
-    /// `studies/<id>/<stage>`.
+    /// `studies/<id>/<name>` (a job's name: `deck`, or `deck/<variant>`).
     pub fn study_link(&self, study: &str, stage: &str) -> PathBuf {
         self.root.join("studies").join(study).join(stage)
     }
 
-    /// `state/<study>/<stage>.json`.
+    /// `state/<study>/<name>.json` (a variant's: `state/<study>/deck/<variant>.json`).
     pub fn last_key_path(&self, study: &str, stage: &str) -> PathBuf {
         self.root
             .join("state")
@@ -177,7 +177,18 @@ impl Store {
         ];
         for top in ["state", "studies"] {
             if let Ok(rd) = std::fs::read_dir(self.root.join(top)) {
-                dirs.extend(rd.flatten().map(|e| e.path()));
+                for study in rd.flatten().map(|e| e.path()) {
+                    // A stage's variants live one level down (`studies/<id>/deck/<variant>`).
+                    if let Ok(inner) = std::fs::read_dir(&study) {
+                        dirs.extend(
+                            inner
+                                .flatten()
+                                .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
+                                .map(|e| e.path()),
+                        );
+                    }
+                    dirs.push(study);
+                }
             }
         }
         // A run killed while writing `runs/<id>/plan.json` or `summary.json` (or a submission's
@@ -259,33 +270,83 @@ impl Store {
         Ok(record)
     }
 
-    /// Points `studies/<id>/<stage>` at the entry's `out/` (relative symlink, replaced
-    /// atomically).
-    pub fn link_study(&self, study: &str, stage: &str, key: &CacheKey) -> std::io::Result<()> {
-        let link = self.study_link(study, stage);
+    /// Points `studies/<id>/<name>` at the entry's `out/` (relative symlink, replaced
+    /// atomically). `name` is a job's name: a stage id, or `<stage>/<variant>`, whose link
+    /// lives in the real directory `studies/<id>/<stage>/` (a link left there by the stage's
+    /// one job before it had variants is removed first, and the other way round).
+    pub fn link_study(&self, study: &str, name: &str, key: &CacheKey) -> std::io::Result<()> {
+        let link = self.study_link(study, name);
         let dir = link
             .parent()
             .ok_or_else(|| std::io::Error::other("link has no parent"))?;
+        if std::fs::symlink_metadata(dir).is_ok_and(|m| m.file_type().is_symlink()) {
+            std::fs::remove_file(dir)?;
+        }
         std::fs::create_dir_all(dir)?;
-        let target = Path::new("../../store")
+        if std::fs::symlink_metadata(&link).is_ok_and(|m| m.is_dir()) {
+            std::fs::remove_dir_all(&link)?;
+        }
+        let mut target = PathBuf::from("../..");
+        for _ in 1..Path::new(name).components().count() {
+            target.push("..");
+        }
+        let target = target
+            .join("store")
             .join(key.0.get(..2).unwrap_or("xx"))
             .join(&key.0)
             .join("out");
         if std::fs::read_link(&link).ok().as_deref() == Some(target.as_path()) {
             return Ok(());
         }
-        let tmp = dir.join(format!("{TEMP_PREFIX}{stage}.link.{}", std::process::id()));
+        let file = link
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let tmp = dir.join(format!("{TEMP_PREFIX}{file}.link.{}", std::process::id()));
         let _ = std::fs::remove_file(&tmp);
         std::os::unix::fs::symlink(&target, &tmp)?;
         std::fs::rename(&tmp, &link)
     }
 
-    /// Removes `studies/<id>/<stage>` if present.
-    pub fn unlink_study(&self, study: &str, stage: &str) -> std::io::Result<()> {
-        match std::fs::remove_file(self.study_link(study, stage)) {
+    /// Removes `studies/<id>/<name>` if present (a directory of variant links too: they
+    /// only hold links, whose targets stay).
+    pub fn unlink_study(&self, study: &str, name: &str) -> std::io::Result<()> {
+        let link = self.study_link(study, name);
+        let r = match std::fs::symlink_metadata(&link) {
+            Ok(m) if m.is_dir() => std::fs::remove_dir_all(&link),
+            _ => std::fs::remove_file(&link),
+        };
+        match r {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
             _ => Ok(()),
         }
+    }
+
+    /// Removes the variant links of `studies/<id>/<stage>/` whose names are not in `keep`
+    /// (a grid that lost a value), and the directory once it holds none.
+    pub fn prune_variant_links(
+        &self,
+        study: &str,
+        stage: &str,
+        keep: &std::collections::BTreeSet<&str>,
+    ) -> std::io::Result<()> {
+        let dir = self.study_link(study, stage);
+        if !std::fs::symlink_metadata(&dir).is_ok_and(|m| m.is_dir()) {
+            return Ok(());
+        }
+        let mut left = 0;
+        for e in std::fs::read_dir(&dir)?.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if keep.contains(name.as_str()) {
+                left += 1;
+            } else if e.file_type().is_ok_and(|t| t.is_symlink()) {
+                std::fs::remove_file(e.path())?;
+            }
+        }
+        if left == 0 {
+            let _ = std::fs::remove_dir(&dir);
+        }
+        Ok(())
     }
 
     /// The last-key record of a study × stage (unreadable → `None`).

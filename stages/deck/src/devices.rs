@@ -67,6 +67,16 @@ pub struct DeviceChoice {
     pub family: Option<String>,
     /// A fixed size (mm) of the family; without it the size is chosen from the annulus.
     pub size_mm: Option<f64>,
+    /// Sizes up (positive) or down (negative) in the family from the size chosen from the
+    /// annulus (a study variant's `device_size: +1`); 0, the default, is that size. Refused
+    /// with a fixed `size_mm`, and when the family has no such size. Left out of the
+    /// serialised params when 0, so the params (and cache keys) without it are unchanged.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub size_step: i32,
+}
+
+fn is_zero(v: &i32) -> bool {
+    *v == 0
 }
 
 impl DeviceChoice {
@@ -74,6 +84,7 @@ impl DeviceChoice {
     /// `pipeline validate` checks before any study runs.
     pub fn check(&self) -> Result<(), DeckError> {
         let fam = family(self.family.as_deref().unwrap_or(DEFAULT_FAMILY))?;
+        self.check_step()?;
         match self.size_mm {
             Some(want) if !fam.sizes.iter().any(|s| (s.size_mm - want).abs() < 1e-9) => {
                 Err(DeckError::Param {
@@ -94,6 +105,22 @@ impl DeviceChoice {
     }
 }
 
+impl DeviceChoice {
+    /// A `size_step` counts from the annulus's size, so it cannot go with a fixed `size_mm`.
+    fn check_step(&self) -> Result<(), DeckError> {
+        if self.size_step != 0 && self.size_mm.is_some() {
+            return Err(DeckError::Param {
+                field: "device",
+                reason: format!(
+                    "`size_step` ({:+}) counts from the size chosen from the annulus, but `size_mm` fixes the size; give one",
+                    self.size_step
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// The device a deck was made with, and why (recorded in `deck.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ChosenDevice {
@@ -105,7 +132,8 @@ pub struct ChosenDevice {
     pub sizing_measure: String,
     /// Whether the annulus is within the chosen size's range.
     pub in_range: bool,
-    /// `"cohort"` (the cohort named the size) or `"annulus"` (chosen from it).
+    /// `"cohort"` (the cohort named the size), `"annulus"` (chosen from it) or
+    /// `"annulus_step"` (`size_step` sizes up or down from the annulus's size).
     pub chosen_by: String,
     /// One sentence: why this size.
     pub reason: String,
@@ -169,10 +197,39 @@ pub fn family(name: &str) -> Result<Family, DeckError> {
     Ok(fam)
 }
 
+/// The size `step` sizes up (positive) or down from `from` in `fam`, or an error naming what
+/// the family has.
+fn stepped<'f>(fam: &'f Family, from: &Size, step: i32) -> Result<&'f Size, DeckError> {
+    let at = fam
+        .sizes
+        .iter()
+        .position(|s| s.size_mm == from.size_mm)
+        .unwrap_or(0);
+    i64::try_from(at)
+        .ok()
+        .and_then(|at| usize::try_from(at + i64::from(step)).ok())
+        .and_then(|k| fam.sizes.get(k))
+        .ok_or_else(|| DeckError::Param {
+            field: "device",
+            reason: format!(
+                "{step:+} size(s) from the {} mm size chosen from the annulus: family `{}` has no such size (it has: {})",
+                from.size_mm,
+                fam.family,
+                fam.sizes
+                    .iter()
+                    .map(|s| format!("{} mm", s.size_mm))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        })
+}
+
 /// Chooses the size for an annulus of `annulus_mm` (or takes the cohort's): the smallest size
 /// whose range contains the annulus (where two ranges touch, the smaller size); outside every
-/// range, the nearest size, with `in_range: false`.
+/// range, the nearest size, with `in_range: false`. A `size_step` then moves that many sizes
+/// up or down (`chosen_by: "annulus_step"`).
 pub fn choose(choice: &DeviceChoice, annulus_mm: f64) -> Result<ChosenDevice, DeckError> {
+    choice.check_step()?;
     let fam = family(choice.family.as_deref().unwrap_or(DEFAULT_FAMILY))?;
     if !annulus_mm.is_finite() {
         return Err(DeckError::Param {
@@ -227,6 +284,14 @@ pub fn choose(choice: &DeviceChoice, annulus_mm: f64) -> Result<ChosenDevice, De
                 )
             }
         },
+    };
+    let (size, chosen_by, reason) = match choice.size_step {
+        0 => (size, chosen_by, reason),
+        step => (
+            stepped(&fam, size, step)?,
+            "annulus_step",
+            format!("{reason}; {step:+} size(s) from it"),
+        ),
     };
     Ok(ChosenDevice {
         family: fam.family.clone(),

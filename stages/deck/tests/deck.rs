@@ -214,8 +214,8 @@ fn template_mesh_gives_the_template_deck_back() {
     // the template deck's own 26 mm size.
     let p = DeckParams {
         device: tavr_deck::devices::DeviceChoice {
-            family: None,
             size_mm: Some(26.0),
+            ..Default::default()
         },
         ..DeckParams::default()
     };
@@ -458,8 +458,8 @@ fn device_sizes_are_chosen_from_the_annulus() {
         assert_eq!(c.chosen_by, "annulus");
     }
     let fixed = DeviceChoice {
-        family: None,
         size_mm: Some(29.0),
+        ..DeviceChoice::default()
     };
     let c = choose(&fixed, 21.0).expect("choice");
     assert_eq!(
@@ -469,8 +469,8 @@ fn device_sizes_are_chosen_from_the_annulus() {
     assert!(
         choose(
             &DeviceChoice {
-                family: None,
-                size_mm: Some(27.0)
+                size_mm: Some(27.0),
+                ..DeviceChoice::default()
             },
             21.0
         )
@@ -480,12 +480,44 @@ fn device_sizes_are_chosen_from_the_annulus() {
         choose(
             &DeviceChoice {
                 family: Some("balloon".into()),
-                size_mm: None
+                ..DeviceChoice::default()
             },
             21.0
         )
         .is_err()
     );
+    // A size step counts from the annulus's size (a study variant's `device_size: +1`); past
+    // either end of the family, or with a fixed size, it is refused naming the sizes.
+    let step = |size_step| DeviceChoice {
+        size_step,
+        ..DeviceChoice::default()
+    };
+    for (annulus, size_step, size) in [(20.5, 1, 29.0), (20.5, -1, 23.0), (17.0, 3, 34.0)] {
+        let c = choose(&step(size_step), annulus).expect("stepped choice");
+        assert_eq!((c.size_mm, c.chosen_by.as_str()), (size, "annulus_step"));
+        assert!(
+            c.reason.contains(&format!("{size_step:+} size(s)")),
+            "{}",
+            c.reason
+        );
+    }
+    let e = choose(&step(1), 28.0)
+        .expect_err("no size above 34 mm")
+        .to_string();
+    assert!(
+        e.contains("+1 size(s) from the 34 mm size") && e.contains("23 mm, 26 mm"),
+        "{e}"
+    );
+    assert!(choose(&step(-1), 19.0).is_err());
+    let both = DeviceChoice {
+        size_mm: Some(26.0),
+        size_step: 1,
+        ..DeviceChoice::default()
+    };
+    assert!(choose(&both, 21.0).is_err() && both.check().is_err());
+    // Without a step the params serialise as before the field (the deck's cache key).
+    let v = serde_json::to_value(step(0)).expect("json");
+    assert!(v.get("size_step").is_none(), "{v}");
     let fam = family("self-expanding-diamond").expect("family");
     let base = tavr_deck::TemplateDeckParams::default().stent;
     let t = base.build().expect("26 mm");

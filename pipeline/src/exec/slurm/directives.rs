@@ -110,10 +110,11 @@ pub struct StepPaths<'a> {
 
 /// The steps of one submission: per group, one array per chunk of `per_task` studies per
 /// task (chunk `k` of group `g+1` waits `aftercorr` on chunk `k` of group `g`: the same
-/// studies); optionally the Abaqus arrays, one study per task (an analysis takes hours),
-/// chunked on their own and each waiting `afterany` for the last group's arrays that hold its
-/// studies (with packing their task ids do not correspond, so no `aftercorr`; a study
-/// without a deck fails its own task);
+/// studies); optionally the Abaqus arrays, one deck per task (an analysis takes hours) over
+/// `abaqus_decks` (the study index of each deck of `decks.txt`: one per study, or one per
+/// variant of a study with deck variants), chunked on their own and each waiting `afterany`
+/// for the last group's arrays that hold its decks' studies (with packing their task ids do
+/// not correspond, so no `aftercorr`; a study without a deck fails its own task);
 /// then the report job, `afterany` on everything.
 pub fn submission_steps(
     groups: &[Group],
@@ -121,7 +122,7 @@ pub fn submission_steps(
     per_task: usize,
     profile: &Profile,
     paths: &StepPaths<'_>,
-    with_abaqus: bool,
+    abaqus_decks: Option<&[usize]>,
 ) -> Vec<Step> {
     let mut steps: Vec<Step> = Vec::new();
     let slices = chunks(n_studies, profile.max_array_size, per_task);
@@ -158,13 +159,16 @@ pub fn submission_steps(
         }
         previous = this;
     }
-    if with_abaqus {
-        for (k, c) in chunks(n_studies, profile.max_array_size, 1)
+    if let Some(decks) = abaqus_decks {
+        for (k, c) in chunks(decks.len(), profile.max_array_size, 1)
             .into_iter()
             .enumerate()
         {
-            // The last group's arrays that hold any of this chunk's studies.
-            let studies = c.offset..c.offset + c.n_studies();
+            // The last group's arrays that hold any of this chunk's decks' studies (decks are
+            // in study order).
+            let of_chunk = &decks[c.offset..c.offset + c.n_studies()];
+            let studies =
+                of_chunk.first().copied().unwrap_or(0)..of_chunk.last().map_or(0, |&s| s + 1);
             let after = previous
                 .iter()
                 .zip(&slices)
@@ -276,7 +280,14 @@ mod tests {
         let groups = stage_groups(testing::registry());
         let p = profile();
         let dir = Path::new("/w/runs/r1/slurm");
-        let steps = submission_steps(&groups, 2500, 1, &p, &StepPaths { slurm_dir: dir }, true);
+        let steps = submission_steps(
+            &groups,
+            2500,
+            1,
+            &p,
+            &StepPaths { slurm_dir: dir },
+            Some(&one_deck_each(2500)),
+        );
         let names: Vec<&str> = steps.iter().map(|s| s.name.as_str()).collect();
         assert_eq!(
             names,
@@ -312,7 +323,14 @@ mod tests {
         let p = profile();
         let dir = Path::new("/w/runs/r1/slurm");
         // 12 studies, 4 per task: 3 tasks per group; 12 Abaqus tasks.
-        let steps = submission_steps(&groups, 12, 4, &p, &StepPaths { slurm_dir: dir }, true);
+        let steps = submission_steps(
+            &groups,
+            12,
+            4,
+            &p,
+            &StepPaths { slurm_dir: dir },
+            Some(&one_deck_each(12)),
+        );
         let names: Vec<&str> = steps.iter().map(|s| s.name.as_str()).collect();
         assert_eq!(names, ["gpu_0", "cpu_0", "abaqus_0", "report"]);
         assert_eq!(steps[0].options[0], "--array=0-2%50");
@@ -323,7 +341,14 @@ mod tests {
         assert_eq!(steps[2].after, vec![(DepKind::AfterAny, 1)]);
         // 2,500 studies, 2 per task, arrays ≤ 1001: group chunks of 2,002 and 498 studies;
         // Abaqus chunks 0..1001 and 1001..2002 wait for the first, 2002..2500 for the second.
-        let steps = submission_steps(&groups, 2500, 2, &p, &StepPaths { slurm_dir: dir }, true);
+        let steps = submission_steps(
+            &groups,
+            2500,
+            2,
+            &p,
+            &StepPaths { slurm_dir: dir },
+            Some(&one_deck_each(2500)),
+        );
         let names: Vec<&str> = steps.iter().map(|s| s.name.as_str()).collect();
         assert_eq!(
             names,
@@ -334,6 +359,64 @@ mod tests {
         assert_eq!(steps[4].after, vec![(DepKind::AfterAny, 2)]);
         assert_eq!(steps[5].after, vec![(DepKind::AfterAny, 2)]);
         assert_eq!(steps[6].after, vec![(DepKind::AfterAny, 3)]);
+    }
+
+    /// One deck per study (a cohort without deck variants).
+    fn one_deck_each(n: usize) -> Vec<usize> {
+        (0..n).collect()
+    }
+
+    #[test]
+    fn abaqus_tasks_cover_every_variant_deck() {
+        let groups = stage_groups(testing::registry());
+        let p = profile();
+        let dir = Path::new("/w/runs/r1/slurm");
+        // 700 studies, 3 deck variants each: 2,100 Abaqus tasks in arrays ≤ 1001, each
+        // waiting for the group chunks holding its decks' studies (700 studies, 1 per task:
+        // one chunk per group).
+        let decks: Vec<usize> = (0..700).flat_map(|s| [s, s, s]).collect();
+        let steps = submission_steps(
+            &groups,
+            700,
+            1,
+            &p,
+            &StepPaths { slurm_dir: dir },
+            Some(&decks),
+        );
+        let names: Vec<&str> = steps.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "gpu_0", "cpu_0", "abaqus_0", "abaqus_1", "abaqus_2", "report"
+            ]
+        );
+        assert_eq!(steps[2].options[0], "--array=0-1000%50");
+        assert_eq!(steps[4].options[0], "--array=0-97%50");
+        assert_eq!(steps[4].script_args, ["2002"]);
+        assert!(
+            steps[2..5]
+                .iter()
+                .all(|s| s.after == vec![(DepKind::AfterAny, 1)])
+        );
+        // 2,500 studies, 2 per task (group chunks of 2,002 and 498 studies), 2 decks each:
+        // the Abaqus chunk of decks 4,004..5,000 (studies 2,002..2,500) waits for the second.
+        let decks: Vec<usize> = (0..2500).flat_map(|s| [s, s]).collect();
+        let steps = submission_steps(
+            &groups,
+            2500,
+            2,
+            &p,
+            &StepPaths { slurm_dir: dir },
+            Some(&decks),
+        );
+        let ab: Vec<&Step> = steps.iter().filter(|s| s.kind == "abaqus").collect();
+        assert_eq!(ab.len(), 5);
+        assert_eq!(ab[1].after, vec![(DepKind::AfterAny, 2)]);
+        // decks 2,002..3,003 are studies 1,001..1,501: the first group chunk
+        assert_eq!(ab[2].after, vec![(DepKind::AfterAny, 2)]);
+        // decks 3,003..4,004 are studies 1,501..2,002: the first
+        assert_eq!(ab[3].after, vec![(DepKind::AfterAny, 2)]);
+        assert_eq!(ab[4].after, vec![(DepKind::AfterAny, 3)]);
     }
 
     #[test]
@@ -348,7 +431,7 @@ mod tests {
                 &StepPaths {
                     slurm_dir: Path::new("/x")
                 },
-                false
+                None
             )
             .is_empty()
         );

@@ -140,10 +140,16 @@ pub struct AbaqusRun<'a> {
     pub tokens: u32,
     /// Scratch base directory (`None`: `$TMPDIR`, else `/tmp`).
     pub scratch: Option<&'a str>,
+    /// `runs/<id>/slurm/decks.txt`: the decks, one per line (line `i + 1` is task index `i`):
+    /// `<study>` for `studies/<study>/deck/`, `<study> <variant>` for
+    /// `studies/<study>/deck/<variant>/`.
+    pub decks: &'a Path,
 }
 
-/// The Abaqus array: per study, in `<work_dir>/abaqus/<study>/` after the study's deck is
-/// done. The Abaqus execution options used (`job=`, `input=`, `datacheck`, `recover`,
+/// The Abaqus array: per deck of `decks.txt`, in `<work_dir>/abaqus/<study>/` (a deck
+/// variant's: `<work_dir>/abaqus/<study>@<variant>/`, beside it rather than inside, so that
+/// starting a study's plain deck clean never removes its variants' analyses; `@` is in no
+/// study id) after the deck is done. The Abaqus execution options used (`job=`, `input=`, `datacheck`, `recover`,
 /// `cpus=`, `scratch=`, `interactive`) are those of the Abaqus Analysis User's Guide,
 /// "Abaqus/Standard, Abaqus/Explicit, and Abaqus/CFD execution"; the restart files
 /// `recover` reads (`.res`, `.abq`, `.mdl`, `.pac`, `.stt`, `.prt`, `.sel`, `.odb`) are
@@ -178,7 +184,7 @@ pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun
         &mut s,
         directives,
         &[
-            "`pipeline submit --with-abaqus`: one task = the Abaqus analysis of one study's deck (studies/<id>/deck/tavr.inp).",
+            "`pipeline submit --with-abaqus`: one task = the Abaqus analysis of one deck (studies/<id>/deck/tavr.inp, or a variant's studies/<id>/deck/<variant>/tavr.inp).",
             "1. datacheck on one core (5 licence tokens): a deck Abaqus refuses fails here, in seconds.",
             &format!("2. {tokens}"),
             "3. An analysis of this deck interrupted (requeued, or its job cancelled or timed out): `recover` continues from the restart files (tavr.res, tavr.abq, ...).",
@@ -190,13 +196,26 @@ pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun
         let _ = writeln!(s, "module load {m}");
     }
     let _ = writeln!(s, "i=$(( ${{1:?chunk offset}} + SLURM_ARRAY_TASK_ID ))");
-    let _ = writeln!(s, "study=$(sed -n \"$((i + 1))p\" {})", q(env.studies));
     let _ = writeln!(
         s,
-        "[ -n \"$study\" ] || {{ echo \"abaqus: no study at index $i\" >&2; exit 96; }}"
+        "read -r study variant <<< \"$(sed -n \"$((i + 1))p\" {})\"",
+        q(run.decks)
     );
-    let _ = writeln!(s, "deck={}/studies/\"$study\"/deck", q(env.work_dir));
-    let _ = writeln!(s, "dir={}/abaqus/\"$study\"", q(env.work_dir));
+    let _ = writeln!(
+        s,
+        "[ -n \"$study\" ] || {{ echo \"abaqus: no deck at index $i\" >&2; exit 96; }}"
+    );
+    s.push_str("label=$study${variant:+/$variant}\n");
+    let _ = writeln!(
+        s,
+        "deck={}/studies/\"$study\"/deck${{variant:+/\"$variant\"}}",
+        q(env.work_dir)
+    );
+    let _ = writeln!(
+        s,
+        "dir={}/abaqus/\"$study\"${{variant:+@\"$variant\"}}",
+        q(env.work_dir)
+    );
     let _ = writeln!(s, "cpus=${{SLURM_CPUS_PER_TASK:-{}}}", run.cpus);
     match run.scratch {
         Some(base) => {
@@ -210,7 +229,7 @@ pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun
     }
     let _ = writeln!(s, "abaqus={}", quote(run.command));
     s.push_str(
-        r#"[ -f "$deck/tavr.inp" ] || { echo "abaqus: $study has no deck ($deck/tavr.inp)" >&2; exit 100; }
+        r#"[ -f "$deck/tavr.inp" ] || { echo "abaqus: $label has no deck ($deck/tavr.inp)" >&2; exit 100; }
 me=${SLURM_JOB_ID:-}
 [ -z "${SLURM_ARRAY_JOB_ID:-}" ] || me=${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}
 mkdir -p "$dir" "$scratch"
@@ -232,11 +251,11 @@ previous_over() {
     fi
 }
 if same_deck && finished; then
-    echo "abaqus: $study already done with this deck"
+    echo "abaqus: $label already done with this deck"
     exit 0
 fi
 if ! previous_over; then
-    echo "abaqus: $study: Slurm job $(cat tavr.slurm-job) still runs Abaqus in $dir (or squeue cannot tell); not touching it" >&2
+    echo "abaqus: $label: Slurm job $(cat tavr.slurm-job) still runs Abaqus in $dir (or squeue cannot tell); not touching it" >&2
     exit 97
 fi
 rc=0
@@ -244,9 +263,9 @@ if same_deck && [ -f tavr.res ] && [ -f tavr.abq ] && ! failed; then
     # An analysis of this deck was interrupted (requeue, kill, time limit): go on from its
     # restart files. Its Abaqus is dead, so its lock file is stale.
     if [ "${SLURM_RESTART_COUNT:-0}" -gt 0 ]; then
-        echo "abaqus: $study: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files"
+        echo "abaqus: $label: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files"
     else
-        echo "abaqus: $study: the analysis of Slurm job $(cat tavr.slurm-job) is over unfinished, recovering from the restart files"
+        echo "abaqus: $label: the analysis of Slurm job $(cat tavr.slurm-job) is over unfinished, recovering from the restart files"
     fi
     rm -f tavr.lck
     echo "$me" > tavr.slurm-job
@@ -257,17 +276,17 @@ else
     find . -mindepth 1 -maxdepth 1 -exec rm -rf {} +
     cp -R "$deck"/. .
     "$abaqus" job=tavr_datacheck input=tavr.inp datacheck cpus=1 scratch="$scratch" interactive || {
-        echo "abaqus: $study: datacheck failed (exit $?); see $dir/tavr_datacheck.dat" >&2
+        echo "abaqus: $label: datacheck failed (exit $?); see $dir/tavr_datacheck.dat" >&2
         exit 100
     }
     echo "$me" > tavr.slurm-job
     "$abaqus" job=tavr input=tavr.inp cpus="$cpus" scratch="$scratch" interactive || rc=$?
 fi
 if [ "$rc" -ne 0 ] || ! finished; then
-    echo "abaqus: $study: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg" >&2
+    echo "abaqus: $label: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg" >&2
     exit 100
 fi
-echo "abaqus: $study done"
+echo "abaqus: $label done"
 "#,
     );
     s
@@ -392,6 +411,7 @@ mod tests {
                     cpus: 8,
                     tokens: crate::exec::slurm::profile::abaqus_tokens(8),
                     scratch: p.abaqus.scratch.as_deref(),
+                    decks: Path::new("/scratch/demo work/runs/20261213T120000Z-42/slurm/decks.txt"),
                 },
             ),
         );
@@ -402,7 +422,15 @@ mod tests {
         let p = profile();
         let groups = stage_groups(testing::registry());
         let dir = Path::new("/scratch/demo work/runs/20261213T120000Z-42/slurm");
-        let steps = submission_steps(&groups, 1500, 1, &p, &StepPaths { slurm_dir: dir }, true);
+        let decks: Vec<usize> = (0..1500).collect();
+        let steps = submission_steps(
+            &groups,
+            1500,
+            1,
+            &p,
+            &StepPaths { slurm_dir: dir },
+            Some(&decks),
+        );
         snapshot(
             "submit.sh",
             &submit_sh(

@@ -52,6 +52,11 @@ pub struct JobsFile {
     pub groups: Vec<GroupRecord>,
     /// Studies in the arrays (index order; also `studies.txt`).
     pub studies: Vec<String>,
+    /// The Abaqus array's decks (task index order; also `decks.txt`): `<study>` for the
+    /// study's deck, `<study>/<variant>` for a deck variant. Empty without `--with-abaqus`
+    /// (and in submissions written before variants: then one per study of `studies`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub decks: Vec<String>,
     /// Studies per array task of the stage groups (1 in files written before packing).
     #[serde(default = "one")]
     pub studies_per_task: usize,
@@ -147,6 +152,29 @@ pub fn studies_to_submit(cohort: &Cohort, plan: &Plan, with_abaqus: bool) -> Vec
         .collect()
 }
 
+/// The Abaqus array's decks: for each submitted study (its index into `studies`), its deck
+/// jobs in plan order, each with its variant (`None`: `studies/<id>/deck/`); a study whose plan
+/// has no deck job still gets one task, which says it has no deck.
+pub fn abaqus_decks(plan: &Plan, studies: &[String]) -> Vec<(usize, String, Option<String>)> {
+    let mut out = Vec::new();
+    for (i, id) in studies.iter().enumerate() {
+        let decks: Vec<Option<String>> = plan
+            .jobs
+            .iter()
+            .filter(|j| &j.study == id && j.stage == DECK)
+            .map(|j| j.variant.clone())
+            .collect();
+        if decks.is_empty() {
+            out.push((i, id.clone(), None));
+        }
+        out.extend(decks.into_iter().map(|v| (i, id.clone(), v)));
+    }
+    out
+}
+
+/// The stage whose `tavr.inp` the Abaqus array runs.
+const DECK: &str = "deck";
+
 /// Writes the submission and (unless `dry_run`) submits it.
 pub fn submit(
     cohort: &Cohort,
@@ -189,6 +217,20 @@ pub fn submit(
         list.push('\n');
     }
     write(&studies_file, &list, false)?;
+    let decks = if opts.with_abaqus {
+        abaqus_decks(plan, &studies)
+    } else {
+        Vec::new()
+    };
+    let decks_file = slurm_dir.join("decks.txt");
+    let lines: String = decks
+        .iter()
+        .map(|(_, study, v)| match v {
+            Some(v) => format!("{study} {v}\n"),
+            None => format!("{study}\n"),
+        })
+        .collect();
+    write(&decks_file, &lines, false)?;
 
     let pipeline = profile
         .pipeline
@@ -253,11 +295,13 @@ pub fn submit(
                 cpus,
                 tokens: abaqus_tokens(cpus),
                 scratch: ab.scratch.as_deref(),
+                decks: &decks_file,
             },
         ),
         true,
     )?;
 
+    let deck_studies: Vec<usize> = decks.iter().map(|d| d.0).collect();
     let steps = submission_steps(
         &groups,
         studies.len(),
@@ -266,7 +310,7 @@ pub fn submit(
         &StepPaths {
             slurm_dir: &slurm_dir,
         },
-        opts.with_abaqus,
+        opts.with_abaqus.then_some(deck_studies.as_slice()),
     );
     let conf = std::env::var("SLURM_CONF")
         .map(|c| format!("Submitted with SLURM_CONF={c}."))
@@ -296,6 +340,10 @@ pub fn submit(
             })
             .collect(),
         studies,
+        decks: decks
+            .iter()
+            .map(|(_, study, v)| crate::plan::job_name(study, v.as_deref()))
+            .collect(),
         studies_per_task: per_task,
         packing: packing.note,
         steps: steps.iter().map(|s| step_record(s, &steps)).collect(),

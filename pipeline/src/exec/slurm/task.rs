@@ -209,9 +209,10 @@ fn run_study(
     if !plan.jobs.iter().any(|j| todo(&j.action)) {
         for j in plan.jobs.iter().filter(|j| in_group(j.stage)) {
             if let Some(key) = &j.key {
-                let _ = store.link_study(&j.study, j.stage, key);
+                let _ = store.link_study(&j.study, &j.name(), key);
             }
         }
+        let _ = exec::prune_variant_links(store, &plan);
         println!(
             "{}/{gname}: all {} jobs already done",
             cohort.studies[0].info.id,
@@ -220,7 +221,7 @@ fn run_study(
         return Ok(Verdict::Done);
     }
     for j in plan.jobs.iter().filter(|j| todo(&j.action)) {
-        println!("{}/{gname}: {} {}", j.study, j.stage, j.action);
+        println!("{}/{gname}: {} {}", j.study, j.name(), j.action);
     }
     let cpus = std::env::var("SLURM_CPUS_PER_TASK")
         .ok()
@@ -235,22 +236,26 @@ fn run_study(
         fail_fast: false,
     };
     let outcomes = exec::execute(&plan, registry, store, &opts, &mut |ev| match ev {
-        ExecEvent::Started { job, .. } => println!("{}/{gname}: {} started", job.study, job.stage),
+        ExecEvent::Started { job, .. } => {
+            println!("{}/{gname}: {} started", job.study, job.name())
+        }
         ExecEvent::Finished { job, outcome, .. } if in_group(job.stage) => match &outcome.status {
             Status::Done { cached: false } => println!(
                 "{}/{gname}: {} done in {:.2} s",
                 job.study,
-                job.stage,
+                job.name(),
                 outcome.duration_s.unwrap_or(0.0)
             ),
             Status::Failed { error } => {
                 println!(
                     "{}/{gname}: {} FAILED: {}",
-                    job.study, job.stage, error.message
+                    job.study,
+                    job.name(),
+                    error.message
                 )
             }
             Status::Skipped { reason } => {
-                println!("{}/{gname}: {} skipped: {reason}", job.study, job.stage)
+                println!("{}/{gname}: {} skipped: {reason}", job.study, job.name())
             }
             Status::Done { cached: true } => {}
         },
@@ -265,7 +270,7 @@ fn run_study(
     {
         match (&o.status, &j.key) {
             (Status::Done { cached }, Some(key)) => {
-                let _ = store.link_study(&j.study, j.stage, key);
+                let _ = store.link_study(&j.study, &j.name(), key);
                 if let (false, Some(d)) = (cached, o.duration_s) {
                     times.push(serde_json::json!({ "stage": j.stage, "duration_s": d }));
                 }
@@ -274,14 +279,15 @@ fn run_study(
             (Status::Skipped { .. }, _) if matches!(j.action, Action::NotSelected) => {}
             (status, _) => {
                 failed.push(match status {
-                    Status::Failed { error } => format!("{}: {}", j.stage, error.message),
-                    Status::Skipped { reason } => format!("{}: skipped: {reason}", j.stage),
-                    Status::Done { .. } => format!("{}: no cache key", j.stage),
+                    Status::Failed { error } => format!("{}: {}", j.name(), error.message),
+                    Status::Skipped { reason } => format!("{}: skipped: {reason}", j.name()),
+                    Status::Done { .. } => format!("{}: no cache key", j.name()),
                 });
-                let _ = store.unlink_study(&j.study, j.stage);
+                let _ = store.unlink_study(&j.study, &j.name());
             }
         }
     }
+    let _ = exec::prune_variant_links(store, &plan);
     Ok(if failed.is_empty() {
         Verdict::Done
     } else {
@@ -333,9 +339,9 @@ fn repair_records(store: &Store, plan: &plan::Plan, in_group: &dyn Fn(&str) -> b
         .filter(|j| in_group(j.stage) && matches!(j.action, Action::Fresh))
     {
         if let Some(parts) = &j.parts
-            && !store.last_key_path(&j.study, j.stage).exists()
+            && !store.last_key_path(&j.study, &j.name()).exists()
         {
-            let _ = store.record_last_key(&j.study, j.stage, parts, None);
+            let _ = store.record_last_key(&j.study, &j.name(), parts, None);
         }
     }
 }

@@ -76,6 +76,21 @@ pub fn build(
                     *states
                         .entry(st.split('(').next().unwrap_or_default().to_string())
                         .or_default() += 1;
+                    // Abaqus tasks index `decks` when the submission lists them
+                    // (`<study>/<variant>` shows as the study's `abaqus/<variant>`).
+                    if s.kind == "abaqus" && !jobs.decks.is_empty() {
+                        if let Some(deck) = jobs.decks.get(c.offset + t) {
+                            let (study, kind) = match deck.split_once('/') {
+                                Some((study, v)) => (study, format!("abaqus/{v}")),
+                                None => (deck.as_str(), s.kind.clone()),
+                            };
+                            studies
+                                .entry(study.to_string())
+                                .or_default()
+                                .insert(kind, st.clone());
+                        }
+                        continue;
+                    }
                     for i in c.task_studies(t) {
                         if let Some(study) = jobs.studies.get(i) {
                             studies
@@ -174,6 +189,7 @@ mod tests {
             dry_run: false,
             groups: vec![],
             studies: vec!["a".into(), "b".into(), "c".into()],
+            decks: Vec::new(),
             studies_per_task: 1,
             packing: String::new(),
             steps: vec![
@@ -228,6 +244,7 @@ mod tests {
             dry_run: false,
             groups: vec![],
             studies: (0..5).map(|i| format!("s{i}")).collect(),
+            decks: Vec::new(),
             studies_per_task: 2,
             packing: String::new(),
             steps: vec![StepRecord {
