@@ -1136,6 +1136,41 @@ studies:
     }
 
     #[test]
+    fn deck_variants_keep_their_text_and_a_study_replaces_the_grid() {
+        let text = "cohort: v\nwork_dir: w\nstages:\n  deck:\n    depth_below_annulus_mm: 4\n    variants: { depth_below_annulus_mm: [3, 5.5], device_size: [auto, +1, '-1', 29] }\n\
+                    studies:\n  - { id: a, ct: a.nii.gz }\n  - { id: b, ct: b.nii.gz, stages: { deck: { variants: { device_size: [auto] } } } }\n";
+        let c =
+            parse(text, Path::new("/c/cohort.yaml"), crate::stages::registry()).expect("parses");
+        // YAML reads a plain `+1` as the number 1; the grid keeps the text as written.
+        let grid = c.variants_for(&c.studies[0], "deck").expect("grid");
+        assert_eq!(grid["device_size"], ["auto", "+1", "-1", "29"]);
+        assert_eq!(grid["depth_below_annulus_mm"], ["3", "5.5"]);
+        let b = c.variants_for(&c.studies[1], "deck").expect("grid");
+        assert_eq!(b.len(), 1, "{b:?}");
+        // The options the stage binds have no `variants`.
+        assert_eq!(
+            c.options_for(&c.studies[0], "deck"),
+            serde_json::json!({"depth_below_annulus_mm": 4})
+        );
+        assert!(c.variants_for(&c.studies[0], "qc").is_none());
+        // A stage without variants refuses the field; a bad value names its line.
+        let err = |t: &str| match parse(t, Path::new("/c/cohort.yaml"), crate::stages::registry()) {
+            Err(CohortError::Syntax { line, message, .. }) => (line, message),
+            other => panic!("{other:?}"),
+        };
+        let (line, m) = err(
+            "cohort: v\nwork_dir: w\nstages:\n  qc:\n    variants: { x: [1] }\nstudies: [{ id: a, ct: a.nii.gz }]\n",
+        );
+        assert_eq!(line, 5, "{m}");
+        assert!(m.contains("unknown field `variants`"), "{m}");
+        let (line, m) = err(
+            "cohort: v\nwork_dir: w\nstages:\n  deck:\n    variants: { device_size: [+0] }\nstudies: [{ id: a, ct: a.nii.gz }]\n",
+        );
+        assert_eq!(line, 5, "{m}");
+        assert!(m.contains("stage `deck` `device_size` value `+0`"), "{m}");
+    }
+
+    #[test]
     fn truth_is_a_mesh_a_label_map_or_masks() {
         let text = |truth: &str| {
             format!(

@@ -36,6 +36,10 @@ mod demo;
 /// scripts/test.sh under CI=true or PIPELINE_SLURM_TESTS=1).
 mod slurm;
 
+/// `stages.deck.variants`: a depth grid's decks per study (keyword check, meshio), cached,
+/// changed, removed; the Abaqus array over every variant deck (dry run).
+mod variants;
+
 /// `pipeline report` on a phantom cohort with failing studies, opened in headless Chromium.
 mod report;
 

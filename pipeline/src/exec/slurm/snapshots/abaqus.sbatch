@@ -6,7 +6,7 @@
 #SBATCH --mem=32G
 #SBATCH --cpus-per-task=8
 #SBATCH --licenses=abaqus@flex:12
-# `pipeline submit --with-abaqus`: one task = the Abaqus analysis of one study's deck (studies/<id>/deck/tavr.inp).
+# `pipeline submit --with-abaqus`: one task = the Abaqus analysis of one deck (studies/<id>/deck/tavr.inp, or a variant's studies/<id>/deck/<variant>/tavr.inp).
 # 1. datacheck on one core (5 licence tokens): a deck Abaqus refuses fails here, in seconds.
 # 2. The analysis runs on cpus=N (the task's CPUs, 8 unless Slurm says) and checks out floor(5 * N^0.422) tokens (12 at 8).
 # 3. An analysis of this deck interrupted (requeued, or its job cancelled or timed out): `recover` continues from the restart files (tavr.res, tavr.abq, ...).
@@ -17,14 +17,15 @@ module load cuda/12.2
 export OMP_NUM_THREADS=$SLURM_CPUS_PER_TASK
 module load abaqus/2023
 i=$(( ${1:?chunk offset} + SLURM_ARRAY_TASK_ID ))
-study=$(sed -n "$((i + 1))p" '/scratch/demo work/runs/20261213T120000Z-42/slurm/studies.txt')
-[ -n "$study" ] || { echo "abaqus: no study at index $i" >&2; exit 96; }
-deck='/scratch/demo work'/studies/"$study"/deck
-dir='/scratch/demo work'/abaqus/"$study"
+read -r study variant <<< "$(sed -n "$((i + 1))p" '/scratch/demo work/runs/20261213T120000Z-42/slurm/decks.txt')"
+[ -n "$study" ] || { echo "abaqus: no deck at index $i" >&2; exit 96; }
+label=$study${variant:+/$variant}
+deck='/scratch/demo work'/studies/"$study"/deck${variant:+/"$variant"}
+dir='/scratch/demo work'/abaqus/"$study"${variant:+@"$variant"}
 cpus=${SLURM_CPUS_PER_TASK:-8}
 scratch=${TMPDIR:-/tmp}/abaqus-"${SLURM_JOB_ID:-$$}"
 abaqus=abaqus
-[ -f "$deck/tavr.inp" ] || { echo "abaqus: $study has no deck ($deck/tavr.inp)" >&2; exit 100; }
+[ -f "$deck/tavr.inp" ] || { echo "abaqus: $label has no deck ($deck/tavr.inp)" >&2; exit 100; }
 me=${SLURM_JOB_ID:-}
 [ -z "${SLURM_ARRAY_JOB_ID:-}" ] || me=${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}
 mkdir -p "$dir" "$scratch"
@@ -46,11 +47,11 @@ previous_over() {
     fi
 }
 if same_deck && finished; then
-    echo "abaqus: $study already done with this deck"
+    echo "abaqus: $label already done with this deck"
     exit 0
 fi
 if ! previous_over; then
-    echo "abaqus: $study: Slurm job $(cat tavr.slurm-job) still runs Abaqus in $dir (or squeue cannot tell); not touching it" >&2
+    echo "abaqus: $label: Slurm job $(cat tavr.slurm-job) still runs Abaqus in $dir (or squeue cannot tell); not touching it" >&2
     exit 97
 fi
 rc=0
@@ -58,9 +59,9 @@ if same_deck && [ -f tavr.res ] && [ -f tavr.abq ] && ! failed; then
     # An analysis of this deck was interrupted (requeue, kill, time limit): go on from its
     # restart files. Its Abaqus is dead, so its lock file is stale.
     if [ "${SLURM_RESTART_COUNT:-0}" -gt 0 ]; then
-        echo "abaqus: $study: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files"
+        echo "abaqus: $label: requeued (restart $SLURM_RESTART_COUNT), recovering from the restart files"
     else
-        echo "abaqus: $study: the analysis of Slurm job $(cat tavr.slurm-job) is over unfinished, recovering from the restart files"
+        echo "abaqus: $label: the analysis of Slurm job $(cat tavr.slurm-job) is over unfinished, recovering from the restart files"
     fi
     rm -f tavr.lck
     echo "$me" > tavr.slurm-job
@@ -71,14 +72,14 @@ else
     find . -mindepth 1 -maxdepth 1 -exec rm -rf {} +
     cp -R "$deck"/. .
     "$abaqus" job=tavr_datacheck input=tavr.inp datacheck cpus=1 scratch="$scratch" interactive || {
-        echo "abaqus: $study: datacheck failed (exit $?); see $dir/tavr_datacheck.dat" >&2
+        echo "abaqus: $label: datacheck failed (exit $?); see $dir/tavr_datacheck.dat" >&2
         exit 100
     }
     echo "$me" > tavr.slurm-job
     "$abaqus" job=tavr input=tavr.inp cpus="$cpus" scratch="$scratch" interactive || rc=$?
 fi
 if [ "$rc" -ne 0 ] || ! finished; then
-    echo "abaqus: $study: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg" >&2
+    echo "abaqus: $label: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg" >&2
     exit 100
 fi
-echo "abaqus: $study done"
+echo "abaqus: $label done"
