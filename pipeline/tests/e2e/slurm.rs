@@ -1025,3 +1025,95 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
     let sta = std::fs::read_to_string(work.join("abaqus/phantom-001/tavr.sta")).expect("sta");
     assert!(sta.contains("COMPLETED SUCCESSFULLY"), "{sta}");
 }
+
+#[test]
+#[ignore = "real_slurm: needs root and scripts/setup.sh's Slurm packages; scripts/test.sh runs it under CI=true or PIPELINE_SLURM_TESTS=1 (or: cargo test --release --workspace --test e2e -- --ignored real_slurm)"]
+fn real_slurm_abaqus_array_runs_every_deck_variant() {
+    let cl = cluster("real_slurm_abaqus_array_runs_every_deck_variant");
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = dir.path().join("cohort");
+    // One phantom study with a 2-depth grid (COHORT.md, "Study variants"), all stages run
+    // locally first: the Abaqus array then has one task per variant deck.
+    let cohort = crate::util::phantom_cohort(&out, 1, 5, &dir.path().join("model"));
+    let text = std::fs::read_to_string(&cohort).expect("cohort");
+    std::fs::write(
+        &cohort,
+        text.replacen(
+            "stages:\n",
+            "stages:\n  deck: { variants: { depth_below_annulus_mm: [3, 5] } }\n",
+            1,
+        ),
+    )
+    .expect("write");
+    let cohort_s = cohort.to_str().expect("utf8");
+    let (code, _, err) = run(&["run", cohort_s, "-q", "--no-report"]);
+    assert_eq!(code, 0, "{err}");
+    let work = out.join("work");
+    let log = dir.path().join("abaqus-args.log");
+    let (fail, slow) = (dir.path().join("fail.txt"), dir.path().join("slow.txt"));
+    std::fs::write(&fail, "").expect("write");
+    std::fs::write(&slow, "").expect("write");
+    let exe = fake_abaqus(dir.path(), &log, &fail, &slow);
+    let profile = dir.path().join("abaqus.yaml");
+    std::fs::write(
+        &profile,
+        format!(
+            "partition: debug\ngroups:\n  gpu: {{ gpus: 0, cpus: 1, time: \"00:10:00\" }}\n  cpu: {{ cpus: 1, time: \"00:10:00\" }}\n\
+             report: {{ cpus: 1, time: \"00:05:00\" }}\n\
+             abaqus: {{ command: {}, licenses: abaqus, cpus: 1, time: \"00:10:00\" }}\n",
+            exe.display()
+        ),
+    )
+    .expect("write profile");
+    let (code, o, err) = cl.pipeline(&[
+        "submit",
+        cohort_s,
+        "--profile",
+        profile.to_str().expect("utf8"),
+        "--with-abaqus",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "submit failed:\n{o}\n{err}");
+    let jobs: serde_json::Value = serde_json::from_str(&o).expect("jobs json");
+    assert_eq!(
+        jobs["decks"],
+        serde_json::json!(["phantom-000/d3", "phantom-000/d5"])
+    );
+    let t0 = Instant::now();
+    cl.wait(&ids(&jobs), Duration::from_secs(240));
+    eprintln!(
+        "slurm: abaqus array of 2 deck variants: {:.2} s",
+        t0.elapsed().as_secs_f64()
+    );
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    let logs = cl.logs(&work);
+    // Each variant's deck: datacheck, then the analysis, in its own folder beside the study's.
+    for v in ["d3", "d5"] {
+        let name = format!("phantom-000@{v}");
+        let calls: Vec<&str> = text
+            .lines()
+            .filter_map(|l| l.strip_prefix(&format!("{name} ")))
+            .collect();
+        assert_eq!(calls.len(), 2, "{name}: {calls:?}\n{logs}");
+        assert!(calls[0].contains(" datacheck "), "{calls:?}");
+        assert!(
+            calls[1].starts_with("restart=0 job=tavr input=tavr.inp "),
+            "{calls:?}"
+        );
+        let run_dir = work.join("abaqus").join(&name);
+        assert_eq!(
+            std::fs::read(run_dir.join("tavr.inp")).expect("copied deck"),
+            std::fs::read(work.join(format!("studies/phantom-000/deck/{v}/tavr.inp")))
+                .expect("variant deck"),
+            "{name}: not the variant's deck"
+        );
+        let sta = std::fs::read_to_string(run_dir.join("tavr.sta")).expect("sta");
+        assert!(sta.contains("COMPLETED SUCCESSFULLY"), "{name}: {sta}");
+        assert!(
+            logs.contains(&format!("abaqus: phantom-000/{v} done")),
+            "{logs}"
+        );
+    }
+    let states = cl.states(&step_id(&jobs, "abaqus_0"));
+    assert_eq!(states, ["COMPLETED", "COMPLETED"], "{logs}");
+}

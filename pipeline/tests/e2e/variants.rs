@@ -186,10 +186,12 @@ fn a_depth_grid_gives_checked_decks_per_study_cached_and_submitted() {
     assert!(script.contains("decks.txt"), "{script}");
 
     // A changed grid: what it still lists is fresh (`d5-auto` is `d5`'s params), the new size
-    // step runs, the links of values it no longer lists go.
+    // step runs, the links of values it no longer lists go. One size up from the family's
+    // largest size fails that variant's job alone, naming the sizes (with this seed,
+    // phantom-001's annulus gets the 34 mm size; phantom-000's a smaller one).
     with_grid("{ depth_below_annulus_mm: [5], device_size: [auto, +1] }");
     let (code, o, err) = run(&["run", c, "--only", "deck", "--explain", "--no-report"]);
-    assert_eq!(code, 0, "{err}");
+    assert!(code == 0 || code == 100, "{err}");
     assert!(
         explained(&o, "phantom-000/deck/d5-auto").ends_with("fresh"),
         "{o}"
@@ -198,27 +200,45 @@ fn a_depth_grid_gives_checked_decks_per_study_cached_and_submitted() {
         explained(&o, "phantom-000/deck/d5-p1").contains("run: missing"),
         "{o}"
     );
+    let sizes = tavr_deck::devices::family(tavr_deck::devices::DEFAULT_FAMILY)
+        .expect("family")
+        .sizes;
+    let mut stepped = 0;
     for s in studies {
         let deck = work.join(format!("studies/{s}/deck"));
         for gone in ["d3", "d5", "d7"] {
             assert!(!deck.join(gone).exists(), "{s}/{gone} still linked");
         }
         let auto = json(&deck.join("d5-auto/deck.json"));
+        let mm = auto["device"]["size_mm"].as_f64().expect("size");
+        let at = sizes
+            .iter()
+            .position(|x| x.size_mm == mm)
+            .expect("library size");
+        if at + 1 == sizes.len() {
+            assert!(
+                !deck.join("d5-p1").exists(),
+                "{s}: a deck above the largest size"
+            );
+            assert!(
+                err.contains(&format!(
+                    "{s}  deck/d5-p1: invalid parameter `device`: +1 size(s) from the {mm} mm size"
+                )) && err.contains("has no such size (it has: 23 mm, 26 mm, 29 mm, 34 mm)"),
+                "{err}"
+            );
+            continue;
+        }
         let up = json(&deck.join("d5-p1/deck.json"));
         assert_eq!(up["device"]["chosen_by"], "annulus_step");
-        let sizes = tavr_deck::devices::family(tavr_deck::devices::DEFAULT_FAMILY)
-            .expect("family")
-            .sizes;
-        let at = |v: &serde_json::Value| {
-            let mm = v["device"]["size_mm"].as_f64().expect("size");
-            sizes
-                .iter()
-                .position(|x| x.size_mm == mm)
-                .expect("library size")
-        };
-        assert_eq!(at(&up), at(&auto) + 1, "{s}: +1 is one size up");
+        assert_eq!(
+            up["device"]["size_mm"],
+            sizes[at + 1].size_mm,
+            "{s}: one size up"
+        );
         check_deck(&deck.join("d5-p1"));
+        stepped += 1;
     }
+    assert!(stepped > 0, "no study had a size above its annulus's");
 
     // Without the grid the plain deck (default depth 5 mm, size from the annulus) is the
     // `d5` variant's store entry: fresh, and linked at `studies/<id>/deck/` again.
