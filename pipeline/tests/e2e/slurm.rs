@@ -753,8 +753,9 @@ fn real_slurm_packs_12_studies_in_3_tasks_isolates_a_failure_and_resubmits_only_
 
 /// A test double of the Abaqus launcher: appends `<study> restart=<n> <args>` to `log`, and
 /// fakes what the job script looks at. `datacheck` fails for the studies named in `fail`;
-/// the analysis writes the restart (`tavr.res`) and state (`tavr.abq`) files and, for the
-/// studies named in `slow`, then sleeps (to be requeued); `recover` needs those files.
+/// the analysis writes the restart (`tavr.res`), state (`tavr.abq`) and results (`tavr.odb`)
+/// files and, for the studies named in `slow`, then sleeps (to be requeued); `recover` needs
+/// those files; `python` (the metric extraction) writes its last argument, a metrics JSON.
 fn fake_abaqus(dir: &Path, log: &Path, fail: &Path, slow: &Path) -> PathBuf {
     let exe = dir.join("abaqus");
     let text = format!(
@@ -764,6 +765,10 @@ echo "$study restart=${{SLURM_RESTART_COUNT:-0}} $*" >> '{log}'
 job=
 for a in "$@"; do case "$a" in job=*) job=${{a#job=}} ;; esac; done
 case " $* " in
+" python "*)
+    [ -f tavr.odb ] || {{ echo "no odb" >&2; exit 3; }}
+    echo '{{"format": 1, "frame_radial_force_n": 12.5}}' > "${{@: -1}}"
+    ;;
 *" datacheck "*)
     if grep -qx "$study" '{fail}'; then echo " ***ERROR: fake datacheck error" > "$job.dat"; exit 1; fi
     echo " fake datacheck" > "$job.dat"
@@ -773,7 +778,7 @@ case " $* " in
     echo " THE ANALYSIS HAS COMPLETED SUCCESSFULLY" >> tavr.sta
     ;;
 *)
-    : > tavr.res; : > tavr.abq; : > tavr.lck
+    : > tavr.res; : > tavr.abq; : > tavr.lck; : > tavr.odb
     echo " STEP 1 INCREMENT 10" > tavr.sta
     if grep -qx "$study" '{slow}'; then sleep 600; fi
     rm -f tavr.lck
@@ -911,9 +916,10 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
             .collect()
     };
     let logs = cl.logs(&work);
-    // Requeued: datacheck, analysis, then (restart 1) recover from the restart files.
+    // Requeued: datacheck, analysis, then (restart 1) recover from the restart files, and
+    // the metrics from the results.
     let c0 = calls("phantom-000");
-    assert_eq!(c0.len(), 3, "{c0:?}\n{logs}");
+    assert_eq!(c0.len(), 4, "{c0:?}\n{logs}");
     assert!(
         c0[0].starts_with("restart=0 job=tavr_datacheck input=tavr.inp datacheck cpus=1 scratch="),
         "{c0:?}"
@@ -926,7 +932,14 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
         c0[2].starts_with("restart=1 job=tavr recover cpus=1 scratch="),
         "{c0:?}"
     );
-    assert!(c0.iter().all(|c| c.ends_with(" interactive")), "{c0:?}");
+    assert!(c0[..3].iter().all(|c| c.ends_with(" interactive")), "{c0:?}");
+    assert!(
+        c0[3].starts_with("restart=1 python ")
+            && c0[3].ends_with("/abaqus/extract_odb.py tavr.odb deck.json tavr_metrics.json"),
+        "{c0:?}"
+    );
+    let metrics = work.join("abaqus/phantom-000/tavr_metrics.json");
+    assert!(metrics.is_file(), "no metrics\n{logs}");
     // A deck the datacheck refuses never reaches the analysis.
     let c1 = calls("phantom-001");
     assert_eq!(c1.len(), 1, "{c1:?}");
@@ -997,12 +1010,17 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
         .lines()
         .filter(|l| l.starts_with("phantom-000 "))
         .collect();
-    assert_eq!(c0.len(), 3, "phantom-000's analysis ran again: {c0:?}");
+    assert_eq!(
+        c0.len(),
+        4,
+        "phantom-000's analysis or metrics ran again: {c0:?}"
+    );
     let c1: Vec<&str> = text
         .lines()
         .filter_map(|l| l.strip_prefix("phantom-001 "))
         .collect();
-    assert_eq!(c1.len(), 4, "{c1:?}");
+    assert_eq!(c1.len(), 5, "{c1:?}");
+    assert!(c1[4].contains(" python "), "{c1:?}");
     assert!(
         c1[1].contains(" datacheck ") && c1[2].contains(" input=tavr.inp cpus=1 "),
         "{c1:?}"
@@ -1087,14 +1105,16 @@ fn real_slurm_abaqus_array_runs_every_deck_variant() {
     );
     let text = std::fs::read_to_string(&log).unwrap_or_default();
     let logs = cl.logs(&work);
-    // Each variant's deck: datacheck, then the analysis, in its own folder beside the study's.
+    // Each variant's deck: datacheck, the analysis, then its metrics, in its own folder beside
+    // the study's.
     for v in ["d3", "d5"] {
         let name = format!("phantom-000@{v}");
         let calls: Vec<&str> = text
             .lines()
             .filter_map(|l| l.strip_prefix(&format!("{name} ")))
             .collect();
-        assert_eq!(calls.len(), 2, "{name}: {calls:?}\n{logs}");
+        assert_eq!(calls.len(), 3, "{name}: {calls:?}\n{logs}");
+        assert!(calls[2].contains(" python "), "{calls:?}");
         assert!(calls[0].contains(" datacheck "), "{calls:?}");
         assert!(
             calls[1].starts_with("restart=0 job=tavr input=tavr.inp "),

@@ -22,7 +22,9 @@ use crate::template_deck as td;
 // 7: device size chosen from qc's annulus (devices library); deck.json `device`.
 // 8: frame meshed 3 × 3 hexes through each strut's width × thickness; deck.json
 //    `components` (elements and nodes per component) and `frame_mesh`.
-pub const DECK_VERSION: u32 = 8;
+// 9: general-contact field output adds CFORCE (nodal contact forces, for the frame's radial
+//    force in workflows/abaqus/).
+pub const DECK_VERSION: u32 = 9;
 /// Version of the CalculiX check.
 // 3: the 20 mm near-singular bound judges the aortic wall and LV only, a 100 mm one every
 // node (leaflet free edges swing with the root); `max_displacement_by_set_mm`.

@@ -15,8 +15,8 @@
 //!
 //! with the distal aortic ring and the LV base ring free to move radially only (cylindrical
 //! `*TRANSFORM`, θ and axial dofs fixed). Outputs per step (`outputs` in [`generate`]): field
-//! U, S, LE, the frame's SDV (the superelastic state variables) and the general-contact
-//! stresses CSTRESS; history ALLKE, ALLIE, ALLAE, ALLWK, ETOTAL and DMASS (`*ENERGY
+//! U, S, LE, the frame's SDV (the superelastic state variables), the general-contact
+//! stresses CSTRESS and nodal forces CFORCE; history ALLKE, ALLIE, ALLAE, ALLWK, ETOTAL and DMASS (`*ENERGY
 //! OUTPUT`: a quasi-static run keeps ALLKE a few % of ALLIE, and DMASS shows what the mass
 //! scaling added) and the total contact force CFN, CFS on the annulus (`ANNULUS_S`) and LVOT
 //! (`LVOT_S`) regions; `*RESTART, WRITE` so an interrupted job can be recovered.
@@ -661,7 +661,9 @@ pub fn generate(
         w.keyword("*ELEMENT OUTPUT, ELSET=STENT");
         w.data("SDV,");
         w.keyword("*CONTACT OUTPUT, GENERAL CONTACT");
-        w.data("CSTRESS,");
+        // CFORCE: the nodal contact normal forces CNORMF, from which the metric script
+        // (workflows/abaqus/extract_odb.py) sums the frame's radial force.
+        w.data("CSTRESS, CFORCE");
         w.keyword(&format!(
             "*OUTPUT, HISTORY, NUMBER INTERVAL={}",
             st.history_intervals.max(1)

@@ -1,6 +1,7 @@
 //! The Abaqus analyses' metrics: `workflows/abaqus/extract_odb.py` writes [`METRICS_JSON`]
 //! beside each analysis that `pipeline submit --with-abaqus` ran, in
-//! `<work_dir>/abaqus/<study>/` (and one level down for a study's deck variants). The report
+//! `<work_dir>/abaqus/<study>/` (a deck variant's in `<work_dir>/abaqus/<study>@<variant>/`,
+//! the layout of the job script, `pipeline/src/exec/slurm/script.rs`). The report
 //! reads every such file of a study, lists its figures in the study's section, plots them
 //! across the cohort, and flags an analysis that was not quasi-static.
 //!
@@ -53,8 +54,7 @@ pub const MAX_KE_IE: f64 = 0.1;
 /// One analysis's metrics.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AbaqusJob {
-    /// Where it ran, relative to `<work_dir>/abaqus/<study>/` (empty for the study's own
-    /// deck, the variant's folder name otherwise).
+    /// The deck variant (empty for the study's own deck).
     pub variant: String,
     /// Value per [`METRICS`] entry, in that order.
     pub values: Vec<Option<f64>>,
@@ -70,24 +70,42 @@ impl AbaqusJob {
     }
 }
 
-/// Every analysis of `study` under `work_dir`, the study's own first, then its variants by
-/// name; unreadable files become flags.
+/// Every analysis of `study` under `work_dir` (`abaqus/<study>/`, then its variants'
+/// `abaqus/<study>@<variant>/` by name); unreadable files, and an analysis that completed
+/// without its metrics, become flags.
 pub fn read_jobs(work_dir: &Path, study: &str, flags: &mut Vec<Flag>) -> Vec<AbaqusJob> {
-    let root = work_dir.join("abaqus").join(study);
-    let mut dirs = vec![(String::new(), root.clone())];
-    if let Ok(rd) = std::fs::read_dir(&root) {
-        let mut subs: Vec<(String, std::path::PathBuf)> = rd
-            .filter_map(Result::ok)
-            .filter(|e| e.path().join(METRICS_JSON).is_file())
-            .map(|e| (e.file_name().to_string_lossy().into_owned(), e.path()))
-            .collect();
-        subs.sort();
-        dirs.extend(subs);
-    }
+    let root = work_dir.join("abaqus");
+    let prefix = format!("{study}@");
+    let mut dirs: Vec<(String, std::path::PathBuf)> = std::fs::read_dir(&root)
+        .into_iter()
+        .flatten()
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let variant = if name == study {
+                String::new()
+            } else {
+                name.strip_prefix(&prefix)?.to_string()
+            };
+            Some((variant, e.path()))
+        })
+        .collect();
+    dirs.sort();
     let mut jobs = Vec::new();
     for (variant, dir) in dirs {
         let path = dir.join(METRICS_JSON);
         if !path.is_file() {
+            let sta = std::fs::read_to_string(dir.join("tavr.sta")).unwrap_or_default();
+            if sta.contains("THE ANALYSIS HAS COMPLETED SUCCESSFULLY") {
+                flags.push(Flag {
+                    level: Level::Warning,
+                    text: format!(
+                        "Abaqus analysis in {} completed without {METRICS_JSON} (the job \
+                         script's `abaqus python extract_odb.py` failed or did not run)",
+                        dir.display()
+                    ),
+                });
+            }
             continue;
         }
         let v: Value = match std::fs::read(&path)
@@ -138,8 +156,18 @@ mod tests {
     fn reads_the_study_and_its_variants_and_flags_a_dynamic_run() {
         let dir = tempfile::tempdir().expect("tmp");
         let s = dir.path().join("abaqus/p1");
-        std::fs::create_dir_all(s.join("d3-auto")).expect("mkdir");
-        std::fs::create_dir_all(s.join("empty")).expect("mkdir");
+        let v = dir.path().join("abaqus/p1@d3-auto");
+        let done = dir.path().join("abaqus/p1@d5");
+        let other = dir.path().join("abaqus/p10");
+        for d in [&s, &v, &done, &other] {
+            std::fs::create_dir_all(d).expect("mkdir");
+        }
+        std::fs::write(
+            done.join("tavr.sta"),
+            " THE ANALYSIS HAS COMPLETED SUCCESSFULLY\n",
+        )
+        .expect("write");
+        std::fs::write(other.join(METRICS_JSON), "{}").expect("write");
         std::fs::write(
             s.join(METRICS_JSON),
             r#"{"format": 1, "ke_ie_ratio_max": 0.03, "frame_radial_force_n": 41.5,
@@ -147,19 +175,20 @@ mod tests {
         )
         .expect("write");
         std::fs::write(
-            s.join("d3-auto").join(METRICS_JSON),
+            v.join(METRICS_JSON),
             r#"{"ke_ie_ratio_max": 0.25}"#,
         )
         .expect("write");
         let mut flags = Vec::new();
         let jobs = read_jobs(dir.path(), "p1", &mut flags);
-        assert_eq!(jobs.len(), 2);
+        assert_eq!(jobs.len(), 2, "p10 is another study: {jobs:?}");
         assert_eq!(jobs[0].variant, "");
         assert_eq!(jobs[0].get("frame_radial_force_n"), Some(41.5));
         assert_eq!(jobs[0].get("max_principal_stress_calcium_mpa"), None);
         assert_eq!(jobs[1].variant, "d3-auto");
-        assert_eq!(flags.len(), 1, "{flags:?}");
+        assert_eq!(flags.len(), 2, "{flags:?}");
         assert!(flags[0].text.contains("variant d3-auto") && flags[0].text.contains("25 %"));
+        assert!(flags[1].text.contains("p1@d5") && flags[1].text.contains("without"));
         assert!(read_jobs(dir.path(), "other", &mut flags).is_empty());
     }
 }

@@ -144,6 +144,9 @@ pub struct AbaqusRun<'a> {
     /// `<study>` for `studies/<study>/deck/`, `<study> <variant>` for
     /// `studies/<study>/deck/<variant>/`.
     pub decks: &'a Path,
+    /// `runs/<id>/slurm/abaqus/`: `extract_odb.py` and `tavr_metrics.py`
+    /// (`super::submit::ABAQUS_TOOLS`).
+    pub tools: &'a Path,
 }
 
 /// The Abaqus array: per deck of `decks.txt`, in `<work_dir>/abaqus/<study>/` (a deck
@@ -174,6 +177,9 @@ pub struct AbaqusRun<'a> {
 /// that failed, starts clean. While the recorded job is still queued or running (a duplicate
 /// submission), or `squeue` cannot tell, the task leaves the directory alone (exit 97). The
 /// task fails (exit 100) unless `tavr.sta` ends with Abaqus's completion message.
+/// 4. After a completed analysis (and on a later task that finds it done without them), the
+///    metrics: `abaqus python <tools>/extract_odb.py tavr.odb deck.json tavr_metrics.json`
+///    (`workflows/abaqus/`); a failed extraction is reported but does not fail the task.
 pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun<'_>) -> String {
     let mut s = String::new();
     let tokens = format!(
@@ -228,6 +234,7 @@ pub fn abaqus_script(env: &ScriptEnv<'_>, directives: &[String], run: &AbaqusRun
         None => s.push_str("scratch=${TMPDIR:-/tmp}/abaqus-\"${SLURM_JOB_ID:-$$}\"\n"),
     }
     let _ = writeln!(s, "abaqus={}", quote(run.command));
+    let _ = writeln!(s, "tools={}", q(run.tools));
     s.push_str(
         r#"[ -f "$deck/tavr.inp" ] || { echo "abaqus: $label has no deck ($deck/tavr.inp)" >&2; exit 100; }
 me=${SLURM_JOB_ID:-}
@@ -250,8 +257,17 @@ previous_over() {
         grep -qs 'Invalid job id' "$scratch/squeue.err"
     fi
 }
+# The metrics of a finished analysis (tavr_metrics.json, which `pipeline report` plots), when
+# missing or older than the results; a failed extraction leaves the analysis standing.
+metrics() {
+    [ -f tavr.odb ] || return 0
+    [ tavr_metrics.json -nt tavr.odb ] && return 0
+    "$abaqus" python "$tools/extract_odb.py" tavr.odb deck.json tavr_metrics.json ||
+        echo "abaqus: $label: metrics not extracted (exit $?); see $tools/extract_odb.py" >&2
+}
 if same_deck && finished; then
     echo "abaqus: $label already done with this deck"
+    metrics
     exit 0
 fi
 if ! previous_over; then
@@ -286,6 +302,7 @@ if [ "$rc" -ne 0 ] || ! finished; then
     echo "abaqus: $label: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg" >&2
     exit 100
 fi
+metrics
 echo "abaqus: $label done"
 "#,
     );
@@ -412,6 +429,7 @@ mod tests {
                     tokens: crate::exec::slurm::profile::abaqus_tokens(8),
                     scratch: p.abaqus.scratch.as_deref(),
                     decks: Path::new("/scratch/demo work/runs/20261213T120000Z-42/slurm/decks.txt"),
+                    tools: Path::new("/scratch/demo work/runs/20261213T120000Z-42/slurm/abaqus"),
                 },
             ),
         );

@@ -152,6 +152,20 @@ pub fn studies_to_submit(cohort: &Cohort, plan: &Plan, with_abaqus: bool) -> Vec
         .collect()
 }
 
+/// The metric extraction the Abaqus array runs after each analysis (`abaqus python`), written
+/// to `runs/<id>/slurm/abaqus/` so that a cluster needs nothing of this repository but the
+/// submission.
+pub const ABAQUS_TOOLS: [(&str, &str); 2] = [
+    (
+        "extract_odb.py",
+        include_str!("../../../../workflows/abaqus/extract_odb.py"),
+    ),
+    (
+        "tavr_metrics.py",
+        include_str!("../../../../workflows/abaqus/tavr_metrics.py"),
+    ),
+];
+
 /// The Abaqus array's decks: for each submitted study (its index into `studies`), its deck
 /// jobs in plan order, each with its variant (`None`: `studies/<id>/deck/`); a study whose plan
 /// has no deck job still gets one task, which says it has no deck.
@@ -275,6 +289,14 @@ pub fn submit(
         true,
     )?;
     // Written even when Abaqus is not submitted (or not installed here), to be run later.
+    let tools = slurm_dir.join("abaqus");
+    std::fs::create_dir_all(&tools).map_err(|e| SubmitError::Write {
+        path: tools.clone(),
+        err: e,
+    })?;
+    for (name, text) in ABAQUS_TOOLS {
+        write(&tools.join(name), text, false)?;
+    }
     let ab = &profile.abaqus;
     let cpus = ab.resources.cpus.unwrap_or(4);
     let d = resource_directives(
@@ -296,6 +318,7 @@ pub fn submit(
                 tokens: abaqus_tokens(cpus),
                 scratch: ab.scratch.as_deref(),
                 decks: &decks_file,
+                tools: &tools,
             },
         ),
         true,

@@ -25,6 +25,7 @@ dir='/scratch/demo work'/abaqus/"$study"${variant:+@"$variant"}
 cpus=${SLURM_CPUS_PER_TASK:-8}
 scratch=${TMPDIR:-/tmp}/abaqus-"${SLURM_JOB_ID:-$$}"
 abaqus=abaqus
+tools='/scratch/demo work/runs/20261213T120000Z-42/slurm/abaqus'
 [ -f "$deck/tavr.inp" ] || { echo "abaqus: $label has no deck ($deck/tavr.inp)" >&2; exit 100; }
 me=${SLURM_JOB_ID:-}
 [ -z "${SLURM_ARRAY_JOB_ID:-}" ] || me=${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}
@@ -46,8 +47,17 @@ previous_over() {
         grep -qs 'Invalid job id' "$scratch/squeue.err"
     fi
 }
+# The metrics of a finished analysis (tavr_metrics.json, which `pipeline report` plots), when
+# missing or older than the results; a failed extraction leaves the analysis standing.
+metrics() {
+    [ -f tavr.odb ] || return 0
+    [ tavr_metrics.json -nt tavr.odb ] && return 0
+    "$abaqus" python "$tools/extract_odb.py" tavr.odb deck.json tavr_metrics.json ||
+        echo "abaqus: $label: metrics not extracted (exit $?); see $tools/extract_odb.py" >&2
+}
 if same_deck && finished; then
     echo "abaqus: $label already done with this deck"
+    metrics
     exit 0
 fi
 if ! previous_over; then
@@ -82,4 +92,5 @@ if [ "$rc" -ne 0 ] || ! finished; then
     echo "abaqus: $label: the analysis did not complete (exit $rc); see $dir/tavr.sta and tavr.msg" >&2
     exit 100
 fi
+metrics
 echo "abaqus: $label done"
