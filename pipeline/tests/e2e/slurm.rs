@@ -932,7 +932,10 @@ fn real_slurm_abaqus_runs_datacheck_first_and_recovers_on_requeue() {
         c0[2].starts_with("restart=1 job=tavr recover cpus=1 scratch="),
         "{c0:?}"
     );
-    assert!(c0[..3].iter().all(|c| c.ends_with(" interactive")), "{c0:?}");
+    assert!(
+        c0[..3].iter().all(|c| c.ends_with(" interactive")),
+        "{c0:?}"
+    );
     assert!(
         c0[3].starts_with("restart=1 python ")
             && c0[3].ends_with("/abaqus/extract_odb.py tavr.odb deck.json tavr_metrics.json"),

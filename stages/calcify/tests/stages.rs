@@ -444,11 +444,11 @@ fn a_bright_vessel_beside_the_wall_is_not_calcium() {
         .expect("node");
     let c = [far[0] + 10.0, far[1], far[2]];
     let mut painted = 0;
-    for n in 0..ct.len() {
+    for (n, v) in ct.iter_mut().enumerate() {
         let [i, j, k] = g.ijk(n);
         let w = g.world([i as f64, j as f64, k as f64]);
         if (0..3).map(|a| (w[a] - c[a]).powi(2)).sum::<f64>() < 81.0 {
-            ct[n] = 1200.0;
+            *v = 1200.0;
             painted += 1;
         }
     }

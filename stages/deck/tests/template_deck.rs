@@ -91,10 +91,7 @@ fn template_deck_requests_the_batch_outputs() {
             "ALLKE, ALLIE, ALLAE, ALLWK, ETOTAL, DMASS"
         );
         assert_eq!(next("*ELEMENT OUTPUT, ELSET=STENT"), "SDV,");
-        assert_eq!(
-            next("*CONTACT OUTPUT, GENERAL CONTACT"),
-            "CSTRESS, CFORCE"
-        );
+        assert_eq!(next("*CONTACT OUTPUT, GENERAL CONTACT"), "CSTRESS, CFORCE");
         for s in ["ANNULUS_S", "LVOT_S"] {
             assert_eq!(
                 next(&format!("*CONTACT OUTPUT, GENERAL CONTACT, SURFACE={s}")),

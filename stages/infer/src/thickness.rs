@@ -281,7 +281,7 @@ mod tests {
         let mut m = template.clone();
         // The warp: everything shifted, the leaflet's top lifted to 1.2 mm thick, the wall
         // thickened too.
-        let leaf = m.component_index("LEAF").unwrap();
+        let leaf = m.component_index("LEAF").expect("LEAF");
         let tops: Vec<u32> = m
             .component_elements(leaf)
             .flat_map(|e| m.elements[e as usize].nodes()[4..8].to_vec())
@@ -294,7 +294,7 @@ mod tests {
             m.nodes[t as usize][2] = 2.2;
         }
         let warped = m.clone();
-        let rec = keep_template_thickness(&mut m, &template, 0.1).unwrap();
+        let rec = keep_template_thickness(&mut m, &template, 0.1).expect("same elements");
         assert_eq!(
             rec.len(),
             1,
@@ -320,7 +320,7 @@ mod tests {
         // is a flat 1.2 mm slab of boxes (scaled Jacobian 1). Restoring would make the bump's
         // elements non-boxes, under a floor of 1 (min of the value before, 1, and 2).
         let mut template = strip();
-        let leaf = template.component_index("LEAF").unwrap();
+        let leaf = template.component_index("LEAF").expect("LEAF");
         let tops: Vec<u32> = template
             .component_elements(leaf)
             .flat_map(|e| template.elements[e as usize].nodes()[4..8].to_vec())
@@ -331,7 +331,7 @@ mod tests {
         for &t in &tops {
             m.nodes[t as usize][2] = 2.2;
         }
-        let rec = keep_template_thickness(&mut m, &template, 2.0).unwrap();
+        let rec = keep_template_thickness(&mut m, &template, 2.0).expect("same elements");
         let r = &rec[0];
         assert!(r.nodes_kept > 0, "{r:?}");
         assert_eq!(r.nodes_kept + r.nodes_restored, 16);

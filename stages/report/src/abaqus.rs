@@ -11,8 +11,6 @@ use std::path::Path;
 
 use serde_json::Value;
 
-use crate::facts::{Flag, Level};
-
 /// The metrics file of one analysis (`tavr_metrics.py`'s `metrics()` with `job`, `odb`,
 /// `step`).
 pub const METRICS_JSON: &str = "tavr_metrics.json";
@@ -72,8 +70,8 @@ impl AbaqusJob {
 
 /// Every analysis of `study` under `work_dir` (`abaqus/<study>/`, then its variants'
 /// `abaqus/<study>@<variant>/` by name); unreadable files, and an analysis that completed
-/// without its metrics, become flags.
-pub fn read_jobs(work_dir: &Path, study: &str, flags: &mut Vec<Flag>) -> Vec<AbaqusJob> {
+/// without its metrics, become `warnings` (the report's amber flags).
+pub fn read_jobs(work_dir: &Path, study: &str, warnings: &mut Vec<String>) -> Vec<AbaqusJob> {
     let root = work_dir.join("abaqus");
     let prefix = format!("{study}@");
     let mut dirs: Vec<(String, std::path::PathBuf)> = std::fs::read_dir(&root)
@@ -97,14 +95,11 @@ pub fn read_jobs(work_dir: &Path, study: &str, flags: &mut Vec<Flag>) -> Vec<Aba
         if !path.is_file() {
             let sta = std::fs::read_to_string(dir.join("tavr.sta")).unwrap_or_default();
             if sta.contains("THE ANALYSIS HAS COMPLETED SUCCESSFULLY") {
-                flags.push(Flag {
-                    level: Level::Warning,
-                    text: format!(
-                        "Abaqus analysis in {} completed without {METRICS_JSON} (the job \
-                         script's `abaqus python extract_odb.py` failed or did not run)",
-                        dir.display()
-                    ),
-                });
+                warnings.push(format!(
+                    "Abaqus analysis in {} completed without {METRICS_JSON} (the job \
+                     script's `abaqus python extract_odb.py` failed or did not run)",
+                    dir.display()
+                ));
             }
             continue;
         }
@@ -114,10 +109,7 @@ pub fn read_jobs(work_dir: &Path, study: &str, flags: &mut Vec<Flag>) -> Vec<Aba
         {
             Ok(v) => v,
             Err(e) => {
-                flags.push(Flag {
-                    level: Level::Warning,
-                    text: format!("unreadable {}: {e}", path.display()),
-                });
+                warnings.push(format!("unreadable {}: {e}", path.display()));
                 continue;
             }
         };
@@ -134,14 +126,11 @@ pub fn read_jobs(work_dir: &Path, study: &str, flags: &mut Vec<Flag>) -> Vec<Aba
             } else {
                 format!("variant {}", job.variant)
             };
-            flags.push(Flag {
-                level: Level::Warning,
-                text: format!(
-                    "Abaqus, {name}: kinetic energy reached {:.0} % of the internal energy \
-                     (a quasi-static run keeps it under 5–10 %)",
-                    100.0 * r
-                ),
-            });
+            warnings.push(format!(
+                "Abaqus, {name}: kinetic energy reached {:.0} % of the internal energy \
+                 (a quasi-static run keeps it under 5–10 %)",
+                100.0 * r
+            ));
         }
         jobs.push(job);
     }
@@ -174,11 +163,7 @@ mod tests {
                 "max_principal_stress_calcium_mpa": null}"#,
         )
         .expect("write");
-        std::fs::write(
-            v.join(METRICS_JSON),
-            r#"{"ke_ie_ratio_max": 0.25}"#,
-        )
-        .expect("write");
+        std::fs::write(v.join(METRICS_JSON), r#"{"ke_ie_ratio_max": 0.25}"#).expect("write");
         let mut flags = Vec::new();
         let jobs = read_jobs(dir.path(), "p1", &mut flags);
         assert_eq!(jobs.len(), 2, "p10 is another study: {jobs:?}");
@@ -187,8 +172,8 @@ mod tests {
         assert_eq!(jobs[0].get("max_principal_stress_calcium_mpa"), None);
         assert_eq!(jobs[1].variant, "d3-auto");
         assert_eq!(flags.len(), 2, "{flags:?}");
-        assert!(flags[0].text.contains("variant d3-auto") && flags[0].text.contains("25 %"));
-        assert!(flags[1].text.contains("p1@d5") && flags[1].text.contains("without"));
+        assert!(flags[0].contains("variant d3-auto") && flags[0].contains("25 %"));
+        assert!(flags[1].contains("p1@d5") && flags[1].contains("without"));
         assert!(read_jobs(dir.path(), "other", &mut flags).is_empty());
     }
 }

@@ -230,7 +230,12 @@ pub fn write_report(
             .par_iter()
             .map(|s| {
                 let mut f = facts::collect(s, &opts.chamfer);
-                f.abaqus = abaqus::read_jobs(&input.work_dir, &s.id, &mut f.flags);
+                let mut warnings = Vec::new();
+                f.abaqus = abaqus::read_jobs(&input.work_dir, &s.id, &mut warnings);
+                f.flags.extend(warnings.into_iter().map(|text| Flag {
+                    level: Level::Warning,
+                    text,
+                }));
                 f.flags.sort_by_key(|g| g.level);
                 f
             })
