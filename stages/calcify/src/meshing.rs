@@ -1,55 +1,61 @@
 //! `ca_mesh`: calcium tets stitched onto the heart surface (the calcification meshing recipe of
 //! Pak et al., IEEE TMI 2024, §IV-D, from the collision removal to TetGen).
 //!
-//! 1. Work grid: the CT box around the calcium (+ `margin_mm`), refined `grid_refine` times.
-//! 2. Voxelise the heart (voxel centre inside an element), grow it by `heart_margin_mm` and
-//!    subtract it from the calcium.
-//! 3. Marching tetrahedra → calcium surface; one piece per connected component.
-//! 4. Ray casting (rayon, BVH): from every heart surface node near the calcium along its outward
-//!    normal; a ray is valid when the first calcium hit is within `[0, ray_max_mm]` and nearer
-//!    than the first non-self heart hit.
-//! 5. Per component, extension direction `e = -mean(n_i)` over its valid rays; calcium nodes
-//!    whose normal is within `align_angle_deg` of `e`, and whose way along `e` to the heart is
-//!    at most `extend_slack_mm` longer than the component's shortest, move along `e` to the
-//!    heart surface plus `overshoot_mm` (the extension bridges the gap; the space under a
-//!    nodule's overhang is blood). The moved surface is voxelised, united with the calcium,
+//! 1. Work grid (`work_grid`): the CT box around the calcium (+ `margin_mm`), refined `grid_refine`
+//!    times.
+//! 2. Voxelise the heart (`subtract_heart`; voxel centre inside an element), grow it by
+//!    `heart_margin_mm` and subtract it from the calcium.
+//! 3. Marching tetrahedra → calcium surface; one piece per connected component (`first_surface`).
+//! 4. Ray casting (`cast_rays`; rayon, BVH): from every heart surface node near the calcium along
+//!    its outward normal; a ray is valid when the first calcium hit is within `[0, ray_max_mm]` and
+//!    nearer than the first non-self heart hit.
+//! 5. Extension (`extend`). Per component, extension direction `e = -mean(n_i)` over its valid
+//!    rays; calcium nodes whose normal is within `align_angle_deg` of `e`, and whose way along `e`
+//!    to the heart is at most `extend_slack_mm` longer than the component's shortest, move along
+//!    `e` to the heart surface plus `overshoot_mm` (the extension bridges the gap; the space under
+//!    a nodule's overhang is blood). The moved surface is voxelised, united with the calcium,
 //!    closed (`closing_mm`) and the heart subtracted again.
-//! 6. Marching tetrahedra and Taubin smoothing; the surface is split into pieces, one per
-//!    connected component of the final calcium in the marching tetrahedra's own connectivity
-//!    ([`crate::grid::marching_components`]: each is bounded by one closed sheet). Heart surface
-//!    nodes are shared out once among the pieces, each to the piece nearest to it, so no heart
-//!    node can be stitched into two pieces whatever strategy each piece ends up with.
-//! 7. Per piece, strategies in order (`strategies`): the surface remeshed to `target_edge_mm`
-//!    (splits, collapses, angle-improving flips, relaxation projected back onto the smoothed
-//!    surface), the smoothed surface, both again with short snaps (`merge_mm` only), then the
-//!    surface remeshed to `retry_target_edge_mm` and one smoothed `retry_smooth_iters` times,
-//!    each with long and short snaps. For each: the contact face onto the heart (free nodes
-//!    within `conform_mm` of the heart surface whose normal faces it are placed on it, 0.05 mm
-//!    outside, filling the `heart_margin_mm` shell where the calcium touches the heart; done
-//!    again after the remeshing below); stitching, from the heart side so it is one-to-one: a
-//!    heart surface node of the piece whose nearest calcium point is a contact point (within
-//!    `merge_mm` of the heart surface), on the facing sheet and within the snap reach, is
+//! 6. Marching tetrahedra and Taubin smoothing (`final_surface`); the surface is split into pieces,
+//!    one per connected component of the final calcium in the marching tetrahedra's own
+//!    connectivity ([`crate::grid::marching_components`]: each is bounded by one closed sheet).
+//!    Heart surface nodes are shared out once among the pieces (`share_heart_nodes`), each to the
+//!    piece nearest to it, so no heart node can be stitched into two pieces whatever strategy each
+//!    piece ends up with.
+//! 7. Per piece (`mesh_pieces`, `mesh_piece`), strategies in order (`strategies`): the surface
+//!    remeshed to `target_edge_mm` (splits, collapses, angle-improving flips, relaxation projected
+//!    back onto the smoothed surface), the smoothed surface, both again with short snaps
+//!    (`merge_mm` only), then the surface remeshed to `retry_target_edge_mm` and one smoothed
+//!    `retry_smooth_iters` times, each with long and short snaps. For each: the contact face onto
+//!    the heart (free nodes within `conform_mm` of the heart surface whose normal faces it are
+//!    placed on it, 0.05 mm outside, filling the `heart_margin_mm` shell where the calcium touches
+//!    the heart; done again after the remeshing below); stitching, from the heart side so it is
+//!    one-to-one: a heart surface node of the piece whose nearest calcium point is a contact point
+//!    (within `merge_mm` of the heart surface), on the facing sheet and within the snap reach, is
 //!    inserted into the calcium surface there (an existing vertex, an edge split or a triangle
 //!    split) and that vertex is moved onto it, dragging its neighbourhood along with a linear
-//!    fall-off; then a few remeshing rounds with the stitched vertices fixed, and free nodes
-//!    that entered the heart are pushed just outside it.
-//! 8. The strategy fails if a sheet has fewer than `min_shared_nodes` stitched nodes, the
-//!    surface is not a closed 2-manifold, or the TetGen `d` pass finds self-intersections;
-//!    else TetGen (`switches`, default `pq1.4YQ`: `Y` keeps the surface, so stitched nodes
-//!    stay heart nodes; then `fallback_switches`, `pYQ`) meshes it in a crash-isolated worker,
-//!    or the strategy fails with TetGen's refusal, crash or timeout. A piece no strategy
-//!    meshes is left out: `dropped_pieces` in the summary lists it (index, volume, voxels,
-//!    centroid, each strategy's reason) and the study goes on. The study fails only when the
-//!    cause is not a piece: unreadable inputs, a worker that cannot start or write its files,
-//!    invalid switches, or a worker that crashes on a unit cube as well (so the worker, not
-//!    the surface, is broken). The meshed pieces together get a `d` pass too; of pieces that
-//!    cross each other the smallest is left out until none do.
-//! 9. The pieces' tets are put in one mesh.
-//! 10. Slivers ([`crate::sliver`]): nodes of tets below `optimise_sj` move to raise their
-//!     star's smallest scaled Jacobian (Steiner nodes freely, free surface nodes sliding on the
-//!     TetGen input surface, stitched nodes never); tets still below `sliver_sj_min` with two
-//!     or three boundary faces are deleted (a surface edge flip or a valence-3 cap) while the
-//!     boundary stays a closed 2-manifold; then the nodes are optimised again.
+//!    fall-off (`stitch`); then a few remeshing rounds with the stitched vertices fixed, and free
+//!    nodes that entered the heart are pushed just outside it.
+//! 8. The strategy fails if a sheet has fewer than `min_shared_nodes` stitched nodes, the surface
+//!    is not a closed 2-manifold, or the TetGen `d` pass finds self-intersections; else TetGen
+//!    (`switches`, default `pq1.4YQ`: `Y` keeps the surface, so stitched nodes stay heart nodes;
+//!    then `fallback_switches`, `pYQ`) meshes it in a crash-isolated worker, or the strategy fails
+//!    with TetGen's refusal, crash or timeout. A piece no strategy meshes is left out:
+//!    `dropped_pieces` in the summary lists it (index, volume, voxels, centroid, each strategy's
+//!    reason) and the study goes on. The study fails only when the cause is not a piece: unreadable
+//!    inputs, a worker that cannot start or write its files, invalid switches, or a worker that
+//!    crashes on a unit cube as well (so the worker, not the surface, is broken). The meshed pieces
+//!    together get a `d` pass too (`drop_crossing_pieces`); of pieces that cross each other the
+//!    smallest is left out until none do.
+//! 9. The pieces' tets are put in one mesh (`join_pieces`).
+//! 10. Slivers (`remove_slivers`, [`crate::sliver`]): nodes of tets below `optimise_sj` move to
+//!     raise their star's smallest scaled Jacobian (Steiner nodes freely, free surface nodes
+//!     sliding on the TetGen input surface, stitched nodes never); tets still below `sliver_sj_min`
+//!     with two or three boundary faces are deleted (a surface edge flip or a valence-3 cap) while
+//!     the boundary stays a closed 2-manifold; then the nodes are optimised again. Free calcium
+//!     nodes of tets whose centroid lies in a heart element are then pushed out along the heart
+//!     normal, by at most `push_out_mm` (`push_out_collisions`).
+//!
+//! The outputs: `merge_into_heart` and `summarise_ca`.
 //!
 //! # Shared nodes
 //! The merged mesh (`heart_ca.vtu`) is the heart mesh, unchanged (same nodes, elements, ids),
@@ -318,6 +324,12 @@ fn heart_surface(heart: &Mesh, lo: P, hi: P) -> HeartSurface {
 }
 
 /// Meshes the calcium of `mask` (0/1 on `grid`) against `heart`. `study` labels errors.
+///
+/// The steps of the module docs, one (private) function each: `work_grid` (1), `subtract_heart`
+/// (2), `first_surface` (3), `cast_rays` (4), `extend` (5), `final_surface` and
+/// `share_heart_nodes` (6), `mesh_pieces` (7–8, per piece `mesh_piece`), `drop_crossing_pieces`
+/// (8, the pieces together), `join_pieces` (9), `remove_slivers` and `push_out_collisions` (10),
+/// then `merge_into_heart` and `summarise_ca` for the outputs.
 pub fn ca_mesh(
     study: &str,
     mask: &[i16],
@@ -333,34 +345,153 @@ pub fn ca_mesh(
         min_scaled_jacobian: 1.0,
         ..Default::default()
     };
-    let ca_pts: Vec<P> = mask
-        .iter()
-        .enumerate()
-        .filter(|(_, v)| **v > 0)
-        .map(|(n, _)| grid.world(grid.ijk(n).map(|x| x as f64)))
-        .collect();
+    let ca_pts = mask_points(mask, grid);
     s.mask_voxels = ca_pts.len();
     s.mask_volume_mm3 = ca_pts.len() as f64 * grid.voxel_volume();
-    let empty = |mut s: CaMeshSummary, note: String, tm: Timer| {
-        s.note = Some(note);
-        s.timings = tm.1;
-        let mut merged = heart.clone();
-        merged.add_component("CA", ComponentKind::Bulk);
-        Ok(CaMeshResult {
-            merged,
-            ca: empty_ca(),
-            summary: s,
-        })
-    };
     let Some((lo, hi)) = index_box(&ca_pts, grid, params.margin_mm) else {
-        return empty(s, "no calcium in the mask: empty calcium mesh".into(), tm);
+        let note = "no calcium in the mask: empty calcium mesh".into();
+        return Ok(empty_result(heart, s, note, tm));
     };
 
     // 1–2. Work grid, heart voxels, subtraction.
-    let g = grid.refined_box(lo, hi, params.grid_refine);
+    let (g, wlo, whi) = work_grid(grid, lo, hi, params.grid_refine);
     s.work_grid_dims = g.dims;
     s.work_voxel_mm = g.spacing;
-    let ca_f = upsample(mask, grid, &g, lo, params.grid_refine);
+    let subtracted = subtract_heart(mask, grid, &g, lo, (wlo, whi), heart, params);
+    s.subtracted_voxels = subtracted.rem.iter().filter(|b| **b).count();
+    tm.lap("subtract");
+    if s.subtracted_voxels == 0 {
+        let note = "calcium lies entirely inside the heart mesh: empty calcium mesh".into();
+        return Ok(empty_result(heart, s, note, tm));
+    }
+    let Subtracted {
+        rem,
+        heart_f,
+        heart_tets,
+    } = subtracted;
+    let hs = heart_surface(heart, sub(wlo, [3.0; 3]), add(whi, [3.0; 3]));
+    let locator = TetLocator::new(heart_tets, 2.0);
+    tm.lap("heart_surface");
+
+    // 3–5. Surface, rays, extension.
+    let first = first_surface(&rem, &g);
+    let mut heart_nodes: Vec<(u32, P)> = hs.normals.iter().map(|(&v, &n)| (v, n)).collect();
+    heart_nodes.sort_unstable_by_key(|h| h.0);
+    s.rays_cast = heart_nodes.len();
+    let rays = cast_rays(heart, &hs, &heart_nodes, &first, params.ray_max_mm);
+    s.valid_rays = rays.valid;
+    tm.lap("rays");
+    let (fin, moved_per_piece) = extend(&first, &rays, &hs, &rem, &heart_f, &g, params);
+    tm.lap("extend_close_subtract");
+
+    // 6. Final surface, one piece per connected component of the final calcium in the marching
+    // tetrahedra's own connectivity, so that each piece is bounded by one closed sheet.
+    let fs = final_surface(&fin, &g, params.smooth_iters);
+    let shares = share_heart_nodes(
+        &fs,
+        heart,
+        &heart_nodes,
+        &first,
+        &rays.valid_per_piece,
+        &moved_per_piece,
+        params,
+    );
+    tm.lap("surface_remesh");
+
+    // 7–9 per piece: the strategies of [`strategies`] in order, each stitched, checked (closed
+    // 2-manifold, every sheet stitched, TetGen `d` pass) and given to TetGen; a piece no
+    // strategy meshes is left out and listed in `dropped_pieces`.
+    let mut cx = PieceContext {
+        study,
+        params,
+        heart,
+        hs: &hs,
+        locator: &locator,
+        heart_nodes: &heart_nodes,
+        worker,
+        worker_proven: false,
+    };
+    let mut meshed = mesh_pieces(&mut cx, &fs, &shares, &g, &mut s.components, &mut tm)?;
+    drop_crossing_pieces(&mut cx, &mut meshed, &mut s.components)?;
+    list_dropped(&mut s);
+    if meshed.is_empty() {
+        let note = format!(
+            "no calcium piece could be meshed and stitched to the heart: {} piece(s), {:.1} mm³, left out (dropped_pieces); empty calcium mesh",
+            s.dropped_pieces.len(),
+            s.dropped_volume_mm3
+        );
+        return Ok(empty_result(heart, s, note, tm));
+    }
+    let (input, _) = union_surface(&meshed);
+    s.surface_min_angle_deg = min_angle_deg(&input.points, &input.triangles);
+    // 9. The pieces' tets in one mesh.
+    let Joined {
+        mut tet,
+        sh,
+        freedom,
+    } = join_pieces(&meshed);
+    tm.lap("clean");
+
+    // 10. Slivers, then collisions.
+    let protected: Vec<bool> = sh.iter().map(Option::is_some).collect();
+    remove_slivers(
+        &mut tet,
+        &freedom,
+        &protected,
+        input,
+        params,
+        &mut s.slivers,
+    );
+    s.slivers.push_out_moves =
+        push_out_collisions(&mut tet, &protected, &locator, &hs, heart, params);
+    tm.lap("collisions");
+    let mut used = vec![false; tet.points.len()];
+    for t in &tet.tets {
+        for &v in t {
+            used[v as usize] = true;
+        }
+    }
+    tm.lap("slivers");
+
+    // Outputs.
+    let (merged, ca_comp, contact) = merge_into_heart(heart, &tet, &sh, &used);
+    let ca = extract_component(&merged, ca_comp);
+    summarise_ca(&mut s, &ca, &contact, &locator);
+    tm.lap("outputs");
+    s.timings = tm.1;
+    Ok(CaMeshResult {
+        merged,
+        ca,
+        summary: s,
+    })
+}
+
+/// The world centres of the mask's calcium voxels, in voxel order.
+fn mask_points(mask: &[i16], grid: &Grid) -> Vec<P> {
+    mask.iter()
+        .enumerate()
+        .filter(|(_, v)| **v > 0)
+        .map(|(n, _)| grid.world(grid.ijk(n).map(|x| x as f64)))
+        .collect()
+}
+
+/// The result without calcium: the heart with an empty `CA` component, `note` saying why.
+fn empty_result(heart: &Mesh, mut s: CaMeshSummary, note: String, tm: Timer) -> CaMeshResult {
+    s.note = Some(note);
+    s.timings = tm.1;
+    let mut merged = heart.clone();
+    merged.add_component("CA", ComponentKind::Bulk);
+    CaMeshResult {
+        merged,
+        ca: empty_ca(),
+        summary: s,
+    }
+}
+
+/// Step 1: the work grid, the CT box `lo..=hi` around the calcium refined `refine` times, and
+/// the world bounding box of its corner voxels one voxel further out (low, high corner).
+fn work_grid(grid: &Grid, lo: [usize; 3], hi: [usize; 3], refine: usize) -> (Grid, P, P) {
+    let g = grid.refined_box(lo, hi, refine);
     let corners: Vec<P> = (0..8)
         .map(|c| {
             g.world([0, 1, 2].map(|a| {
@@ -379,6 +510,32 @@ pub fn ca_mesh(
             .map(|p| p[a])
             .fold(f64::NEG_INFINITY, f64::max)
     });
+    (g, wlo, whi)
+}
+
+/// What step 2 leaves on the work grid.
+struct Subtracted {
+    /// The calcium minus the grown heart, cavities filled, small components dropped.
+    rem: Vec<bool>,
+    /// The heart voxels, grown by `heart_margin_mm`.
+    heart_f: Vec<bool>,
+    /// The heart's tets (hex→tet split) near the work box.
+    heart_tets: Vec<[P; 4]>,
+}
+
+/// Step 2: the CT mask upsampled onto the work grid `g` (whose box starts at CT voxel `lo`),
+/// the heart voxelised (its tets near the world box `wbox`), grown by `heart_margin_mm` and
+/// subtracted from the calcium.
+fn subtract_heart(
+    mask: &[i16],
+    grid: &Grid,
+    g: &Grid,
+    lo: [usize; 3],
+    (wlo, whi): (P, P),
+    heart: &Mesh,
+    params: &CaMeshParams,
+) -> Subtracted {
+    let ca_f = upsample(mask, grid, g, lo, params.grid_refine);
     let (tets, _) = heart.tet_split();
     let heart_tets: Vec<[P; 4]> = tets
         .iter()
@@ -391,39 +548,67 @@ pub fn ca_mesh(
         .collect();
     // Conservative heart voxels: centre inside an element, or within `heart_margin_mm` of one,
     // so calcium cannot leak through a thin leaflet between voxel centres.
-    let heart_f = crate::grid::dilate(&voxelise_tets(&heart_tets, &g), &g, params.heart_margin_mm);
+    let heart_f = crate::grid::dilate(&voxelise_tets(&heart_tets, g), g, params.heart_margin_mm);
     let mut rem: Vec<bool> = ca_f.iter().zip(&heart_f).map(|(c, h)| *c && !*h).collect();
-    fill_cavities(&mut rem, &g);
-    drop_small(&mut rem, &g, params.min_component_voxels);
-    s.subtracted_voxels = rem.iter().filter(|b| **b).count();
-    tm.lap("subtract");
-    if s.subtracted_voxels == 0 {
-        return empty(
-            s,
-            "calcium lies entirely inside the heart mesh: empty calcium mesh".into(),
-            tm,
-        );
+    fill_cavities(&mut rem, g);
+    drop_small(&mut rem, g, params.min_component_voxels);
+    Subtracted {
+        rem,
+        heart_f,
+        heart_tets,
     }
-    let hs = heart_surface(heart, sub(wlo, [3.0; 3]), add(whi, [3.0; 3]));
-    let locator = TetLocator::new(heart_tets, 2.0);
-    tm.lap("heart_surface");
+}
 
-    // 3–5. Surface, rays, extension.
-    let (p0, t0) = march(&rem, &g);
+/// The calcium surface of step 3, split into its connected pieces.
+struct FirstSurface {
+    surface: Surface,
+    /// Piece of each triangle.
+    tri_piece: Vec<u32>,
+    n_pieces: usize,
+    bvh: Bvh,
+}
+
+/// Step 3: marching tetrahedra on the subtracted calcium; one piece per connected component.
+fn first_surface(rem: &[bool], g: &Grid) -> FirstSurface {
+    let (p0, t0) = march(rem, g);
     let s0 = Surface {
         points: p0,
         tris: t0,
     };
     let (tri_piece, n_pieces) = pieces(&s0);
-    let ca_bvh = Bvh::new(s0.points.clone(), s0.tris.clone());
-    let mut heart_nodes: Vec<(u32, P)> = hs.normals.iter().map(|(&v, &n)| (v, n)).collect();
-    heart_nodes.sort_unstable_by_key(|h| h.0);
-    s.rays_cast = heart_nodes.len();
+    let bvh = Bvh::new(s0.points.clone(), s0.tris.clone());
+    FirstSurface {
+        surface: s0,
+        tri_piece,
+        n_pieces,
+        bvh,
+    }
+}
+
+/// The valid rays of step 4, per piece of the first surface.
+struct Rays {
+    /// Sum of the heart normals of the piece's valid rays.
+    dir_sum: Vec<P>,
+    valid_per_piece: Vec<usize>,
+    /// All valid rays.
+    valid: usize,
+}
+
+/// Step 4: a ray from every heart surface node in `heart_nodes` along its outward normal; valid
+/// when the first calcium hit is within `[0, ray_max_mm]` and nearer than the first non-self
+/// heart hit.
+fn cast_rays(
+    heart: &Mesh,
+    hs: &HeartSurface,
+    heart_nodes: &[(u32, P)],
+    first: &FirstSurface,
+    ray_max_mm: f64,
+) -> Rays {
     let rays: Vec<(u32, P, f64)> = heart_nodes
         .par_iter()
         .filter_map(|&(v, n)| {
             let o = heart.nodes[v as usize];
-            let hc = ca_bvh.first_hit(o, n, 0.0, params.ray_max_mm, |_| false)?;
+            let hc = first.bvh.first_hit(o, n, 0.0, ray_max_mm, |_| false)?;
             let inc = hs.incident.get(&v);
             let hh = hs
                 .bvh
@@ -431,20 +616,40 @@ pub fn ca_mesh(
             if hh.is_some() {
                 return None; // the heart is hit first
             }
-            Some((tri_piece[hc.tri as usize], n, hc.t))
+            Some((first.tri_piece[hc.tri as usize], n, hc.t))
         })
         .collect();
-    s.valid_rays = rays.len();
-    let mut dir_sum = vec![[0.0; 3]; n_pieces];
-    let mut valid_per_piece = vec![0usize; n_pieces];
+    let mut dir_sum = vec![[0.0; 3]; first.n_pieces];
+    let mut valid_per_piece = vec![0usize; first.n_pieces];
     for &(k, n, _) in &rays {
         dir_sum[k as usize] = add(dir_sum[k as usize], n);
         valid_per_piece[k as usize] += 1;
     }
-    tm.lap("rays");
+    Rays {
+        dir_sum,
+        valid_per_piece,
+        valid: rays.len(),
+    }
+}
+
+/// Step 5: the extension. Per piece, direction `e = -mean(n_i)` over its valid rays; the nodes
+/// whose normal is within `align_angle_deg` of `e` and whose way along `e` to the heart is at
+/// most `extend_slack_mm` longer than the piece's shortest move along `e` to the heart surface
+/// plus `overshoot_mm`. The moved surface is voxelised, united with the calcium, closed and the
+/// heart subtracted again. Returns the final calcium mask and the moved nodes per piece.
+fn extend(
+    first: &FirstSurface,
+    rays: &Rays,
+    hs: &HeartSurface,
+    rem: &[bool],
+    heart_f: &[bool],
+    g: &Grid,
+    params: &CaMeshParams,
+) -> (Vec<bool>, Vec<usize>) {
+    let (s0, n_pieces) = (&first.surface, first.n_pieces);
     let cos_max = params.align_angle_deg.to_radians().cos();
     let mut node_piece = vec![0u32; s0.points.len()];
-    for (t, &k) in s0.tris.iter().zip(&tri_piece) {
+    for (t, &k) in s0.tris.iter().zip(&first.tri_piece) {
         for &v in t {
             node_piece[v as usize] = k;
         }
@@ -456,10 +661,10 @@ pub fn ca_mesh(
         .into_par_iter()
         .map(|j| {
             let k = node_piece[j] as usize;
-            if valid_per_piece[k] == 0 {
+            if rays.valid_per_piece[k] == 0 {
                 return None;
             }
-            let e = normalize(scale(dir_sum[k], -1.0));
+            let e = normalize(scale(rays.dir_sum[k], -1.0));
             if dot(m0[j], e) < cos_max {
                 return None;
             }
@@ -500,22 +705,35 @@ pub fn ca_mesh(
             moved_per_piece[node_piece[j] as usize] += 1;
         }
     }
-    let ext = voxelise_surface(&ext_pts, &s0.tris, &g);
+    let ext = voxelise_surface(&ext_pts, &s0.tris, g);
     let union: Vec<bool> = rem.iter().zip(&ext).map(|(a, b)| *a || *b).collect();
-    let closed = close(&union, &g, params.closing_mm);
-    let mut fin: Vec<bool> = closed
-        .iter()
-        .zip(&heart_f)
-        .map(|(c, h)| *c && !*h)
-        .collect();
-    fill_cavities(&mut fin, &g);
-    drop_small(&mut fin, &g, params.min_component_voxels);
-    tm.lap("extend_close_subtract");
+    let closed = close(&union, g, params.closing_mm);
+    let mut fin: Vec<bool> = closed.iter().zip(heart_f).map(|(c, h)| *c && !*h).collect();
+    fill_cavities(&mut fin, g);
+    drop_small(&mut fin, g, params.min_component_voxels);
+    (fin, moved_per_piece)
+}
 
-    // 6. Final surface, one piece per connected component of the final calcium in the marching
-    // tetrahedra's own connectivity, so that each piece is bounded by one closed sheet.
-    let (p1, t1, inside) = march_with_inside(&fin, &g);
-    let (label, sizes) = marching_components(&fin, &g);
+/// The final calcium surface of step 6 and its pieces.
+struct FinalSurface {
+    /// Marching-tets surface, unsmoothed.
+    mt: Surface,
+    /// After `smooth_iters` Taubin passes.
+    smoothed: Surface,
+    /// Piece of each triangle (a connected component of the final calcium).
+    tri_piece: Vec<u32>,
+    /// Work-grid voxels of each piece.
+    sizes: Vec<usize>,
+    /// Sum of each piece's voxel centres (world).
+    centroid_sum: Vec<P>,
+}
+
+/// Step 6, the surface: marching tetrahedra on the final calcium `fin` and Taubin smoothing;
+/// one piece per connected component of `fin` in the marching tetrahedra's own connectivity
+/// ([`crate::grid::marching_components`]), so that each piece is bounded by one closed sheet.
+fn final_surface(fin: &[bool], g: &Grid, smooth_iters: usize) -> FinalSurface {
+    let (p1, t1, inside) = march_with_inside(fin, g);
+    let (label, sizes) = marching_components(fin, g);
     let tri_piece1: Vec<u32> = t1
         .iter()
         .map(|t| label[inside[t[0] as usize]].saturating_sub(1))
@@ -525,7 +743,7 @@ pub fn ca_mesh(
         tris: t1,
     };
     let mut s1 = mt.clone();
-    taubin(&mut s1, params.smooth_iters, &[]);
+    taubin(&mut s1, smooth_iters, &[]);
     let mut centroid = vec![[0.0; 3]; sizes.len()];
     for (n, &l) in label.iter().enumerate() {
         if l > 0 {
@@ -533,84 +751,122 @@ pub fn ca_mesh(
             *c = add(*c, g.world(g.ijk(n).map(|x| x as f64)));
         }
     }
+    FinalSurface {
+        mt,
+        smoothed: s1,
+        tri_piece: tri_piece1,
+        sizes,
+        centroid_sum: centroid,
+    }
+}
+
+/// What step 6 gives each final piece besides its surface.
+struct Shares {
+    /// The heart nodes each piece may stitch (indices into `heart_nodes`).
+    targets_of: Vec<Vec<usize>>,
+    /// Valid rays and moved nodes of the first surface's pieces, per final piece.
+    rays_of: Vec<(usize, usize)>,
+}
+
+/// Step 6, the sharing: each heart node goes to the final piece nearest to it, and the ray
+/// statistics of the first surface's pieces to the final piece nearest each one's centroid.
+fn share_heart_nodes(
+    fs: &FinalSurface,
+    heart: &Mesh,
+    heart_nodes: &[(u32, P)],
+    first: &FirstSurface,
+    valid_per_piece: &[usize],
+    moved_per_piece: &[usize],
+    params: &CaMeshParams,
+) -> Shares {
     // Heart nodes are shared out once, from the whole surface: each goes to the piece nearest
     // to it, and only that piece may stitch it. Stitching stays one-to-one from the heart side
     // (as when all pieces were stitched together), whichever strategy each piece ends up with,
     // so no heart node joins two calcium pieces and the pieces can be meshed one by one.
-    let s1_bvh = Bvh::new(s1.points.clone(), s1.tris.clone());
-    let mut targets_of: Vec<Vec<usize>> = vec![Vec::new(); sizes.len()];
+    let s1_bvh = Bvh::new(fs.smoothed.points.clone(), fs.smoothed.tris.clone());
+    let mut targets_of: Vec<Vec<usize>> = vec![Vec::new(); fs.sizes.len()];
     for (k, &(v, _)) in heart_nodes.iter().enumerate() {
         let reach = params.max_snap_mm + params.conform_mm;
         if let Some((t, _, _)) = s1_bvh.closest(heart.nodes[v as usize], reach) {
-            targets_of[tri_piece1[t as usize] as usize].push(k);
+            targets_of[fs.tri_piece[t as usize] as usize].push(k);
         }
     }
     // Ray statistics by initial piece, attributed to the final piece nearest its centroid.
-    let mut rays_of = vec![(0usize, 0usize); sizes.len()];
-    for (k0, c) in piece_centroids(&s0, &tri_piece, n_pieces)
+    let mut rays_of = vec![(0usize, 0usize); fs.sizes.len()];
+    for (k0, c) in piece_centroids(&first.surface, &first.tri_piece, first.n_pieces)
         .into_iter()
         .enumerate()
     {
         if let Some((t, _, _)) = s1_bvh.closest(c, 50.0) {
-            let r = &mut rays_of[tri_piece1[t as usize] as usize];
+            let r = &mut rays_of[fs.tri_piece[t as usize] as usize];
             r.0 += valid_per_piece[k0];
             r.1 += moved_per_piece[k0];
         }
     }
-    tm.lap("surface_remesh");
+    Shares {
+        targets_of,
+        rays_of,
+    }
+}
 
-    // 7–9 per piece: the strategies of [`strategies`] in order, each stitched, checked (closed
-    // 2-manifold, every sheet stitched, TetGen `d` pass) and given to TetGen; a piece no
-    // strategy meshes is left out and listed in `dropped_pieces`.
-    let mut cx = PieceContext {
-        study,
-        params,
-        heart,
-        hs: &hs,
-        locator: &locator,
-        heart_nodes: &heart_nodes,
-        worker,
-        worker_proven: false,
-    };
+/// Steps 7–8 for every piece, in order ([`mesh_piece`]); pushes each piece's report onto
+/// `reports` and returns the pieces that were meshed.
+fn mesh_pieces(
+    cx: &mut PieceContext<'_>,
+    fs: &FinalSurface,
+    shares: &Shares,
+    g: &Grid,
+    reports: &mut Vec<CaComponentReport>,
+    tm: &mut Timer,
+) -> Result<Vec<MeshedPiece>, CalcifyError> {
     let mut meshed: Vec<MeshedPiece> = Vec::new();
-    for (i, &n_vox) in sizes.iter().enumerate() {
+    for (i, &n_vox) in fs.sizes.iter().enumerate() {
         let of_piece = |s: &Surface| {
             let tris = s
                 .tris
                 .iter()
-                .zip(&tri_piece1)
+                .zip(&fs.tri_piece)
                 .filter(|(_, k)| **k as usize == i)
                 .map(|(t, _)| *t);
             compact(&s.points, tris).0
         };
         let piece = PieceInput {
-            mt: of_piece(&mt),
-            smoothed: of_piece(&s1),
-            targets: &targets_of[i],
+            mt: of_piece(&fs.mt),
+            smoothed: of_piece(&fs.smoothed),
+            targets: &shares.targets_of[i],
         };
         let mut report = CaComponentReport {
             index: i,
             work_voxels: n_vox,
             voxel_volume_mm3: n_vox as f64 * g.voxel_volume(),
-            centroid_ras_mm: scale(centroid[i], 1.0 / n_vox.max(1) as f64),
-            valid_rays: rays_of[i].0,
-            moved_nodes: rays_of[i].1,
+            centroid_ras_mm: scale(fs.centroid_sum[i], 1.0 / n_vox.max(1) as f64),
+            valid_rays: shares.rays_of[i].0,
+            moved_nodes: shares.rays_of[i].1,
             ..Default::default()
         };
-        if let Some(m) = mesh_piece(&mut cx, &piece, &mut report, &mut tm)? {
+        if let Some(m) = mesh_piece(cx, &piece, &mut report, tm)? {
             meshed.push(m);
         }
-        s.components.push(report);
+        reports.push(report);
     }
-    // Pieces meshed one by one may still cross each other: the union gets a `d` pass too, and
-    // the smallest piece of a crossing is left out until none is left.
+    Ok(meshed)
+}
+
+/// Step 8, the pieces together: pieces meshed one by one may still cross each other, so the
+/// union gets a `d` pass too, and the smallest piece of a crossing is left out (its report in
+/// `reports` says so) until none is left.
+fn drop_crossing_pieces(
+    cx: &mut PieceContext<'_>,
+    meshed: &mut Vec<MeshedPiece>,
+    reports: &mut [CaComponentReport],
+) -> Result<(), CalcifyError> {
     while meshed.len() > 1 {
-        let (union, owner) = union_surface(&meshed);
+        let (union, owner) = union_surface(meshed);
         let d = match cx.tetgen(&union, "pdQ")? {
             Ok(d) => d,
             Err(why) => {
                 return Err(CalcifyError::BadSurface {
-                    study: study.into(),
+                    study: cx.study.into(),
                     what: format!("the {} meshed pieces together: {why}", meshed.len()),
                 });
             }
@@ -635,7 +891,7 @@ pub fn ca_mesh(
             .map(|&k| meshed[k].index.to_string())
             .collect();
         let gone = meshed.remove(j);
-        if let Some(r) = s.components.iter_mut().find(|r| r.index == gone.index) {
+        if let Some(r) = reports.iter_mut().find(|r| r.index == gone.index) {
             r.kept = false;
             r.attempts.push(format!(
                 "with the other pieces: {} self-intersecting faces, crossing piece(s) [{}] (the smallest of a crossing is left out)",
@@ -645,6 +901,11 @@ pub fn ca_mesh(
             r.reason = Some("its surface crosses another piece's".into());
         }
     }
+    Ok(())
+}
+
+/// `dropped_pieces` and `dropped_volume_mm3` from the pieces' reports.
+fn list_dropped(s: &mut CaMeshSummary) {
     for r in s.components.iter().filter(|r| !r.kept) {
         s.dropped_pieces.push(DroppedPiece {
             index: r.index,
@@ -655,23 +916,24 @@ pub fn ca_mesh(
         });
     }
     s.dropped_volume_mm3 = s.dropped_pieces.iter().map(|d| d.volume_mm3).sum();
-    if meshed.is_empty() {
-        let note = format!(
-            "no calcium piece could be meshed and stitched to the heart: {} piece(s), {:.1} mm³, left out (dropped_pieces); empty calcium mesh",
-            s.dropped_pieces.len(),
-            s.dropped_volume_mm3
-        );
-        return empty(s, note, tm);
-    }
-    let (input, _) = union_surface(&meshed);
-    let (pts, tris) = (input.points, input.triangles);
-    s.surface_min_angle_deg = min_angle_deg(&pts, &tris);
-    // The pieces' tets in one mesh; per node its heart node (stitched input points) and how the
-    // sliver pass may move it.
+}
+
+/// The meshed pieces as one tet mesh (step 9).
+struct Joined {
+    tet: tavr_tetgen_sys::TetMesh,
+    /// Each node's heart node (stitched input points).
+    sh: Vec<Option<u32>>,
+    /// How the sliver pass may move each node.
+    freedom: Vec<crate::sliver::NodeFreedom>,
+}
+
+/// Step 9: the pieces' tets in one mesh; per node its heart node (stitched input points) and
+/// how the sliver pass may move it.
+fn join_pieces(meshed: &[MeshedPiece]) -> Joined {
     let mut tet = tavr_tetgen_sys::TetMesh::default();
     let mut sh: Vec<Option<u32>> = Vec::new();
     let mut freedom: Vec<crate::sliver::NodeFreedom> = Vec::new();
-    for m in &meshed {
+    for m in meshed {
         use crate::sliver::NodeFreedom;
         let off = tet.points.len() as u32;
         for (i, p) in m.tet.points.iter().enumerate() {
@@ -694,73 +956,97 @@ pub fn ca_mesh(
             .extend(m.tet.tets.iter().map(|t| t.map(|v| v + off)));
         tet.n_input_points += m.tet.n_input_points;
     }
-    tm.lap("clean");
-    let protected: Vec<bool> = sh.iter().map(Option::is_some).collect();
+    Joined { tet, sh, freedom }
+}
+
+/// Step 10, slivers ([`crate::sliver`]): nodes of tets below `optimise_sj` move to raise their
+/// star's smallest scaled Jacobian (sliding on `input`, the TetGen input surface, when on the
+/// surface), tets still below `sliver_sj_min` with two or three boundary faces are deleted
+/// (`protected` nodes stay), then the nodes are optimised again. Fills `report`.
+fn remove_slivers(
+    tet: &mut tavr_tetgen_sys::TetMesh,
+    freedom: &[crate::sliver::NodeFreedom],
+    protected: &[bool],
+    input: TetInput,
+    params: &CaMeshParams,
+    report: &mut crate::sliver::SliverReport,
+) {
+    let (pts, tris) = (input.points, input.triangles);
     if params.optimise_sj > 0.0 {
-        let reference = Bvh::new(pts.clone(), tris.clone());
-        s.slivers.node_moves = crate::sliver::optimise_nodes(
+        let reference = Bvh::new(pts, tris);
+        report.node_moves = crate::sliver::optimise_nodes(
             &mut tet.points,
             &tet.tets,
-            &freedom,
+            freedom,
             &reference,
             params.optimise_sj,
             8,
         );
         if params.sliver_sj_min > 0.0 {
-            let moves = s.slivers.node_moves;
-            s.slivers = crate::sliver::remove_boundary_slivers(
+            let moves = report.node_moves;
+            *report = crate::sliver::remove_boundary_slivers(
                 &tet.points,
                 &mut tet.tets,
-                &protected,
+                protected,
                 params.sliver_sj_min,
             );
-            s.slivers.node_moves = moves
+            report.node_moves = moves
                 + crate::sliver::optimise_nodes(
                     &mut tet.points,
                     &tet.tets,
-                    &freedom,
+                    freedom,
                     &reference,
                     params.optimise_sj,
                     4,
                 );
         }
     } else if params.sliver_sj_min > 0.0 {
-        s.slivers = crate::sliver::remove_boundary_slivers(
+        *report = crate::sliver::remove_boundary_slivers(
             &tet.points,
             &mut tet.tets,
-            &protected,
+            protected,
             params.sliver_sj_min,
         );
     }
-    // Collisions: free calcium nodes of tets whose centroid is inside a heart element move
-    // out along the heart normal (stitched nodes stay; stars stay above the sliver bound).
-    {
-        let fixed: Vec<bool> = (0..tet.points.len()).map(|i| protected[i]).collect();
-        let (moves, _) = crate::sliver::push_out_of(
-            &mut tet.points,
-            &tet.tets,
-            &fixed,
-            |p| locator.locate(p, true).is_some(),
-            |p| {
-                let (t, q, _) = hs.bvh.closest(p, params.max_snap_mm + 1.0)?;
-                let tr = hs.bvh.tris[t as usize].map(|v| heart.nodes[v as usize]);
-                Some((q, normalize(tri_normal(tr[0], tr[1], tr[2]))))
-            },
-            params.push_out_mm,
-            params.sliver_sj_min.max(0.1),
-        );
-        s.slivers.push_out_moves = moves;
-    }
-    tm.lap("collisions");
-    let mut used = vec![false; tet.points.len()];
-    for t in &tet.tets {
-        for &v in t {
-            used[v as usize] = true;
-        }
-    }
-    tm.lap("slivers");
+}
 
-    // Outputs.
+/// Step 10, collisions: free calcium nodes of tets whose centroid is inside a heart element
+/// move out along the heart normal by at most `push_out_mm` (`protected`, stitched, nodes
+/// stay; stars stay above the sliver bound). Returns the number of moves.
+fn push_out_collisions(
+    tet: &mut tavr_tetgen_sys::TetMesh,
+    protected: &[bool],
+    locator: &TetLocator,
+    hs: &HeartSurface,
+    heart: &Mesh,
+    params: &CaMeshParams,
+) -> usize {
+    let fixed: Vec<bool> = (0..tet.points.len()).map(|i| protected[i]).collect();
+    let (moves, _) = crate::sliver::push_out_of(
+        &mut tet.points,
+        &tet.tets,
+        &fixed,
+        |p| locator.locate(p, true).is_some(),
+        |p| {
+            let (t, q, _) = hs.bvh.closest(p, params.max_snap_mm + 1.0)?;
+            let tr = hs.bvh.tris[t as usize].map(|v| heart.nodes[v as usize]);
+            Some((q, normalize(tri_normal(tr[0], tr[1], tr[2]))))
+        },
+        params.push_out_mm,
+        params.sliver_sj_min.max(0.1),
+    );
+    moves
+}
+
+/// The merged mesh: `heart` with the `used` calcium nodes of `tet` appended (a stitched node,
+/// `sh`, is its heart node), a `CA` component of its tets and the `CA_CONTACT` node set.
+/// Returns the mesh, the `CA` component and the contact nodes (sorted).
+fn merge_into_heart(
+    heart: &Mesh,
+    tet: &tavr_tetgen_sys::TetMesh,
+    sh: &[Option<u32>],
+    used: &[bool],
+) -> (Mesh, u16, Vec<u32>) {
     let mut merged = heart.clone();
     let ca_comp = merged.add_component("CA", ComponentKind::Bulk);
     let max_id = heart.node_ids.iter().copied().max().unwrap_or(0);
@@ -798,12 +1084,16 @@ pub fn ca_mesh(
     merged
         .node_sets
         .insert("CA_CONTACT".into(), contact.clone());
-    let ca = extract_component(&merged, ca_comp);
+    (merged, ca_comp, contact)
+}
 
+/// The summary's counts and quality of the calcium mesh `ca`; collisions are tets whose
+/// centroid `locator` finds in a heart element.
+fn summarise_ca(s: &mut CaMeshSummary, ca: &Mesh, contact: &[u32], locator: &TetLocator) {
     s.n_ca_nodes = ca.nodes.len();
     s.n_shared_nodes = contact.len();
     s.n_ca_tets = ca.elements.len();
-    let q = tavr_mesh::quality::summary(&ca);
+    let q = tavr_mesh::quality::summary(ca);
     s.min_scaled_jacobian = q.min_scaled_jacobian();
     s.n_nonpositive_jacobian = q.n_nonpositive();
     s.ca_volume_mm3 = q.all.total_volume;
@@ -820,13 +1110,6 @@ pub fn ca_mesh(
             locator.locate(c, true).is_some()
         })
         .count();
-    tm.lap("outputs");
-    s.timings = tm.1;
-    Ok(CaMeshResult {
-        merged,
-        ca,
-        summary: s,
-    })
 }
 
 fn empty_ca() -> Mesh {
@@ -1024,29 +1307,7 @@ fn mesh_piece(
         let (s2, shared, contact_unshared) = stitch(cx, surface, reference, *edge, reach, piece);
         tm.lap("stitch");
         // Every sheet must be stitched: an unstitched one would float free in the model.
-        let (tp, n_sheets) = pieces(&s2);
-        let mut sheet_shared = vec![0usize; n_sheets];
-        let mut seen = vec![false; s2.points.len()];
-        r.surface_nodes = 0;
-        r.volume_mm3 = 0.0;
-        r.shared_nodes = 0;
-        r.contact_unshared_nodes = 0;
-        for (t, &k) in s2.tris.iter().zip(&tp) {
-            let [a, b, c] = t.map(|v| s2.points[v as usize]);
-            r.volume_mm3 += dot(a, crate::geom::cross(b, c)) / 6.0;
-            for &v in t {
-                if !std::mem::replace(&mut seen[v as usize], true) {
-                    r.surface_nodes += 1;
-                    let stitched = shared[v as usize].is_some();
-                    sheet_shared[k as usize] += usize::from(stitched);
-                    r.shared_nodes += usize::from(stitched);
-                    r.contact_unshared_nodes +=
-                        usize::from(contact_unshared[v as usize] && !stitched);
-                }
-            }
-        }
-        r.surface_triangles = s2.tris.len();
-        let fewest = sheet_shared.iter().copied().min().unwrap_or(0);
+        let (fewest, n_sheets) = count_stitched(&s2, &shared, &contact_unshared, r);
         if fewest < p.min_shared_nodes {
             r.attempts.push(if n_sheets > 1 {
                 format!(
@@ -1097,42 +1358,33 @@ fn mesh_piece(
             }
         }
         tm.lap("clean");
-        let mut tried = Vec::new();
-        let mut switch_list = vec![p.switches.as_str()];
-        if !p.fallback_switches.is_empty() && p.fallback_switches != p.switches {
-            switch_list.push(p.fallback_switches.as_str());
-        }
-        for sw in switch_list {
-            let got = cx.tetgen(&input, sw)?;
-            tm.lap("tetgen");
-            match got {
-                Ok(tet) => {
-                    r.attempts.push(if tried.is_empty() {
-                        format!("{name}: meshed")
-                    } else {
-                        format!("{name}: meshed with `{sw}` ({})", tried.join("; "))
-                    });
-                    r.kept = true;
-                    r.reason = None;
-                    r.strategy = Some(if tried.is_empty() {
-                        name
-                    } else {
-                        format!("{name}, TetGen `{sw}`")
-                    });
-                    return Ok(Some(MeshedPiece {
-                        index: r.index,
-                        volume_mm3: r.voxel_volume_mm3,
-                        pts: input.points,
-                        tris: input.triangles,
-                        sh,
-                        tet,
-                    }));
-                }
-                Err(why) => tried.push(why),
+        match tetgen_with_fallback(cx, &input, tm)? {
+            Ok((sw, tried, tet)) => {
+                r.attempts.push(if tried.is_empty() {
+                    format!("{name}: meshed")
+                } else {
+                    format!("{name}: meshed with `{sw}` ({})", tried.join("; "))
+                });
+                r.kept = true;
+                r.reason = None;
+                r.strategy = Some(if tried.is_empty() {
+                    name
+                } else {
+                    format!("{name}, TetGen `{sw}`")
+                });
+                return Ok(Some(MeshedPiece {
+                    index: r.index,
+                    volume_mm3: r.voxel_volume_mm3,
+                    pts: input.points,
+                    tris: input.triangles,
+                    sh,
+                    tet,
+                }));
             }
+            Err(tried) => r
+                .attempts
+                .push(format!("{name}: clean surface, but {}", tried.join("; "))),
         }
-        r.attempts
-            .push(format!("{name}: clean surface, but {}", tried.join("; ")));
     }
     r.kept = false;
     r.reason = Some(format!(
@@ -1140,6 +1392,67 @@ fn mesh_piece(
         r.attempts.len()
     ));
     Ok(None)
+}
+
+/// Fills `r`'s surface counts for the stitched surface `s2` (`shared`: each vertex's heart
+/// node; `contact_unshared`: free vertices on the heart): nodes, triangles, enclosed volume,
+/// stitched and contact-but-unstitched nodes. Returns the fewest stitched nodes of any of its
+/// sheets (connected pieces) and the number of sheets.
+fn count_stitched(
+    s2: &Surface,
+    shared: &[Option<u32>],
+    contact_unshared: &[bool],
+    r: &mut CaComponentReport,
+) -> (usize, usize) {
+    let (tp, n_sheets) = pieces(s2);
+    let mut sheet_shared = vec![0usize; n_sheets];
+    let mut seen = vec![false; s2.points.len()];
+    r.surface_nodes = 0;
+    r.volume_mm3 = 0.0;
+    r.shared_nodes = 0;
+    r.contact_unshared_nodes = 0;
+    for (t, &k) in s2.tris.iter().zip(&tp) {
+        let [a, b, c] = t.map(|v| s2.points[v as usize]);
+        r.volume_mm3 += dot(a, crate::geom::cross(b, c)) / 6.0;
+        for &v in t {
+            if !std::mem::replace(&mut seen[v as usize], true) {
+                r.surface_nodes += 1;
+                let stitched = shared[v as usize].is_some();
+                sheet_shared[k as usize] += usize::from(stitched);
+                r.shared_nodes += usize::from(stitched);
+                r.contact_unshared_nodes += usize::from(contact_unshared[v as usize] && !stitched);
+            }
+        }
+    }
+    r.surface_triangles = s2.tris.len();
+    let fewest = sheet_shared.iter().copied().min().unwrap_or(0);
+    (fewest, n_sheets)
+}
+
+/// TetGen on a piece's checked surface `input` with `switches`, then `fallback_switches` (when
+/// set and different). `Ok(Ok((switches, earlier failures, tets)))` when one meshed it,
+/// `Ok(Err(failures))` when none did, `Err` for a failure of the study.
+#[allow(clippy::type_complexity)]
+fn tetgen_with_fallback(
+    cx: &mut PieceContext<'_>,
+    input: &TetInput,
+    tm: &mut Timer,
+) -> Result<Result<(String, Vec<String>, tavr_tetgen_sys::TetMesh), Vec<String>>, CalcifyError> {
+    let p = cx.params;
+    let mut tried = Vec::new();
+    let mut switch_list = vec![p.switches.as_str()];
+    if !p.fallback_switches.is_empty() && p.fallback_switches != p.switches {
+        switch_list.push(p.fallback_switches.as_str());
+    }
+    for sw in switch_list {
+        let got = cx.tetgen(input, sw)?;
+        tm.lap("tetgen");
+        match got {
+            Ok(tet) => return Ok(Ok((sw.to_string(), tried, tet))),
+            Err(why) => tried.push(why),
+        }
+    }
+    Ok(Err(tried))
 }
 
 /// Stitches one piece's `candidate` surface to its heart nodes (step 7): the contact face put
