@@ -7,7 +7,8 @@
 //! - [`quality`]: Verdict-compatible quality metrics (scaled Jacobian, skew, volume,
 //!   thickness) per element and summarised per component.
 //! - [`inp`]: Abaqus `.inp` writer and strict reader for flat decks.
-//! - [`inp_text`]: the ≤ 20-character number, id and data-line formatter of every deck writer.
+//! - [`inp_text`]: the ≤ 20-character number, id and data-line formatter of every deck writer
+//!   ([`inp::tokens`], also at this path).
 //! - [`vtu`]: VTK `.vtu` writer and reader (via vtkio) with quality cell data.
 //! - [`error_class`]: [`ErrorClass`], the failure classes every stage error's `class()` gives.
 //! - [`vec3`]: `[f64; 3]` arithmetic (sub, dot, cross, …) for every crate that does geometry.
@@ -18,7 +19,6 @@ pub mod element;
 pub mod error_class;
 pub mod fsutil;
 pub mod inp;
-pub mod inp_text;
 pub mod mesh;
 pub mod quality;
 pub mod vec3;
@@ -26,4 +26,5 @@ pub mod vtu;
 
 pub use element::{Element, ElementKind, FaceNodes};
 pub use error_class::ErrorClass;
+pub use inp::tokens as inp_text;
 pub use mesh::{Component, ComponentKind, Mesh, bbox, hex_thickness};

@@ -1,5 +1,8 @@
-//! Number, id and data-line text of Abaqus decks: the one formatter every deck writer of the
-//! workspace uses (tavr-mesh's mesh writer, tavr-deck's template, study and CalculiX decks).
+//! The lexical layer of Abaqus decks (imports nothing from the other `inp` files): the syntax
+//! limits ([`MAX_ID`], [`MAX_LINE`], [`MAX_NAME`]), names ([`validate_name`]), the reader's line
+//! and token splitting, and the number, id and data-line text of decks: the one formatter every
+//! deck writer of the workspace uses (tavr-mesh's mesh writer, tavr-deck's template, study and
+//! CalculiX decks). Also at its older path `tavr_mesh::inp_text`.
 //!
 //! # Coordinates
 //! Abaqus' input syntax allows at most 20 characters per floating-point number, and ccx 2.20
@@ -143,6 +146,161 @@ pub fn lines(text: &str) -> Vec<&str> {
         out.push(&text[start..]);
     }
     out
+}
+
+/// Largest id Abaqus accepts.
+pub const MAX_ID: u64 = 999_999_999;
+/// Longest line Abaqus accepts.
+pub const MAX_LINE: usize = 256;
+/// Longest name Abaqus accepts.
+pub const MAX_NAME: usize = 80;
+
+/// Why a name cannot be used in a deck.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum NameProblem {
+    #[error("it is empty")]
+    Empty,
+    #[error("it has {len} characters (at most {MAX_NAME})")]
+    TooLong { len: usize },
+    #[error("it does not start with an ASCII letter")]
+    BadStart,
+    #[error("it contains {ch:?} (only A-Z, a-z, 0-9, `_` and `-` are allowed)")]
+    BadChar { ch: char },
+}
+
+/// Checks a set / component name against the deck rules (ASCII letter first, then
+/// `[A-Za-z0-9_]`, at most 80 characters).
+pub fn validate_name(name: &str) -> Result<(), NameProblem> {
+    let Some(first) = name.chars().next() else {
+        return Err(NameProblem::Empty);
+    };
+    if name.chars().count() > MAX_NAME {
+        return Err(NameProblem::TooLong {
+            len: name.chars().count(),
+        });
+    }
+    if !first.is_ascii_alphabetic() {
+        return Err(NameProblem::BadStart);
+    }
+    if let Some(ch) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '_'))
+    {
+        return Err(NameProblem::BadChar { ch });
+    }
+    Ok(())
+}
+
+/// The ids of a data line made only of 1–9-digit positive integers separated by commas, with
+/// blanks around them (the element lines every writer emits), in one pass over its bytes; at
+/// most 9 of them (the linear solids). `None` for anything else, which then goes through the
+/// general tokeniser and [`id_token`] (signs, leading zeros in long ids, comments, empty
+/// fields, non-ASCII, errors): the result is the same as theirs for every line this accepts.
+/// Tokenising first and then parsing each token was two thirds of reading an element line.
+#[inline]
+pub(super) fn plain_ids(raw: &str) -> Option<([u64; 9], usize)> {
+    let mut ids = [0u64; 9];
+    let mut n = 0;
+    let b = raw.as_bytes();
+    let mut i = 0;
+    loop {
+        while i < b.len() && BLANK[b[i] as usize] {
+            i += 1;
+        }
+        let start = i;
+        let mut v = 0u64;
+        while i < b.len() && b[i].is_ascii_digit() {
+            v = v * 10 + u64::from(b[i] - b'0');
+            i += 1;
+        }
+        if i == start || i - start > 9 || v == 0 || n == ids.len() {
+            return None;
+        }
+        ids[n] = v;
+        n += 1;
+        while i < b.len() && BLANK[b[i] as usize] {
+            i += 1;
+        }
+        if i == b.len() {
+            return Some((ids, n));
+        }
+        if b[i] != b',' {
+            return None;
+        }
+        i += 1;
+    }
+}
+
+/// Splits a data line into trimmed tokens in `out`; a trailing comma gives a trailing empty
+/// token.
+/// Same result as `line.split(',').map(str::trim)` on the ASCII lines it is called with: commas
+/// found by memchr's vectorised iterator over the whole line, fields trimmed of the ASCII
+/// blanks `str::trim` removes (the std version costs a memchr call per field and a
+/// Unicode-aware trim; a byte loop was no faster, callgrind).
+pub(super) fn fill_tokens<'a>(line: &'a str, out: &mut Vec<&'a str>) {
+    out.clear();
+    let mut start = 0;
+    for k in memchr::memchr_iter(b',', line.as_bytes()) {
+        out.push(trim_blank(&line[start..k]));
+        start = k + 1;
+    }
+    out.push(trim_blank(&line[start..]));
+}
+
+#[inline]
+pub(super) fn trim_blank(s: &str) -> &str {
+    let b = s.as_bytes();
+    let (mut i, mut j) = (0, b.len());
+    while i < j && BLANK[b[i] as usize] {
+        i += 1;
+    }
+    while j > i && BLANK[b[j - 1] as usize] {
+        j -= 1;
+    }
+    // Only ASCII bytes were removed, so the slice is on char boundaries.
+    &s[i..j]
+}
+
+/// The ASCII bytes `str::trim` removes.
+pub(super) const BLANK: [bool; 256] = {
+    let mut t = [false; 256];
+    t[b' ' as usize] = true;
+    t[b'\t' as usize] = true;
+    t[b'\n' as usize] = true;
+    t[b'\r' as usize] = true;
+    t[0x0b] = true;
+    t[0x0c] = true;
+    t
+};
+
+/// Parses keyword text (possibly joined continuation lines) into keyword and parameters.
+pub(super) fn parse_keyword(text: &str) -> (String, Vec<(String, Option<String>)>) {
+    let compact: String = text
+        .trim_start()
+        .trim_start_matches('*')
+        .chars()
+        .filter(|c| !c.is_whitespace())
+        .collect();
+    let mut parts = compact.split(',');
+    let keyword = parts.next().unwrap_or("").to_ascii_uppercase();
+    let params = parts
+        .filter(|p| !p.is_empty())
+        .map(|p| match p.split_once('=') {
+            Some((k, v)) => (k.to_ascii_uppercase(), Some(v.to_string())),
+            None => (p.to_ascii_uppercase(), None),
+        })
+        .collect();
+    (keyword, params)
+}
+
+pub(super) fn trim_trailing_empty(toks: &mut Vec<&str>) {
+    while toks.last().is_some_and(|t| t.is_empty()) {
+        toks.pop();
+    }
+    if toks.is_empty() {
+        toks.push("");
+    }
 }
 
 #[cfg(test)]
