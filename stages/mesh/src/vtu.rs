@@ -301,35 +301,61 @@ pub fn read_vtu_with(path: &Path, components: Option<&[Component]>) -> Result<Vt
     from_piece(*piece, path, components)
 }
 
+/// The mesh of one inline piece: points, cells, the id and component arrays, the component
+/// list (`components`, else the file's table, else `COMPONENT_<i>`), then [`Mesh::check`].
 fn from_piece(
     piece: UnstructuredGridPiece,
     path: &Path,
     components: Option<&[Component]>,
 ) -> Result<VtuMesh, VtuError> {
-    let p = || path.to_path_buf();
-    let bad_array = |name: &str, reason: String| VtuError::BadArray {
-        path: p(),
+    let mut mesh = Mesh::new();
+    mesh.nodes = piece_points(piece.points, path)?;
+    let nn = mesh.nodes.len();
+    mesh.node_ids = (1..=nn as u64).collect();
+    mesh.elements = piece_cells(piece.cells, nn, path)?;
+    let ne = mesh.elements.len();
+    mesh.element_ids = (1..=ne as u64).collect();
+    mesh.element_component = vec![0; ne];
+    let (table, cell_data, have_component) = cell_arrays(piece.data.cell, &mut mesh, path)?;
+    point_ids(piece.data.point, &mut mesh, path)?;
+    mesh.components = component_list(&mesh, have_component, components, table, path)?;
+    mesh.check().map_err(|reason| bad_conn(path, reason))?;
+    Ok(VtuMesh { mesh, cell_data })
+}
+
+fn bad_array(path: &Path, name: &str, reason: String) -> VtuError {
+    VtuError::BadArray {
+        path: path.to_path_buf(),
         name: name.to_string(),
         reason,
-    };
-    let bad_conn = |reason: String| VtuError::BadConnectivity { path: p(), reason };
+    }
+}
 
-    let coords: Vec<f64> = piece
-        .points
+fn bad_conn(path: &Path, reason: String) -> VtuError {
+    VtuError::BadConnectivity {
+        path: path.to_path_buf(),
+        reason,
+    }
+}
+
+/// The piece's points (x, y, z triples).
+fn piece_points(points: IOBuffer, path: &Path) -> Result<Vec<[f64; 3]>, VtuError> {
+    let coords: Vec<f64> = points
         .cast_into::<f64>()
-        .ok_or_else(|| bad_array("Points", "not numeric".into()))?;
+        .ok_or_else(|| bad_array(path, "Points", "not numeric".into()))?;
     if !coords.len().is_multiple_of(3) {
         return Err(bad_array(
+            path,
             "Points",
             format!("{} values is not a multiple of 3", coords.len()),
         ));
     }
-    let nn = coords.len() / 3;
-    let mut mesh = Mesh::new();
-    mesh.nodes = coords.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    mesh.node_ids = (1..=nn as u64).collect();
+    Ok(coords.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+}
 
-    let (connectivity, offsets) = match piece.cells.cell_verts {
+/// The piece's cells as elements in Abaqus node order (XML or legacy vertex lists; `nn` points).
+fn piece_cells(cells: Cells, nn: usize, path: &Path) -> Result<Vec<Element>, VtuError> {
+    let (connectivity, offsets) = match cells.cell_verts {
         VertexNumbers::XML {
             connectivity,
             offsets,
@@ -340,7 +366,7 @@ fn from_piece(
                 let n = vertices[k] as usize;
                 let cell = vertices
                     .get(k + 1..k + 1 + n)
-                    .ok_or_else(|| bad_conn("truncated legacy cell list".into()))?;
+                    .ok_or_else(|| bad_conn(path, "truncated legacy cell list".into()))?;
                 conn.extend(cell.iter().map(|&v| u64::from(v)));
                 offs.push(conn.len() as u64);
                 k += 1 + n;
@@ -349,21 +375,20 @@ fn from_piece(
         }
     };
     // Some writers put a leading 0 in the offsets.
-    let offsets: &[u64] =
-        if offsets.len() == piece.cells.types.len() + 1 && offsets.first() == Some(&0) {
-            &offsets[1..]
-        } else {
-            &offsets
-        };
-    if offsets.len() != piece.cells.types.len() {
-        return Err(bad_conn(format!(
-            "{} offsets for {} cells",
-            offsets.len(),
-            piece.cells.types.len()
-        )));
+    let offsets: &[u64] = if offsets.len() == cells.types.len() + 1 && offsets.first() == Some(&0) {
+        &offsets[1..]
+    } else {
+        &offsets
+    };
+    if offsets.len() != cells.types.len() {
+        return Err(bad_conn(
+            path,
+            format!("{} offsets for {} cells", offsets.len(), cells.types.len()),
+        ));
     }
+    let mut elements = Vec::new();
     let mut start = 0usize;
-    for (c, (&end, &t)) in offsets.iter().zip(&piece.cells.types).enumerate() {
+    for (c, (&end, &t)) in offsets.iter().zip(&cells.types).enumerate() {
         let kind = match t {
             CellType::Tetra => ElementKind::Tet4,
             CellType::Pyramid => ElementKind::Pyramid5,
@@ -371,7 +396,7 @@ fn from_piece(
             CellType::Hexahedron => ElementKind::Hex8,
             other => {
                 return Err(VtuError::UnsupportedCell {
-                    path: p(),
+                    path: path.to_path_buf(),
                     cell: c,
                     cell_type: format!("{other:?}"),
                 });
@@ -381,28 +406,44 @@ fn from_piece(
         let cell = connectivity
             .get(start..end)
             .filter(|s| s.len() == kind.n_nodes())
-            .ok_or_else(|| bad_conn(format!("cell {c} has a bad offset range {start}..{end}")))?;
+            .ok_or_else(|| {
+                bad_conn(
+                    path,
+                    format!("cell {c} has a bad offset range {start}..{end}"),
+                )
+            })?;
         let mut nodes = [0u32; 8];
         for (i, &k) in kind.vtk_order().iter().enumerate() {
             let v = cell[i];
             if v as usize >= nn {
-                return Err(bad_conn(format!("cell {c} refers to point {v} of {nn}")));
+                return Err(bad_conn(
+                    path,
+                    format!("cell {c} refers to point {v} of {nn}"),
+                ));
             }
             // vtk[i] = abaqus[perm[i]]
             nodes[k] = v as u32;
         }
-        mesh.elements
-            .push(Element::new(kind, &nodes[..kind.n_nodes()]));
+        elements.push(Element::new(kind, &nodes[..kind.n_nodes()]));
         start = end;
     }
-    let ne = mesh.elements.len();
-    mesh.element_ids = (1..=ne as u64).collect();
-    mesh.element_component = vec![0; ne];
+    Ok(elements)
+}
 
+/// The scalar cell arrays: `component` and `element_id` into `mesh`; returns the component
+/// table (from the `component_names:` array), the other arrays in file order, and whether a
+/// `component` array was there.
+#[allow(clippy::type_complexity)]
+fn cell_arrays(
+    cell: Vec<Attribute>,
+    mesh: &mut Mesh,
+    path: &Path,
+) -> Result<(Option<Vec<Component>>, Vec<(String, Vec<f64>)>, bool), VtuError> {
+    let ne = mesh.elements.len();
     let mut table: Option<Vec<Component>> = None;
     let mut cell_data = Vec::new();
     let mut have_component = false;
-    for attr in piece.data.cell {
+    for attr in cell {
         let Attribute::DataArray(a) = attr else {
             continue;
         };
@@ -412,15 +453,16 @@ fn from_piece(
         let values: Vec<f64> = a
             .data
             .cast_into::<f64>()
-            .ok_or_else(|| bad_array(&a.name, "not numeric".into()))?;
+            .ok_or_else(|| bad_array(path, &a.name, "not numeric".into()))?;
         if values.len() != ne {
             return Err(bad_array(
+                path,
                 &a.name,
                 format!("{} values for {ne} cells", values.len()),
             ));
         }
         if let Some(rest) = a.name.strip_prefix(COMPONENT_NAMES_PREFIX) {
-            table = Some(parse_component_table(rest).map_err(|r| bad_array(&a.name, r))?);
+            table = Some(parse_component_table(rest).map_err(|r| bad_array(path, &a.name, r))?);
             continue;
         }
         match a.name.as_str() {
@@ -429,6 +471,7 @@ fn from_piece(
                 for (i, v) in values.iter().enumerate() {
                     if !(v.fract() == 0.0 && *v >= 0.0 && *v < f64::from(u16::MAX)) {
                         return Err(bad_array(
+                            path,
                             "component",
                             format!("cell {i} has component {v}"),
                         ));
@@ -437,12 +480,19 @@ fn from_piece(
                 }
             }
             "element_id" => {
-                mesh.element_ids = ids_from(&values).map_err(|r| bad_array("element_id", r))?
+                mesh.element_ids =
+                    ids_from(&values).map_err(|r| bad_array(path, "element_id", r))?
             }
             _ => cell_data.push((a.name, values)),
         }
     }
-    for attr in piece.data.point {
+    Ok((table, cell_data, have_component))
+}
+
+/// The `node_id` point array, if there is one, into `mesh.node_ids`.
+fn point_ids(point: Vec<Attribute>, mesh: &mut Mesh, path: &Path) -> Result<(), VtuError> {
+    let nn = mesh.nodes.len();
+    for attr in point {
         let Attribute::DataArray(a) = attr else {
             continue;
         };
@@ -450,17 +500,30 @@ fn from_piece(
             let values: Vec<f64> = a
                 .data
                 .cast_into::<f64>()
-                .ok_or_else(|| bad_array("node_id", "not numeric".into()))?;
+                .ok_or_else(|| bad_array(path, "node_id", "not numeric".into()))?;
             if values.len() != nn {
                 return Err(bad_array(
+                    path,
                     "node_id",
                     format!("{} values for {nn} points", values.len()),
                 ));
             }
-            mesh.node_ids = ids_from(&values).map_err(|r| bad_array("node_id", r))?;
+            mesh.node_ids = ids_from(&values).map_err(|r| bad_array(path, "node_id", r))?;
         }
     }
+    Ok(())
+}
 
+/// The mesh's components: `components` if given, else the file's `table`, else one
+/// `COMPONENT_<i>` per component index used; the list must cover every index.
+fn component_list(
+    mesh: &Mesh,
+    have_component: bool,
+    components: Option<&[Component]>,
+    table: Option<Vec<Component>>,
+    path: &Path,
+) -> Result<Vec<Component>, VtuError> {
+    let ne = mesh.elements.len();
     let n_comp = if have_component || ne > 0 {
         mesh.element_component
             .iter()
@@ -470,10 +533,11 @@ fn from_piece(
     } else {
         0
     };
-    mesh.components = match components.map(<[Component]>::to_vec).or(table) {
+    Ok(match components.map(<[Component]>::to_vec).or(table) {
         Some(list) => {
             if list.len() < n_comp {
                 return Err(bad_array(
+                    path,
                     "component",
                     format!(
                         "component index {} but only {} component names",
@@ -490,9 +554,7 @@ fn from_piece(
                 kind: ComponentKind::Bulk,
             })
             .collect(),
-    };
-    mesh.check().map_err(bad_conn)?;
-    Ok(VtuMesh { mesh, cell_data })
+    })
 }
 
 fn ids_from(values: &[f64]) -> Result<Vec<u64>, String> {
