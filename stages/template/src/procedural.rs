@@ -378,47 +378,15 @@ pub fn build(res: Resolution) -> Template {
     )
 }
 
-/// Builds a template from explicit dimensions, grid and pose.
+/// Builds a template from explicit dimensions, grid and pose: the aortic wall (`aortic_wall`),
+/// the three leaflets (`leaflet`), the LV myocardium (`lv_myocardium`), the interface node sets
+/// (`interface_sets`), then the pose (`place`).
 pub fn build_with(a: &Anatomy, g: Grid, pose: &Pose, res: Resolution) -> Template {
     assert!(
         g.n_theta.is_multiple_of(3) && (g.n_theta / 3).is_multiple_of(2),
         "columns per sector must be even"
     );
-    let nt = g.n_theta;
-    let dtheta = 2.0 * PI / nt as f64;
-    let per_sector = nt / 3;
-    // Commissure k sits at column k·per_sector; leaflet k spans columns
-    // [k·per_sector + post_offset, (k+1)·per_sector − post_offset].
-    let span = per_sector - 2 * g.post_offset;
-    let z_lvot = -a.lvot_length;
-    let z_post = a.z_commissure - a.post_height;
-    let z_top = a.z_stj + a.ascending_length;
-    let z_nadir = 0.0;
-
-    // Attachment height at column j (periodic).
-    let z_att = |j: usize| -> f64 {
-        let jj = j % nt;
-        let off = jj % per_sector;
-        if off < g.post_offset || off > per_sector - g.post_offset {
-            return z_post;
-        }
-        let u = (off - g.post_offset) as f64 / span as f64;
-        z_nadir + (z_post - z_nadir) * (1.0 + (2.0 * PI * u).cos()) / 2.0
-    };
-    let r_inner = |theta: f64, z: f64| a.r_inner(theta, z);
-    let n_rows = g.n_low + g.n_leaflet + g.n_up; // intervals
-    let row_a = g.n_low;
-    let row_p = g.n_low + g.n_leaflet;
-    let row_z = |j: usize, r: usize| -> f64 {
-        let za = z_att(j);
-        if r <= row_a {
-            z_lvot + (za - z_lvot) * r as f64 / g.n_low as f64
-        } else if r <= row_p {
-            za + (a.z_commissure - za) * (r - row_a) as f64 / g.n_leaflet as f64
-        } else {
-            a.z_commissure + (z_top - a.z_commissure) * (r - row_p) as f64 / g.n_up as f64
-        }
-    };
+    let l = Layout::new(a, g);
 
     let mut mesh = Mesh::new();
     let c_lv = mesh.add_component(COMPONENTS[0], ComponentKind::Bulk);
@@ -427,15 +395,117 @@ pub fn build_with(a: &Anatomy, g: Grid, pose: &Pose, res: Resolution) -> Templat
         .map(|k| mesh.add_component(COMPONENTS[2 + k], ComponentKind::Thin))
         .collect();
 
-    // --- Aortic wall nodes: index (j, r, k) -------------------------------------------------
-    let la = g.aortic_layers;
+    let wall = aortic_wall(&mut mesh, &l, c_ao);
+    let mut commissures = [0u32; 3];
+    let mut hinges = [0u32; 3];
+    let mut tips = [0u32; 3];
+    for k in 0..3 {
+        (commissures[k], hinges[k], tips[k]) = leaflet(&mut mesh, &l, &wall, k, c_lf[k]);
+    }
+    let lv_base = lv_myocardium(&mut mesh, &l, &wall, c_lv);
+    let landmarks = Landmarks {
+        commissures,
+        hinges,
+        tips,
+    };
+    interface_sets(&mut mesh, &l, &wall, lv_base, &landmarks);
+
+    let placement = place(&mut mesh, pose);
+    Template {
+        mesh,
+        landmarks,
+        resolution: res,
+        placement,
+    }
+}
+
+/// The aortic wall's (θ, row) layout in the local frame, which every part is built on.
+struct Layout<'a> {
+    a: &'a Anatomy,
+    g: Grid,
+    /// Columns around the circumference, and the angle between two.
+    nt: usize,
+    dtheta: f64,
+    per_sector: usize,
+    /// Columns spanned by a leaflet.
+    span: usize,
+    z_lvot: f64,
+    z_post: f64,
+    z_top: f64,
+    z_nadir: f64,
+    /// Row intervals of the wall, and the rows of the attachment curve and of the commissures.
+    n_rows: usize,
+    row_a: usize,
+    row_p: usize,
+    /// Hex layers through the aortic wall.
+    la: usize,
+}
+
+impl<'a> Layout<'a> {
+    fn new(a: &'a Anatomy, g: Grid) -> Self {
+        let nt = g.n_theta;
+        let per_sector = nt / 3;
+        Layout {
+            a,
+            g,
+            nt,
+            dtheta: 2.0 * PI / nt as f64,
+            per_sector,
+            // Commissure k sits at column k·per_sector; leaflet k spans columns
+            // [k·per_sector + post_offset, (k+1)·per_sector − post_offset].
+            span: per_sector - 2 * g.post_offset,
+            z_lvot: -a.lvot_length,
+            z_post: a.z_commissure - a.post_height,
+            z_top: a.z_stj + a.ascending_length,
+            z_nadir: 0.0,
+            n_rows: g.n_low + g.n_leaflet + g.n_up, // intervals
+            row_a: g.n_low,
+            row_p: g.n_low + g.n_leaflet,
+            la: g.aortic_layers,
+        }
+    }
+
+    /// Attachment height at column j (periodic).
+    fn z_att(&self, j: usize) -> f64 {
+        let (g, nt, per_sector) = (&self.g, self.nt, self.per_sector);
+        let jj = j % nt;
+        let off = jj % per_sector;
+        if off < g.post_offset || off > per_sector - g.post_offset {
+            return self.z_post;
+        }
+        let u = (off - g.post_offset) as f64 / self.span as f64;
+        self.z_nadir + (self.z_post - self.z_nadir) * (1.0 + (2.0 * PI * u).cos()) / 2.0
+    }
+
+    /// Height of row r at column j.
+    fn row_z(&self, j: usize, r: usize) -> f64 {
+        let (a, g) = (self.a, &self.g);
+        let za = self.z_att(j);
+        if r <= self.row_a {
+            self.z_lvot + (za - self.z_lvot) * r as f64 / g.n_low as f64
+        } else if r <= self.row_p {
+            za + (a.z_commissure - za) * (r - self.row_a) as f64 / g.n_leaflet as f64
+        } else {
+            a.z_commissure + (self.z_top - a.z_commissure) * (r - self.row_p) as f64 / g.n_up as f64
+        }
+    }
+
+    /// Index of wall node (column j, row r, layer k) in the wall's node list.
+    fn widx(&self, j: usize, r: usize, k: usize) -> usize {
+        ((j % self.nt) * (self.n_rows + 1) + r) * (self.la + 1) + k
+    }
+}
+
+/// The aortic wall's nodes, indexed by [`Layout::widx`], and its hexes (component `c_ao`).
+fn aortic_wall(mesh: &mut Mesh, l: &Layout<'_>, c_ao: u16) -> Vec<u32> {
+    let (a, nt, n_rows, la) = (l.a, l.nt, l.n_rows, l.la);
+    let widx = |j: usize, r: usize, k: usize| l.widx(j, r, k);
     let mut wall = vec![0u32; nt * (n_rows + 1) * (la + 1)];
-    let widx = |j: usize, r: usize, k: usize| ((j % nt) * (n_rows + 1) + r) * (la + 1) + k;
     for j in 0..nt {
-        let theta = j as f64 * dtheta;
+        let theta = j as f64 * l.dtheta;
         for r in 0..=n_rows {
-            let z = row_z(j, r);
-            let ri = r_inner(theta, z);
+            let z = l.row_z(j, r);
+            let ri = a.r_inner(theta, z);
             for k in 0..=la {
                 let rr = ri + a.aortic_wall * k as f64 / la as f64;
                 wall[widx(j, r, k)] = mesh.add_node([rr * theta.cos(), rr * theta.sin(), z]);
@@ -460,91 +530,100 @@ pub fn build_with(a: &Anatomy, g: Grid, pose: &Pose, res: Resolution) -> Templat
             }
         }
     }
+    wall
+}
 
-    // --- Leaflets -----------------------------------------------------------------------------
+/// Leaflet `k` (component `c_lf`): its base layer shares the wall's inner nodes on the
+/// attachment and the posts, a new node layer on top. Returns its commissure, hinge and tip
+/// nodes.
+fn leaflet(mesh: &mut Mesh, l: &Layout<'_>, wall: &[u32], k: usize, c_lf: u16) -> (u32, u32, u32) {
+    let (a, g, span, dtheta) = (l.a, &l.g, l.span, l.dtheta);
+    let (row_a, row_p) = (l.row_a, l.row_p);
+    let widx = |j: usize, r: usize, k: usize| l.widx(j, r, k);
     let nv = g.n_leaflet;
-    let mut commissures = [0u32; 3];
-    let mut hinges = [0u32; 3];
-    let mut tips = [0u32; 3];
-    for k in 0..3 {
-        let j0 = k * per_sector + g.post_offset;
-        commissures[k] = wall[widx(k * per_sector, row_p, 0)];
-        hinges[k] = wall[widx(j0 + span / 2, row_a, 0)];
-        // Base-surface positions and (shared or new) node indices.
-        let mut pos = vec![[0.0; 3]; (span + 1) * (nv + 1)];
-        let mut ids: Vec<Option<u32>> = vec![None; (span + 1) * (nv + 1)];
-        let lidx = |i: usize, q: usize| i * (nv + 1) + q;
-        for i in 0..=span {
-            let j = j0 + i;
-            let theta = j as f64 * dtheta;
-            let u = i as f64 / span as f64;
-            let er = [theta.cos(), theta.sin(), 0.0];
-            let on_post = i == 0 || i == span;
-            for q in 0..=nv {
-                if on_post || q == 0 {
-                    let id = wall[widx(j, row_a + q, 0)];
-                    ids[lidx(i, q)] = Some(id);
-                    pos[lidx(i, q)] = mesh.nodes[id as usize];
-                    continue;
-                }
-                // Quadratic Bézier from the attachment A to the free edge F through a sagging
-                // control point K, all in the half-plane at angle θ.
-                let att = mesh.nodes[wall[widx(j, row_a, 0)] as usize];
-                let s = (PI * u).sin();
-                let zf = a.z_commissure - a.free_edge_dip * s;
-                let rf = r_inner(theta, zf) * (1.0 - a.closure * s);
-                let free = [rf * er[0], rf * er[1], zf];
-                let mid = scale(add(att, free), 0.5);
-                let ctrl = sub(mid, [0.0, 0.0, a.belly_sag * s]);
-                let v = q as f64 / nv as f64;
-                let w = [(1.0 - v) * (1.0 - v), 2.0 * v * (1.0 - v), v * v];
-                pos[lidx(i, q)] = add(add(scale(att, w[0]), scale(ctrl, w[1])), scale(free, w[2]));
+    let j0 = k * l.per_sector + g.post_offset;
+    let commissure = wall[widx(k * l.per_sector, row_p, 0)];
+    let hinge = wall[widx(j0 + span / 2, row_a, 0)];
+    // Base-surface positions and (shared or new) node indices.
+    let mut pos = vec![[0.0; 3]; (span + 1) * (nv + 1)];
+    let mut ids: Vec<Option<u32>> = vec![None; (span + 1) * (nv + 1)];
+    let lidx = |i: usize, q: usize| i * (nv + 1) + q;
+    for i in 0..=span {
+        let j = j0 + i;
+        let theta = j as f64 * dtheta;
+        let u = i as f64 / span as f64;
+        let er = [theta.cos(), theta.sin(), 0.0];
+        let on_post = i == 0 || i == span;
+        for q in 0..=nv {
+            if on_post || q == 0 {
+                let id = wall[widx(j, row_a + q, 0)];
+                ids[lidx(i, q)] = Some(id);
+                pos[lidx(i, q)] = mesh.nodes[id as usize];
+                continue;
             }
-        }
-        let mut base = vec![0u32; pos.len()];
-        for (slot, (p, id)) in base.iter_mut().zip(pos.iter().zip(&ids)) {
-            *slot = match id {
-                Some(id) => *id,
-                None => mesh.add_node(*p),
-            };
-        }
-        tips[k] = base[lidx(span / 2, nv)];
-        // Top layer: offset along the ventricular normal N = −(e_θ × ∂v). Every leaflet column
-        // lies in the half-plane θ = const, and so does N: top and bottom nodes share θ, which
-        // keeps the hexes unsheared where the attachment curve is steep (a finite-difference
-        // ∂u there tilts N sideways and halves the scaled Jacobian).
-        let mut top = vec![0u32; pos.len()];
-        for i in 0..=span {
-            let theta = (j0 + i) as f64 * dtheta;
-            let e_theta = [-theta.sin(), theta.cos(), 0.0];
-            for q in 0..=nv {
-                let dv = sub(
-                    pos[lidx(i, (q + 1).min(nv))],
-                    pos[lidx(i, q.saturating_sub(1))],
-                );
-                let nrm = scale(normalize(cross(e_theta, dv)), -1.0);
-                top[lidx(i, q)] = mesh.add_node(add(pos[lidx(i, q)], scale(nrm, a.leaflet)));
-            }
-        }
-        for i in 0..span {
-            for q in 0..nv {
-                let b = [
-                    lidx(i, q),
-                    lidx(i, q + 1),
-                    lidx(i + 1, q + 1),
-                    lidx(i + 1, q),
-                ];
-                let n: Vec<u32> = b
-                    .iter()
-                    .map(|&x| base[x])
-                    .chain(b.iter().map(|&x| top[x]))
-                    .collect();
-                mesh.add_element(c_lf[k], Element::new(tavr_mesh::ElementKind::Hex8, &n));
-            }
+            // Quadratic Bézier from the attachment A to the free edge F through a sagging
+            // control point K, all in the half-plane at angle θ.
+            let att = mesh.nodes[wall[widx(j, row_a, 0)] as usize];
+            let s = (PI * u).sin();
+            let zf = a.z_commissure - a.free_edge_dip * s;
+            let rf = a.r_inner(theta, zf) * (1.0 - a.closure * s);
+            let free = [rf * er[0], rf * er[1], zf];
+            let mid = scale(add(att, free), 0.5);
+            let ctrl = sub(mid, [0.0, 0.0, a.belly_sag * s]);
+            let v = q as f64 / nv as f64;
+            let w = [(1.0 - v) * (1.0 - v), 2.0 * v * (1.0 - v), v * v];
+            pos[lidx(i, q)] = add(add(scale(att, w[0]), scale(ctrl, w[1])), scale(free, w[2]));
         }
     }
+    let mut base = vec![0u32; pos.len()];
+    for (slot, (p, id)) in base.iter_mut().zip(pos.iter().zip(&ids)) {
+        *slot = match id {
+            Some(id) => *id,
+            None => mesh.add_node(*p),
+        };
+    }
+    let tip = base[lidx(span / 2, nv)];
+    // Top layer: offset along the ventricular normal N = −(e_θ × ∂v). Every leaflet column
+    // lies in the half-plane θ = const, and so does N: top and bottom nodes share θ, which
+    // keeps the hexes unsheared where the attachment curve is steep (a finite-difference
+    // ∂u there tilts N sideways and halves the scaled Jacobian).
+    let mut top = vec![0u32; pos.len()];
+    for i in 0..=span {
+        let theta = (j0 + i) as f64 * dtheta;
+        let e_theta = [-theta.sin(), theta.cos(), 0.0];
+        for q in 0..=nv {
+            let dv = sub(
+                pos[lidx(i, (q + 1).min(nv))],
+                pos[lidx(i, q.saturating_sub(1))],
+            );
+            let nrm = scale(normalize(cross(e_theta, dv)), -1.0);
+            top[lidx(i, q)] = mesh.add_node(add(pos[lidx(i, q)], scale(nrm, a.leaflet)));
+        }
+    }
+    for i in 0..span {
+        for q in 0..nv {
+            let b = [
+                lidx(i, q),
+                lidx(i, q + 1),
+                lidx(i + 1, q + 1),
+                lidx(i + 1, q),
+            ];
+            let n: Vec<u32> = b
+                .iter()
+                .map(|&x| base[x])
+                .chain(b.iter().map(|&x| top[x]))
+                .collect();
+            mesh.add_element(c_lf, Element::new(tavr_mesh::ElementKind::Hex8, &n));
+        }
+    }
+    (commissure, hinge, tip)
+}
 
-    // --- LV myocardium --------------------------------------------------------------------------
+/// The LV myocardium (component `c_lv`), its top ring of through-wall nodes the wall's bottom
+/// ring. Returns the nodes of its base (the bottom row, `LV_BASE`), column by column.
+fn lv_myocardium(mesh: &mut Mesh, l: &Layout<'_>, wall: &[u32], c_lv: u16) -> Vec<u32> {
+    let (a, g, nt, la) = (l.a, &l.g, l.nt, l.la);
+    let widx = |j: usize, r: usize, k: usize| l.widx(j, r, k);
     // Meridional profiles (r, z) of the endocardium and epicardium as cubic Béziers starting
     // horizontally level at the LV base (z = z_lvot) and running down with vertical tangents.
     let (endo, epi) = a.lv_profiles();
@@ -561,7 +640,7 @@ pub fn build_with(a: &Anatomy, g: Grid, pose: &Pose, res: Resolution) -> Templat
     let mut lv = vec![0u32; nt * (ns + 1) * (nl + 1)];
     let vidx = |j: usize, s: usize, k: usize| ((j % nt) * (ns + 1) + s) * (nl + 1) + k;
     for j in 0..nt {
-        let theta = j as f64 * dtheta;
+        let theta = j as f64 * l.dtheta;
         for s in 0..=ns {
             let t = s as f64 / ns as f64;
             let e = cubic_bezier(endo, t);
@@ -597,40 +676,38 @@ pub fn build_with(a: &Anatomy, g: Grid, pose: &Pose, res: Resolution) -> Templat
             }
         }
     }
+    (0..nt)
+        .flat_map(|j| (0..=nl).map(move |k| (j, k)))
+        .map(|(j, k)| lv[vidx(j, ns, k)])
+        .collect()
+}
 
-    // Interface node rows, for checks and for the deck (boundary conditions).
-    let row = |r: usize, k: usize| -> Vec<u32> { (0..nt).map(|j| wall[widx(j, r, k)]).collect() };
+/// Interface node rows, for checks and for the deck (boundary conditions), and the landmark
+/// sets; every set sorted without repeats.
+fn interface_sets(
+    mesh: &mut Mesh,
+    l: &Layout<'_>,
+    wall: &[u32],
+    lv_base: Vec<u32>,
+    landmarks: &Landmarks,
+) {
+    let row =
+        |r: usize, k: usize| -> Vec<u32> { (0..l.nt).map(|j| wall[l.widx(j, r, k)]).collect() };
     mesh.node_sets.insert("AORTA_LV_RING".into(), row(0, 0));
     mesh.node_sets.insert(
         "AORTA_OUTLET".into(),
-        (0..=la).flat_map(|k| row(n_rows, k)).collect(),
+        (0..=l.la).flat_map(|k| row(l.n_rows, k)).collect(),
     );
-    mesh.node_sets.insert(
-        "LV_BASE".into(),
-        (0..nt)
-            .flat_map(|j| (0..=nl).map(move |k| (j, k)))
-            .map(|(j, k)| lv[vidx(j, ns, k)])
-            .collect(),
-    );
+    mesh.node_sets.insert("LV_BASE".into(), lv_base);
     mesh.node_sets
-        .insert("COMMISSURES".into(), commissures.to_vec());
-    mesh.node_sets.insert("HINGES".into(), hinges.to_vec());
-    mesh.node_sets.insert("LEAFLET_TIPS".into(), tips.to_vec());
+        .insert("COMMISSURES".into(), landmarks.commissures.to_vec());
+    mesh.node_sets
+        .insert("HINGES".into(), landmarks.hinges.to_vec());
+    mesh.node_sets
+        .insert("LEAFLET_TIPS".into(), landmarks.tips.to_vec());
     for set in mesh.node_sets.values_mut() {
         set.sort_unstable();
         set.dedup();
-    }
-
-    let placement = place(&mut mesh, pose);
-    Template {
-        mesh,
-        landmarks: Landmarks {
-            commissures,
-            hinges,
-            tips,
-        },
-        resolution: res,
-        placement,
     }
 }
 
