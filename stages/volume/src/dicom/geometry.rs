@@ -119,7 +119,10 @@ pub fn check_slice(s: &SliceGeom, pixdim_range_mm: [f64; 2]) -> Result<(), ReadE
 }
 
 /// Orders the slices and applies the series rules (module docs of [`crate::dicom`]).
-/// `tolerance_mm` bounds the step spread and the tilt offset.
+/// `tolerance_mm` bounds the step spread and the tilt offset. The rules, one function each:
+/// every slice's ([`check_slice`]), one orientation and in-plane grid (`check_one_grid`), no
+/// two slices at one position (`order_along`), no missing slice and an even spacing
+/// (`check_spacing`), no gantry tilt (`check_tilt`); then the affine (`lps_affine`).
 pub fn series_geometry(
     dir: &Path,
     slices: &[SliceGeom],
@@ -139,7 +142,40 @@ pub fn series_geometry(
             slices: slices.len(),
         });
     }
-    // One orientation, one in-plane grid.
+    check_one_grid(slices, first)?;
+    let r = [first.iop[0], first.iop[1], first.iop[2]];
+    let c = [first.iop[3], first.iop[4], first.iop[5]];
+    let n = cross(r, c);
+    let nn = norm(n);
+    let n = [n[0] / nn, n[1] / nn, n[2] / nn];
+
+    let Ordered { order, proj, steps } = order_along(slices, n)?;
+    let (sorted, deviation) = check_spacing(dir, slices, &order, &proj, &steps, tolerance_mm)?;
+    let spread = sorted[sorted.len() - 1] - sorted[0];
+    // Gantry tilt: positions must lie on the line through the first slice along the normal.
+    check_tilt(slices, &order, n, tolerance_mm)?;
+    let (affine, step_vec) = lps_affine(slices, &order, first, r, c);
+    let mut warnings = Vec::new();
+    if deviation > DUPLICATE_TOLERANCE_MM {
+        warnings.push(format!(
+            "slice steps vary from {:.4} to {:.4} mm; slices lie up to {deviation:.4} mm off the uniform grid \
+             (within the {tolerance_mm} mm tolerance)",
+            sorted[0],
+            sorted[sorted.len() - 1]
+        ));
+    }
+    Ok(SeriesGeom {
+        order,
+        affine,
+        slice_step_mm: norm(step_vec),
+        step_spread_mm: spread,
+        grid_deviation_mm: deviation,
+        warnings,
+    })
+}
+
+/// One orientation, one in-plane grid: every slice's as `first`'s.
+fn check_one_grid(slices: &[SliceGeom], first: &SliceGeom) -> Result<(), ReadError> {
     for s in &slices[1..] {
         if let Some(k) = (0..6).find(|&k| (s.iop[k] - first.iop[k]).abs() > ORIENTATION_TOLERANCE) {
             return Err(ReadError::DicomMixedOrientation {
@@ -172,12 +208,22 @@ pub fn series_geometry(
             ));
         }
     }
-    let r = [first.iop[0], first.iop[1], first.iop[2]];
-    let c = [first.iop[3], first.iop[4], first.iop[5]];
-    let n = cross(r, c);
-    let nn = norm(n);
-    let n = [n[0] / nn, n[1] / nn, n[2] / nn];
+    Ok(())
+}
 
+/// The slices in order along the normal.
+struct Ordered {
+    /// Slice indices by position along the normal.
+    order: Vec<usize>,
+    /// Each slice's position along the normal (by slice index).
+    proj: Vec<f64>,
+    /// Steps between neighbours in `order`.
+    steps: Vec<f64>,
+}
+
+/// The slices ordered by position along the normal `n`, each one's position along it, and the
+/// steps between neighbours in that order; two slices at one position are refused.
+fn order_along(slices: &[SliceGeom], n: [f64; 3]) -> Result<Ordered, ReadError> {
     // Order by position along the normal (PS3.3 C.7.6.2.1.1), never by file name or
     // InstanceNumber.
     let mut order: Vec<usize> = (0..slices.len()).collect();
@@ -197,7 +243,21 @@ pub fn series_geometry(
         }
         steps.push(step);
     }
-    let mut sorted = steps.clone();
+    Ok(Ordered { order, proj, steps })
+}
+
+/// No missing slice (a step of [`GAP_FACTOR`] × the median or more) and every slice within
+/// `tolerance_mm` of the uniform grid from the first to the last. Returns the steps sorted and
+/// the largest distance from that grid.
+fn check_spacing(
+    dir: &Path,
+    slices: &[SliceGeom],
+    order: &[usize],
+    proj: &[f64],
+    steps: &[f64],
+    tolerance_mm: f64,
+) -> Result<(Vec<f64>, f64), ReadError> {
+    let mut sorted = steps.to_vec();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
     for (k, &step) in steps.iter().enumerate() {
@@ -211,7 +271,6 @@ pub fn series_geometry(
             });
         }
     }
-    let spread = sorted[sorted.len() - 1] - sorted[0];
     // Uniform grid from the first to the last slice: the affine puts slice k at
     // first + k·mean_step, so each slice's distance from that is exactly the placement error.
     let nk = (order.len() - 1) as f64;
@@ -231,8 +290,17 @@ pub fn series_geometry(
             tolerance_mm,
         });
     }
+    Ok((sorted, deviation))
+}
 
-    // Gantry tilt: positions must lie on the line through the first slice along the normal.
+/// Gantry tilt: every slice position within `tolerance_mm` of the line through the first slice
+/// (in `order`) along the normal `n`.
+fn check_tilt(
+    slices: &[SliceGeom],
+    order: &[usize],
+    n: [f64; 3],
+    tolerance_mm: f64,
+) -> Result<(), ReadError> {
     let p0 = slices[order[0]].ipp;
     for &i in &order[1..] {
         let d = sub(slices[i].ipp, p0);
@@ -247,10 +315,23 @@ pub fn series_geometry(
             });
         }
     }
+    Ok(())
+}
 
+/// The voxel→RAS affine of the ordered slices (`first`'s row and column cosines `r`, `c` and
+/// pixel spacing), and the mean slice step vector (LPS).
+fn lps_affine(
+    slices: &[SliceGeom],
+    order: &[usize],
+    first: &SliceGeom,
+    r: [f64; 3],
+    c: [f64; 3],
+) -> (Affine, [f64; 3]) {
     // Affine in LPS (PS3.3 C.7.6.2.1.1): column i steps by the column spacing along the row
     // cosine, row j by the row spacing along the column cosine, slice k by the mean step along
     // the normal (dcm2niix likewise uses the distance between the first and last slice).
+    let p0 = slices[order[0]].ipp;
+    let nk = (order.len() - 1) as f64;
     let last = slices[order[order.len() - 1]].ipp;
     let step_vec = [
         (last[0] - p0[0]) / nk,
@@ -270,24 +351,7 @@ pub fn series_geometry(
         [lps[2][0], lps[2][1], lps[2][2], lps[2][3]],
         [0.0, 0.0, 0.0, 1.0],
     ];
-    let affine = Affine(m);
-    let mut warnings = Vec::new();
-    if deviation > DUPLICATE_TOLERANCE_MM {
-        warnings.push(format!(
-            "slice steps vary from {:.4} to {:.4} mm; slices lie up to {deviation:.4} mm off the uniform grid \
-             (within the {tolerance_mm} mm tolerance)",
-            sorted[0],
-            sorted[sorted.len() - 1]
-        ));
-    }
-    Ok(SeriesGeom {
-        order,
-        affine,
-        slice_step_mm: norm(step_vec),
-        step_spread_mm: spread,
-        grid_deviation_mm: deviation,
-        warnings,
-    })
+    (Affine(m), step_vec)
 }
 
 /// Facts of a stack of slices that hold even where [`series_geometry`] refuses it (for

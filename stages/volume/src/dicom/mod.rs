@@ -556,7 +556,9 @@ fn read_phase(obj: &DefaultDicomObject, description: &str) -> Option<Phase> {
     )
 }
 
-/// Reads the header values this module uses and applies the per-file rules.
+/// Reads the header values this module uses and applies the per-file rules: the series'
+/// identity, then for a CT slice its geometry (`slice_geom`), pixel format (`pixel_format`)
+/// and rescale (`rescale`), and the geometry rules of [`geometry::check_slice`].
 fn slice_header(
     obj: &DefaultDicomObject,
     path: &Path,
@@ -607,6 +609,16 @@ fn slice_header(
         };
         return Ok(header(geom, 0, false, None, None));
     }
+    let geom = slice_geom(obj, path)?;
+    let (bits, signed) = pixel_format(obj, path)?;
+    let (slope, intercept) = rescale(obj, path)?;
+    geometry::check_slice(&geom, opts.pixdim_range_mm)?;
+    Ok(header(geom, bits, signed, slope, intercept))
+}
+
+/// A CT slice's geometry: ImagePositionPatient, ImageOrientationPatient, PixelSpacing, Rows
+/// and Columns, all required, the sizes positive.
+fn slice_geom(obj: &DefaultDicomObject, path: &Path) -> Result<SliceGeom, ReadError> {
     let ipp = required(
         floats(obj, path, tags::IMAGE_POSITION_PATIENT, TAG_IPP, 3)?,
         path,
@@ -633,6 +645,19 @@ fn slice_header(
             });
         }
     }
+    Ok(SliceGeom {
+        path: path.to_owned(),
+        ipp: [ipp[0], ipp[1], ipp[2]],
+        iop: [iop[0], iop[1], iop[2], iop[3], iop[4], iop[5]],
+        pixel_spacing: [ps[0], ps[1]],
+        rows: rows as usize,
+        columns: columns as usize,
+    })
+}
+
+/// A CT slice's pixel format: one frame, one greyscale sample (MONOCHROME2), 8 or 16 bits
+/// allocated, unsigned or signed. Returns (BitsAllocated, signed).
+fn pixel_format(obj: &DefaultDicomObject, path: &Path) -> Result<(u16, bool), ReadError> {
     let frames = opt_str(
         obj,
         path,
@@ -704,6 +729,11 @@ fn slice_header(
             });
         }
     };
+    Ok((bits as u16, signed))
+}
+
+/// A CT slice's RescaleSlope (not 0) and RescaleIntercept, when present.
+fn rescale(obj: &DefaultDicomObject, path: &Path) -> Result<(Option<f64>, Option<f64>), ReadError> {
     let slope = floats(
         obj,
         path,
@@ -727,22 +757,7 @@ fn slice_header(
             reason: "0 would erase the image".to_owned(),
         });
     }
-    let geom = SliceGeom {
-        path: path.to_owned(),
-        ipp: [ipp[0], ipp[1], ipp[2]],
-        iop: [iop[0], iop[1], iop[2], iop[3], iop[4], iop[5]],
-        pixel_spacing: [ps[0], ps[1]],
-        rows: rows as usize,
-        columns: columns as usize,
-    };
-    geometry::check_slice(&geom, opts.pixdim_range_mm)?;
-    Ok(header(
-        geom,
-        bits as u16,
-        signed,
-        slope.map(|v| v[0]),
-        intercept.map(|v| v[0]),
-    ))
+    Ok((slope.map(|v| v[0]), intercept.map(|v| v[0])))
 }
 
 /// A scanned directory: the chosen series' headers, in name order.
