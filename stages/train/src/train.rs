@@ -475,33 +475,9 @@ pub fn train_samples(
     let mut optim: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
     let mut state = match prev {
         Some(st) => {
-            let dir = latest.expect("a checkpoint");
-            load_weights(&mut net, &dir.join("weights.bpk"))?;
-            net = net.map(&mut IdSetter(st.param_ids.clone().into_iter()));
-            let ob = dir.join("optim.bpk");
-            let bytes = std::fs::read(&ob).map_err(io(&ob))?;
-            optim = optim
-                .from_bytes(Bytes::from_bytes_vec(bytes))
-                .map_err(|e| TrainError::Model(format!("{}: {e:?}", ob.display())))?;
-            let mut st = st;
-            if st.params.lr != params.lr
-                || st.params.loss != params.loss
-                || st.params.locator != params.locator
-            {
-                let locator = (st.params.locator != params.locator)
-                    .then(|| params.locator.clone())
-                    .flatten();
-                st.changes.push(ParamChange {
-                    step: st.next_step,
-                    lr: params.lr,
-                    loss: params.loss.clone(),
-                    locator,
-                });
-            }
-            st.params = TrainParams {
-                init: st.params.init.clone(),
-                ..params.clone()
-            };
+            let (resumed_net, resumed_optim, st) =
+                resume(st, latest.expect("a checkpoint"), net, optim, params)?;
+            (net, optim) = (resumed_net, resumed_optim);
             st
         }
         None => {
@@ -522,14 +498,7 @@ pub fn train_samples(
             }
         }
     };
-    write_json(&out.join("config.json"), &params.net)?;
-    let spec = tavr_infer::model::InputSpec {
-        size: params.input_size,
-        spacing_mm: params.spacing_mm(),
-        normalise: params.normalise,
-        recentre_passes: (params.centre_jitter_mm > 0.0).then_some(1),
-    };
-    write_json(&out.join(tavr_infer::model::INPUT_JSON), &spec)?;
+    write_model_files(out, params)?;
 
     let n = params.input_size;
     let s = params.spacing_mm();
@@ -552,24 +521,7 @@ pub fn train_samples(
         let t = Instant::now();
         let si = study_of_step(k, samples.len(), params.seed);
         let sample = &samples[si];
-        // Centre jitter: an n³ window of the sample's larger crop, from its own stream.
-        let (base_input, base_truth);
-        let (input0, truth0) = if sample.margin > 0 {
-            let mut wr = rng_for(params.seed, 3_000_000 + k as u64);
-            let start = [0; 3].map(|_: usize| wr.random_range(0..=2 * sample.margin));
-            (base_input, base_truth) = sample.window(n, start);
-            (&base_input, &base_truth)
-        } else {
-            (&sample.input, &sample.truth)
-        };
-        let mut rng = rng_for(params.seed, 2_000_000 + k as u64);
-        let (input, truth) = match augment::draw(n, &params.augment, &mut rng) {
-            Some(d) => (
-                d.warp_image(input0),
-                truth0.iter().map(|p| d.warp_points(p, s)).collect(),
-            ),
-            None => (input0.clone(), truth0.clone()),
-        };
+        let (input, truth) = step_input(sample, k, params);
         dev.seed(params.seed.wrapping_mul(0x9e37_79b9).wrapping_add(k as u64));
         let x = Tensor::<5>::from_data(TensorData::new(input, [1, 1, n, n, n]), &dev);
         let logits = net.forward_with(x, true, false);
@@ -598,36 +550,11 @@ pub fn train_samples(
         let last = state.next_step == params.steps;
         let stopping = stop_after.is_some_and(|m| done_here >= m);
         if !val_samples.is_empty() && (state.next_step % params.validate_every == 0 || last) {
-            let valid = net.valid();
-            let per: Vec<f64> = val_samples
-                .iter()
-                .map(|vs| prep.predict_cd(&valid, vs, params.scaling_steps))
-                .collect::<Result<_, _>>()?;
-            let cd = per.iter().sum::<f64>() / per.len() as f64;
-            let vr = ValRecord {
-                step: state.next_step,
-                cd_mm: cd,
-                per_study: per,
-            };
-            on_event(Event::Validated(&vr));
-            if state.best_cd_mm.is_none_or(|b| cd < b) {
-                state.best_cd_mm = Some(cd);
-                let bytes = weights_bytes(&valid)?;
-                let p = out.join("weights.bpk");
-                tavr_mesh::fsutil::atomic_write(&p, &bytes).map_err(io(&p))?;
-            }
-            state.validations.push(vr);
+            validate(prep, &net, val_samples, params, out, &mut state, on_event)?;
         }
         if state.next_step % params.checkpoint_every == 0 || last || stopping {
             state.elapsed_s = elapsed0 + t_run.elapsed().as_secs_f64();
-            let mut ids = IdCollector(Vec::new());
-            net.visit(&mut ids);
-            state.param_ids = ids.0;
-            save_checkpoint(&ckpt, &net, &optim, &state)?;
-            write_logs(out, &state)?;
-            on_event(Event::Checkpoint {
-                step: state.next_step,
-            });
+            checkpoint(&ckpt, &net, &optim, &mut state, out, on_event)?;
         }
         if stopping {
             break;
@@ -641,6 +568,140 @@ pub fn train_samples(
         tavr_mesh::fsutil::atomic_write(&p, &bytes).map_err(io(&p))?;
     }
     Ok(state)
+}
+
+/// Resumes from the checkpoint state `st` in `dir`: its weights and parameter ids into `net`,
+/// its Adam state into `optim`, and a [`ParamChange`] recorded when the learning rate, loss or
+/// locator differ from the checkpoint's (`params`, with the checkpoint's `init`, become the
+/// run's parameters).
+fn resume(
+    st: CheckpointState,
+    dir: &Path,
+    mut net: HeartNet,
+    mut optim: ModuleOptimizer,
+    params: &TrainParams,
+) -> Result<(HeartNet, ModuleOptimizer, CheckpointState), TrainError> {
+    load_weights(&mut net, &dir.join("weights.bpk"))?;
+    net = net.map(&mut IdSetter(st.param_ids.clone().into_iter()));
+    let ob = dir.join("optim.bpk");
+    let bytes = std::fs::read(&ob).map_err(io(&ob))?;
+    optim = optim
+        .from_bytes(Bytes::from_bytes_vec(bytes))
+        .map_err(|e| TrainError::Model(format!("{}: {e:?}", ob.display())))?;
+    let mut st = st;
+    if st.params.lr != params.lr
+        || st.params.loss != params.loss
+        || st.params.locator != params.locator
+    {
+        let locator = (st.params.locator != params.locator)
+            .then(|| params.locator.clone())
+            .flatten();
+        st.changes.push(ParamChange {
+            step: st.next_step,
+            lr: params.lr,
+            loss: params.loss.clone(),
+            locator,
+        });
+    }
+    st.params = TrainParams {
+        init: st.params.init.clone(),
+        ..params.clone()
+    };
+    Ok((net, optim, st))
+}
+
+/// The model folder's `config.json` (the net) and `input.json` (the crop grid, normalisation
+/// and re-centring passes it was trained with).
+fn write_model_files(out: &Path, params: &TrainParams) -> Result<(), TrainError> {
+    write_json(&out.join("config.json"), &params.net)?;
+    let spec = tavr_infer::model::InputSpec {
+        size: params.input_size,
+        spacing_mm: params.spacing_mm(),
+        normalise: params.normalise,
+        recentre_passes: (params.centre_jitter_mm > 0.0).then_some(1),
+    };
+    write_json(&out.join(tavr_infer::model::INPUT_JSON), &spec)?;
+    Ok(())
+}
+
+/// Step `k`'s input and truth from `sample`: an n³ window of a larger crop (centre jitter),
+/// then the step's augmentation, each from its own seeded stream.
+fn step_input(sample: &Sample, k: usize, params: &TrainParams) -> (Vec<f32>, Vec<Vec<[f32; 3]>>) {
+    let n = params.input_size;
+    let s = params.spacing_mm();
+    // Centre jitter: an n³ window of the sample's larger crop, from its own stream.
+    let (base_input, base_truth);
+    let (input0, truth0) = if sample.margin > 0 {
+        let mut wr = rng_for(params.seed, 3_000_000 + k as u64);
+        let start = [0; 3].map(|_: usize| wr.random_range(0..=2 * sample.margin));
+        (base_input, base_truth) = sample.window(n, start);
+        (&base_input, &base_truth)
+    } else {
+        (&sample.input, &sample.truth)
+    };
+    let mut rng = rng_for(params.seed, 2_000_000 + k as u64);
+    let (input, truth) = match augment::draw(n, &params.augment, &mut rng) {
+        Some(d) => (
+            d.warp_image(input0),
+            truth0.iter().map(|p| d.warp_points(p, s)).collect(),
+        ),
+        None => (input0.clone(), truth0.clone()),
+    };
+    (input, truth)
+}
+
+/// Validation after a step: the mean Chamfer distance over `val_samples` recorded, and the
+/// weights written as `weights.bpk` when it is the best so far.
+fn validate(
+    prep: &Prepared,
+    net: &HeartNet,
+    val_samples: &[Sample],
+    params: &TrainParams,
+    out: &Path,
+    state: &mut CheckpointState,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<(), TrainError> {
+    let valid = net.valid();
+    let per: Vec<f64> = val_samples
+        .iter()
+        .map(|vs| prep.predict_cd(&valid, vs, params.scaling_steps))
+        .collect::<Result<_, _>>()?;
+    let cd = per.iter().sum::<f64>() / per.len() as f64;
+    let vr = ValRecord {
+        step: state.next_step,
+        cd_mm: cd,
+        per_study: per,
+    };
+    on_event(Event::Validated(&vr));
+    if state.best_cd_mm.is_none_or(|b| cd < b) {
+        state.best_cd_mm = Some(cd);
+        let bytes = weights_bytes(&valid)?;
+        let p = out.join("weights.bpk");
+        tavr_mesh::fsutil::atomic_write(&p, &bytes).map_err(io(&p))?;
+    }
+    state.validations.push(vr);
+    Ok(())
+}
+
+/// A checkpoint after a step: the parameter ids recorded in `state`, the checkpoint folder
+/// ([`save_checkpoint`]) and the logs written.
+fn checkpoint(
+    ckpt: &Path,
+    net: &HeartNet,
+    optim: &ModuleOptimizer,
+    state: &mut CheckpointState,
+    out: &Path,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<(), TrainError> {
+    let mut ids = IdCollector(Vec::new());
+    net.visit(&mut ids);
+    state.param_ids = ids.0;
+    save_checkpoint(ckpt, net, optim, state)?;
+    write_logs(out, state)?;
+    on_event(Event::Checkpoint {
+        step: state.next_step,
+    });
+    Ok(())
 }
 
 /// Writes a checkpoint as a complete folder `checkpoint/step-NNNNNNN/` (built under a
