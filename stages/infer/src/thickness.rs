@@ -2,22 +2,21 @@
 //! through-thickness edge of a single-layer thin part is set back to its template length along
 //! its own deformed direction, about its base node.
 //!
-//! DeepCarve's labels for the leaflets are their *base surfaces*, not their volume: "the native
-//! leaflet thickness information is often obscured in CTA scans due to the high levels of
-//! calcification and limited image resolution", and the method "aims to maintain the template
-//! leaflet elements' thicknesses post-deformation" (Pak et al., IEEE TMI 2024, §III-B and §V);
-//! its loss only penalises thickness change. A leaflet of ~0.8 mm is below the resolution of a
-//! cardiac CTA (0.5–1.5 mm voxels), so no scan can say it is 1.0 mm; a net that thickens it on
-//! a scan unlike its training data (by 20–30 % on the public real CTA of the TotalSegmentator
-//! test data after the pre-alignment) is wrong there, and the deck's leaflet stiffness would
-//! grow with the cube of that error in bending. This step enforces what the loss asks for.
+//! DeepCarve's labels for the leaflets are their *base surfaces*, not their volume, because
+//! CTA hides a leaflet's own thickness behind calcification and the image's resolution, and
+//! the method means to keep the template's leaflet thickness after the deformation (Pak et
+//! al., IEEE TMI 2024, §IV-C and §VI); its loss only penalises thickness change. A leaflet of
+//! ~0.8 mm is below the resolution of a cardiac CTA (0.5–1.5 mm voxels), so no scan can say it
+//! is 1.0 mm; a net that thickens it on a scan unlike its training data (by 20–30 % on the
+//! public real CTA of the TotalSegmentator test data after the pre-alignment) is wrong there,
+//! and the deck's leaflet bending stiffness would grow with the cube of that error. This step
+//! enforces what the loss asks for.
 //!
 //! **Which parts.** A [`ComponentKind::Thin`] component qualifies when it is one hex layer
 //! with a free top: every hex's top nodes (Abaqus 5–8) belong to no other component, are
 //! no hex's bottom node, and each has one base node. In the shipped templates that is the
-//! three leaflets; the aortic wall (several layers, its outer nodes shared with the LV) is
-//! left as the net and the refinement put it, since its lumen surface and outer surface are
-//! both fitted to the scan.
+//! three leaflets; the aortic wall (several layers, its bottom ring shared with the LV) is
+//! left as the net and the refinement put it.
 //!
 //! **What moves.** Only top nodes: a top node `t` over base node `b` goes to
 //! `x_b + (x_t − x_b)·L₀/L`, `L` its edge's length now and `L₀` in the template. The base
