@@ -8,12 +8,14 @@
 #               study, 100 studies for the planner (a few minutes instead of ~15)
 #   --out FILE  where the markdown goes (default: bench-results.md in the repo root)
 #   --keep DIR  work in DIR and keep it (default: a temp dir, removed at the end)
-#   --no-stage-benches  leave out the four cargo benches (crop, forward, ca_mesh, deck):
+#   --no-stage-benches  leave out the cargo benches (crop, dicom_read, forward, ca_mesh, deck):
 #               only the rows measured through the pipeline binary
 #
 # Environment: CARGO_TARGET_DIR (default <repo>/target); TAVR_BENCH_PYTHON (an interpreter
 # with torch / nibabel+scipy / meshio; default /var/tmp/venv/bin/python, then python3 — each
-# Python reference is skipped with a message when its package is missing); RAYON_NUM_THREADS.
+# Python reference is skipped with a message when its package is missing; the DICOM read bench
+# tries /usr/bin/python3 first, for Debian's python3-pydicom); RAYON_NUM_THREADS;
+# TAVR_BENCH_TMP (where the DICOM bench writes its series, default /var/tmp).
 # The model for the whole-study row is fea_templates/default-coarse/model when it holds
 # weights.bpk, else a one-step model trained here (its timings are those of a real model of the
 # same size; its mesh is the barely moved template).
@@ -77,9 +79,10 @@ cargo build -q --release -p pipeline
 
 # 1. Stage benches (each prints its own reference and ratio).
 if [ "$stage_benches" = 1 ]; then
-  cargo bench -q --no-run -p tavr-volume --bench crop -p tavr-infer --bench forward \
+  cargo bench -q --no-run -p tavr-volume --bench crop --bench dicom_read -p tavr-infer --bench forward \
     -p tavr-calcify --bench ca_mesh -p tavr-deck --bench write_speed 2>&1 | tail -3 >&2
   bench tavr-volume crop
+  TMPDIR="${TAVR_BENCH_TMP:-/var/tmp}" bench tavr-volume dicom_read   # ~315 MB series, removed after
   if [ "$quick" = 1 ]; then sizes=64; reps=1; else sizes=64,128; reps=3; fi
   TAVR_BENCH_SIZES=$sizes TAVR_BENCH_REPS=$reps bench tavr-infer forward
   bench tavr-calcify ca_mesh
