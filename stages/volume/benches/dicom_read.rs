@@ -5,7 +5,8 @@
 //! ImagePositionPatient · normal, RescaleSlope/Intercept applied, `numpy.stack` into float32).
 //!
 //! Run: `cargo bench -p tavr-volume --bench dicom_read` (release profile). The series (~315 MB)
-//! is written to a temporary directory under `TMPDIR` and removed at the end. Before timing,
+//! is written to a temporary directory under `TMPDIR` and removed at the end (or kept in
+//! `TAVR_BENCH_SERIES`, see `main`). Before timing,
 //! every file is read once (page cache warm for both sides) and each side makes one untimed
 //! run. Then `TAVR_BENCH_REPS` rounds (default 5; 2 with `TAVR_BENCH_QUICK=1`), each timing our
 //! read and then one pydicom read (a fresh interpreter per round; the import is not timed), so
@@ -19,7 +20,7 @@
 //! Lines starting `@row` are for `scripts/bench.sh`. No timing is asserted.
 
 use std::hint::black_box;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
@@ -156,19 +157,26 @@ fn main() {
     let [nx, ny, nz] = DIMS;
     // LPS voxel axes (as scanners store axial CT), 0.4 × 0.4 × 0.5 mm.
     let aff = Affine::scale_translate([-0.4, -0.4, 0.5], [102.0, 102.0, -150.0]);
-    let data = phantom(&aff);
-    let dir = tempfile::tempdir().expect("tempdir");
-    let series = dir.path().join("series");
+    let tmp = tempfile::tempdir().expect("tempdir");
+    // `TAVR_BENCH_SERIES=DIR` keeps the series in DIR (written there when DIR has no files) for
+    // repeated runs and profiling; otherwise it lives in a temporary directory.
+    let series = std::env::var_os("TAVR_BENCH_SERIES")
+        .map_or_else(|| tmp.path().join("series"), PathBuf::from);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&series)
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    files.sort();
     let t = Instant::now();
-    let tags = SeriesTags::new(
-        "BENCH",
-        "1.2.826.0.1.3680043.10.1234.1",
-        "1.2.826.0.1.3680043.10.1234.1.2",
-        2,
-    );
-    let files = write_series(&series, DIMS, &data, &aff, &tags).expect("write_series");
+    if files.is_empty() {
+        let tags = SeriesTags::new(
+            "BENCH",
+            "1.2.826.0.1.3680043.10.1234.1",
+            "1.2.826.0.1.3680043.10.1234.1.2",
+            2,
+        );
+        files = write_series(&series, DIMS, &phantom(&aff), &aff, &tags).expect("write_series");
+    }
     let write_s = t.elapsed().as_secs_f64();
-    drop(data);
     let mut bytes = 0u64;
     for f in &files {
         bytes += std::fs::read(f).expect("read back").len() as u64; // warms the page cache

@@ -112,7 +112,8 @@ use dicom_dictionary_std::tags;
 use dicom_encoding::TransferSyntaxIndex;
 use dicom_object::file::ReadPreamble;
 use dicom_object::{DefaultDicomObject, FileMetaTable, OpenFileOptions};
-use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder};
+use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder, PixelRepresentation};
+use rayon::prelude::*;
 use dicom_transfer_syntax_registry::TransferSyntaxRegistry;
 use sha2::Digest as _;
 
@@ -772,12 +773,20 @@ type Group = (SeriesCandidate, Vec<SliceHeader>);
 /// Scans `dir` (headers only): the CT series, and a line per non-CT group.
 fn scan(dir: &Path, opts: &ReadOptions) -> Result<(Vec<Group>, Vec<String>), ReadError> {
     let files = list_files(dir)?;
+    // Headers are parsed in parallel; the first error in name order is the one reported, as a
+    // sequential scan would.
+    let scanned: Vec<Result<SliceHeader, ReadError>> = files
+        .par_iter()
+        .map(|path| {
+            guarded(path, || {
+                let (obj, _) = open_header(path, opts.max_bytes)?;
+                slice_header(&obj, path, opts)
+            })
+        })
+        .collect();
     let mut groups: BTreeMap<String, Vec<SliceHeader>> = BTreeMap::new();
-    for path in &files {
-        let h = guarded(path, || {
-            let (obj, _) = open_header(path, opts.max_bytes)?;
-            slice_header(&obj, path, opts)
-        })?;
+    for h in scanned {
+        let h = h?;
         groups.entry(h.uid.clone()).or_default().push(h);
     }
     let mut candidates = Vec::new();
@@ -1099,23 +1108,37 @@ pub fn read_series(dir: &Path, opts: &ReadOptions) -> Result<Volume, ReadError> 
             bytes: (p.voxels as u64).saturating_mul(4),
             cap: opts.max_bytes,
         })?;
-    let per_slice = p.dims[0] * p.dims[1];
+    data.resize(p.voxels, 0.0);
+    let per_slice = p.dims[0] * p.dims[1]; // > 0: Rows and Columns are checked positive
+    // Slices are read, digested and decoded in parallel, each straight into its place in the
+    // volume; the first error in slice order is the one reported, as a sequential read would.
+    let slices: Vec<Result<(u64, Option<(String, String)>), ReadError>> = data
+        .par_chunks_mut(per_slice)
+        .zip(p.geom.order.par_iter())
+        .map(|(out, &i)| {
+            let scanned = &p.chosen.headers[i];
+            let path = scanned.geom.path.as_path();
+            let bytes = read_file(path, opts.max_bytes)?;
+            let digests = opts.digest.then(|| {
+                (
+                    blake3::hash(&bytes).to_hex().to_string(),
+                    hex(&sha2::Sha256::digest(&bytes)),
+                )
+            });
+            guarded(path, || decode_slice(path, &bytes, scanned, out, opts))?;
+            Ok((bytes.len() as u64, digests))
+        })
+        .collect();
     let mut total_bytes = 0u64;
     let mut b3s = Vec::with_capacity(p.geom.order.len());
     let mut shas = Vec::with_capacity(p.geom.order.len());
-    for &i in &p.geom.order {
-        let scanned = &p.chosen.headers[i];
-        let path = scanned.geom.path.as_path();
-        let bytes = read_file(path, opts.max_bytes)?;
-        total_bytes += bytes.len() as u64;
-        if opts.digest {
-            b3s.push(blake3::hash(&bytes).to_hex().to_string());
-            shas.push(hex(&sha2::Sha256::digest(&bytes)));
+    for r in slices {
+        let (len, digests) = r?;
+        total_bytes += len;
+        if let Some((b3, sha)) = digests {
+            b3s.push(b3);
+            shas.push(sha);
         }
-        let values = guarded(path, || {
-            decode_slice(path, &bytes, scanned, per_slice, opts)
-        })?;
-        data.extend_from_slice(&values);
     }
     let digest = opts.digest.then(|| SourceDigest {
         bytes: total_bytes,
@@ -1154,7 +1177,16 @@ pub fn read_slice(path: &Path, opts: &ReadOptions) -> Result<(usize, usize, Vec<
             cap: opts.max_bytes,
         })?;
         let bytes = read_file(path, opts.max_bytes)?;
-        let values = decode_slice(path, &bytes, &scanned, per_slice, opts)?;
+        let mut values = Vec::new();
+        values
+            .try_reserve_exact(per_slice)
+            .map_err(|_| ReadError::TooLarge {
+                path: path.to_owned(),
+                bytes: (per_slice as u64) * 4,
+                cap: opts.max_bytes,
+            })?;
+        values.resize(per_slice, 0.0);
+        decode_slice(path, &bytes, &scanned, &mut values, opts)?;
         Ok((nx, ny, values))
     })
 }
@@ -1188,14 +1220,16 @@ fn read_file(path: &Path, cap: u64) -> Result<Vec<u8>, ReadError> {
     Ok(bytes)
 }
 
-/// Parses one whole file, checks it against its scanned header, decodes and rescales.
+/// Parses one whole file, checks it against its scanned header, decodes and rescales into
+/// `out` (Rows × Columns values, all written on success).
 fn decode_slice(
     path: &Path,
     bytes: &[u8],
     scanned: &SliceHeader,
-    per_slice: usize,
+    out: &mut [f32],
     opts: &ReadOptions,
-) -> Result<Vec<f32>, ReadError> {
+) -> Result<(), ReadError> {
+    let per_slice = out.len();
     let obj = open_bytes(path, bytes, opts.max_bytes)?;
     let h = slice_header(&obj, path, opts)?;
     if &h != scanned {
@@ -1220,7 +1254,12 @@ fn decode_slice(
         .is_some_and(|ts| !ts.is_encapsulated_pixel_data());
     if native {
         let expected = per_slice as u64 * u64::from(h.bits_allocated / 8);
-        let got = pixel.to_bytes().map(|b| b.len() as u64).unwrap_or(0);
+        // The byte length of the parsed value (what `to_bytes` would return, without the copy);
+        // 0 for an encapsulated value in a native transfer syntax.
+        let got = pixel
+            .value()
+            .primitive()
+            .map_or(0, |v| v.calculate_byte_len() as u64);
         if got < expected {
             return Err(ReadError::DicomBadTag {
                 path: path.to_owned(),
@@ -1246,6 +1285,32 @@ fn decode_slice(
             h.geom.columns
         )));
     }
+    let slope = h.slope.unwrap_or(1.0);
+    let inter = h.intercept.unwrap_or(0.0);
+    let hu = |v: f64| (v * slope + inter) as f32;
+    if decoded.bits_allocated() == 16 && decoded.samples_per_pixel() == 1 {
+        // What `to_vec_frame_with_options` does for 16-bit samples without the modality LUT
+        // (frame 0's bytes as native-endian u16 or i16, by PixelRepresentation), without its
+        // intermediate f64 vector: the same values, written in place.
+        let frame = decoded.frame_data(0).map_err(|e| decode_err(chain(&e)))?;
+        if frame.len() != per_slice * 2 {
+            return Err(decode_err(format!(
+                "{} values decoded, Rows × Columns = {per_slice}",
+                frame.len() / 2
+            )));
+        }
+        let samples = frame.chunks_exact(2).map(|b| [b[0], b[1]]);
+        if decoded.pixel_representation() == PixelRepresentation::Signed {
+            for (o, b) in out.iter_mut().zip(samples) {
+                *o = hu(f64::from(i16::from_ne_bytes(b)));
+            }
+        } else {
+            for (o, b) in out.iter_mut().zip(samples) {
+                *o = hu(f64::from(u16::from_ne_bytes(b)));
+            }
+        }
+        return Ok(());
+    }
     let stored: Vec<f64> = decoded
         .to_vec_frame_with_options(
             0,
@@ -1258,12 +1323,10 @@ fn decode_slice(
             stored.len()
         )));
     }
-    let slope = h.slope.unwrap_or(1.0);
-    let inter = h.intercept.unwrap_or(0.0);
-    Ok(stored
-        .into_iter()
-        .map(|v| (v * slope + inter) as f32)
-        .collect())
+    for (o, v) in out.iter_mut().zip(stored) {
+        *o = hu(v);
+    }
+    Ok(())
 }
 
 fn chain(e: &dyn std::error::Error) -> String {
