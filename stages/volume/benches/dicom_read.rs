@@ -167,7 +167,8 @@ fn main() {
         .unwrap_or_default();
     files.sort();
     let t = Instant::now();
-    if files.is_empty() {
+    let reused = !files.is_empty();
+    if !reused {
         let tags = SeriesTags::new(
             "BENCH",
             "1.2.826.0.1.3680043.10.1234.1",
@@ -176,7 +177,11 @@ fn main() {
         );
         files = write_series(&series, DIMS, &phantom(&aff), &aff, &tags).expect("write_series");
     }
-    let write_s = t.elapsed().as_secs_f64();
+    let made = if reused {
+        "reused".to_owned()
+    } else {
+        format!("made and written in {:.1} s", t.elapsed().as_secs_f64())
+    };
     let mut bytes = 0u64;
     for f in &files {
         bytes += std::fs::read(f).expect("read back").len() as u64; // warms the page cache
@@ -184,7 +189,7 @@ fn main() {
     let mb = bytes as f64 / 1e6;
     let threads = rayon::current_num_threads();
     println!(
-        "series {nx}×{ny}×{nz} int16, {} files, {mb:.0} MB, written in {write_s:.1} s; rayon threads: {threads}; {reps} rounds",
+        "series {nx}×{ny}×{nz} int16, {} files, {mb:.0} MB, {made}; rayon threads: {threads}; {reps} rounds",
         files.len()
     );
 
@@ -241,7 +246,10 @@ fn main() {
     let (m_ours, m_digest) = (median(&ours), median(&ours_digest));
     println!("read_volume (DICOM dir → f32 HU Volume), median of {reps}: {m_ours:.3} s");
     println!("read_volume + source digest, median of {reps}: {m_digest:.3} s");
-    let fig = format!("read DICOM series {nx}×{ny}×{nz} int16 ({} files, {mb:.0} MB)", files.len());
+    let fig = format!(
+        "read DICOM series {nx}×{ny}×{nz} int16 ({} files, {mb:.0} MB)",
+        files.len()
+    );
     match (&py_err, theirs.is_empty()) {
         (None, false) => {
             let m_py = median(&theirs);

@@ -91,6 +91,14 @@
 //! deflated data set, more than the cap). Process isolation beyond `catch_unwind`, if needed,
 //! belongs to the orchestrator (as for NIfTI).
 //!
+//! # Speed
+//! Headers are scanned, and slices read, digested and decoded, in parallel (rayon), each slice
+//! straight into its place in the volume; where several files are at fault, the error reported
+//! is still the first in name order (scan) or slice order (read). 16-bit frames are converted
+//! from dicom-pixeldata's decoded bytes directly (the values `to_vec_frame_with_options` would
+//! give). `cargo bench -p tavr-volume --bench dicom_read` times a 512×512×600 series against
+//! pydicom + numpy.
+//!
 //! # Digest
 //! [`SourceDigest`] of a series: `bytes` is the sum of the file lengths; `blake3` is
 //! [`combine_blake3`] of the files' BLAKE3 digests (sorted, so independent of names, order and
@@ -113,8 +121,8 @@ use dicom_encoding::TransferSyntaxIndex;
 use dicom_object::file::ReadPreamble;
 use dicom_object::{DefaultDicomObject, FileMetaTable, OpenFileOptions};
 use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder, PixelRepresentation};
-use rayon::prelude::*;
 use dicom_transfer_syntax_registry::TransferSyntaxRegistry;
+use rayon::prelude::*;
 use sha2::Digest as _;
 
 use crate::affine::Affine;
@@ -1112,7 +1120,9 @@ pub fn read_series(dir: &Path, opts: &ReadOptions) -> Result<Volume, ReadError> 
     let per_slice = p.dims[0] * p.dims[1]; // > 0: Rows and Columns are checked positive
     // Slices are read, digested and decoded in parallel, each straight into its place in the
     // volume; the first error in slice order is the one reported, as a sequential read would.
-    let slices: Vec<Result<(u64, Option<(String, String)>), ReadError>> = data
+    /// A slice read: its file's length and (BLAKE3, SHA-256) hex digests when asked for.
+    type SliceRead = (u64, Option<(String, String)>);
+    let slices: Vec<Result<SliceRead, ReadError>> = data
         .par_chunks_mut(per_slice)
         .zip(p.geom.order.par_iter())
         .map(|(out, &i)| {
