@@ -1309,15 +1309,16 @@ fn decode_slice(
                 frame.len() / 2
             )));
         }
-        let samples = frame.chunks_exact(2).map(|b| [b[0], b[1]]);
-        if decoded.pixel_representation() == PixelRepresentation::Signed {
-            for (o, b) in out.iter_mut().zip(samples) {
-                *o = hu(f64::from(i16::from_ne_bytes(b)));
-            }
-        } else {
-            for (o, b) in out.iter_mut().zip(samples) {
-                *o = hu(f64::from(u16::from_ne_bytes(b)));
-            }
+        // Plain slice zips (no adapter in between) so that the loops vectorise.
+        let signed = decoded.pixel_representation() == PixelRepresentation::Signed;
+        for (o, b) in out.iter_mut().zip(frame.chunks_exact(2)) {
+            let b = [b[0], b[1]];
+            let v = if signed {
+                f64::from(i16::from_ne_bytes(b))
+            } else {
+                f64::from(u16::from_ne_bytes(b))
+            };
+            *o = hu(v);
         }
         return Ok(());
     }
