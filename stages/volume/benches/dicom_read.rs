@@ -269,6 +269,7 @@ fn main() {
             let why = py_err.unwrap_or_else(|| "no pydicom run".to_owned());
             println!("pydicom comparison skipped: {why}");
             println!("@row\t{fig}\t{m_ours:.3} s\tskipped: {why}\t\t");
+            drop(tmp); // `exit` runs no destructors: remove the series first
             std::process::exit(1);
         }
     }
