@@ -47,15 +47,26 @@ def _find_set(odb, name, kind):
     return None
 
 
+def _members(seq):
+    """The nodes or elements of a set: an assembly-level set holds one sequence per instance,
+    an instance-level set the members themselves."""
+    out = []
+    for x in seq:
+        if hasattr(x, "label"):
+            out.append(x)
+        else:
+            out.extend(x)
+    return out
+
+
 def _set_node_labels(odb, elset_name):
     """Labels of the nodes of an element set (empty when the set does not exist)."""
     es = _find_set(odb, elset_name, "elementSets")
     labels = set()
     if es is None:
         return labels
-    for group in es.elements:
-        for e in group:
-            labels.update(e.connectivity)
+    for e in _members(es.elements):
+        labels.update(e.connectivity)
     return labels
 
 
@@ -106,10 +117,16 @@ def extract(odb_path, deck_json):
         xyz = _deformed_coords(odb, frame)
         stent = _find_set(odb, FRAME_SET, "nodeSets")
         crimper = _find_set(odb, CRIMPER_SET, "nodeSets")
-        frame_labels = set(n.label for group in stent.nodes for n in group)
-        crimper_labels = set(n.label for group in crimper.nodes for n in group)
-        f_labels, f_data = _nodal(fo["CNORMF"], stent)
-        frame_xyz = np.array([xyz[lab] for lab in f_labels])
+        frame_labels = set(n.label for n in _members(stent.nodes))
+        crimper_labels = set(n.label for n in _members(crimper.nodes))
+        if "CNORMF" in fo.keys():
+            f_labels, f_data = _nodal(fo["CNORMF"], stent)
+            frame_xyz = np.array([xyz[lab] for lab in f_labels])
+            frame_forces = f_data[:, :3]
+        else:
+            # A deck written before CFORCE was requested (deck stage version < 9).
+            frame_xyz = np.array([xyz[lab] for lab in sorted(frame_labels)])
+            frame_forces = None
         tissue_xyz = np.array(
             [x for lab, x in xyz.items() if lab not in frame_labels and lab not in crimper_labels]
         )
@@ -126,7 +143,7 @@ def extract(odb_path, deck_json):
             _set_node_labels(odb, LVOT_SET),
             stress,
             frame_xyz,
-            f_data[:, :3],
+            frame_forces,
             tissue_xyz,
             deck["annulus_centre"],
             deck["axis"],

@@ -191,7 +191,8 @@ def metrics(
     axis,
 ):
     """Every metric of one job as a JSON-ready dict (module docs); arrays as the functions
-    above take them, `calcium_stress` empty when the study has no calcium."""
+    above take them, `calcium_stress` empty when the study has no calcium, `frame_forces`
+    None when the results hold no contact forces (the radial force is then None)."""
     ke_max, ke_final = energy_ratio(allke, allie)
     cs = np.asarray(calcium_stress, dtype=float).reshape(-1, 6)
     return {
@@ -203,6 +204,10 @@ def metrics(
         "max_principal_stress_calcium_mpa": (
             float(max_principal(cs).max()) if cs.shape[0] else None
         ),
-        "frame_radial_force_n": radial_force(frame_xyz, frame_forces, centre, axis),
+        "frame_radial_force_n": (
+            radial_force(frame_xyz, frame_forces, centre, axis)
+            if frame_forces is not None
+            else None
+        ),
         "paravalvular_gap_area_mm2": gap_area(frame_xyz, tissue_xyz, centre, axis),
     }
