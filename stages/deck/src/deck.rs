@@ -319,6 +319,117 @@ pub(crate) fn build_deck_with<R: Send>(
     lap("split");
     crate::ccx::check_ids(bundle, &split, td::RESERVED_FROM)?;
     let frame: RootFrame = study::root_frame(&split, bundle)?;
+    let SizedDevice {
+        chosen,
+        dp,
+        dev,
+        crimp_line,
+        pull_line,
+    } = size_device(tpl, p, &frame, annulus_mm)?;
+    let t = &bundle.mesh;
+
+    // New coordinates in the template deck's node order (heart in template order, stent,
+    // crimper: template_deck.rs), looked up by position; an id out of that order falls back to a
+    // map built on first use.
+    let n_coord = t.nodes.len() + dev.stent.part.nodes.len() + dev.crimper.nodes.len();
+    let (ids, xs) = deck_coordinates(bundle, &split, &frame, &dev, p.depth_below_annulus_mm);
+    let coord = Coords {
+        ids: &ids,
+        xs: &xs,
+        by_id: std::sync::OnceLock::new(),
+    };
+    let axes: HashMap<String, (V3, V3)> = td::transform_axes(&split, bundle, &frame)?
+        .into_iter()
+        .collect();
+    let ca = &split.ca;
+    let replace = Replacements {
+        coord: &coord,
+        n_coord,
+        axes: &axes,
+        crimp_line: &crimp_line,
+        pull_line: &pull_line,
+        ca,
+    };
+    let (w, inserted_keywords) = rewrite_template(bundle, tpl, p, prov, &replace)?;
+    lap("rewrite");
+    let (parsed, n_surface, digest, side) = read_back(&w.out, tpl, inserted_keywords, side)?;
+    let n_nodes = n_coord + ca.nodes.len();
+    let n_elements = t.elements.len()
+        + tpl.manifest.n_stent_elements
+        + tpl.manifest.n_crimper_elements
+        + ca.tets.len();
+    if parsed.nodes.len() != n_nodes
+        || parsed.elements.len() + n_surface != n_elements
+        || n_surface != tpl.manifest.n_crimper_elements
+    {
+        return Err(DeckError::SelfCheck {
+            reason: format!(
+                "read back {} nodes / {} elements, wrote {n_nodes} / {n_elements}",
+                parsed.nodes.len(),
+                parsed.elements.len() + n_surface
+            ),
+        });
+    }
+    lap("rules, read back and digest");
+    let lowest = compare_read_back(&parsed, &coord, n_coord, ca, &frame)?;
+    lap("compare");
+    let summary = DeckSummary {
+        annulus_diameter_mm: frame.annulus_diameter_mm,
+        annulus_centre: frame.origin,
+        axis: frame.axis,
+        e1: frame.e1,
+        stent_offset_mm: p.depth_below_annulus_mm,
+        stent_lowest_point_below_annulus_mm: -lowest,
+        stent_length_mm: dev.stent.length_mm,
+        stent_crimped_length_mm: dp.stent.crimped_length(dp.steps.crimp_outer_diameter_mm),
+        sizing_in_range: chosen.in_range,
+        sizing_range_mm: chosen.annulus_range_mm,
+        device: chosen,
+        ring_axes: crate::ccx::RADIAL_RINGS
+            .iter()
+            .map(|r| (r.to_string(), [axes[*r].0, axes[*r].1]))
+            .collect(),
+        n_nodes,
+        n_elements,
+        n_ca_nodes: ca.nodes.len(),
+        n_ca_shared_nodes: ca.shared_nodes,
+        n_ca_elements: ca.tets.len(),
+        components: component_counts(bundle, &dev, ca)?,
+        frame_mesh: FrameMesh {
+            element_type: td::STENT_ELEMENT_TYPE.to_string(),
+            width_divisions: dp.stent.width_divisions,
+            thickness_divisions: dp.stent.thickness_divisions,
+            segments_per_strut: dp.stent.segments_per_strut,
+            n_elements: dev.stent.part.hexes.len(),
+            n_nodes: dev.stent.part.nodes.len(),
+        },
+        bundle_digest: bundle.digest.clone(),
+        template_deck_digest: tpl.manifest.deck_digest.clone(),
+        deck_digest: digest.to_hex().to_string(),
+        params: p.clone(),
+        provenance: prov.clone(),
+    };
+    Ok((w.out, summary, side))
+}
+
+/// The chosen size of the device family, the template params with its frame, its geometry,
+/// and the crimper travel lines of its crimp and pull.
+struct SizedDevice {
+    chosen: ChosenDevice,
+    dp: td::TemplateDeckParams,
+    dev: td::Device,
+    crimp_line: String,
+    pull_line: String,
+}
+
+/// Chooses the device size for the annulus (`annulus_mm`, else the frame's) and builds it,
+/// checking it shares the template deck's frame connectivity and node counts.
+fn size_device(
+    tpl: &TemplateDeck,
+    p: &DeckParams,
+    frame: &RootFrame,
+    annulus_mm: Option<f64>,
+) -> Result<SizedDevice, DeckError> {
     let tp = &tpl.manifest.params;
     let template_dev = tp.device()?;
     // The device: the chosen size of the family, which shares the template frame's
@@ -328,7 +439,6 @@ pub(crate) fn build_deck_with<R: Send>(
     let mut dp = tp.clone();
     dp.stent = family.stent(&tp.stent, chosen.size_mm);
     let dev = dp.device()?;
-    let t = &bundle.mesh;
     if dev.stent.part.hexes != template_dev.stent.part.hexes
         || dev.stent.part.nodes.len() != tpl.manifest.n_stent_nodes
         || dev.crimper.nodes.len() != tpl.manifest.n_crimper_nodes
@@ -349,32 +459,68 @@ pub(crate) fn build_deck_with<R: Send>(
         "CRIMPER_NODES, 3, 3, {}",
         crate::text::num("crimper pull", dp.crimper_pull_mm(dev.stent.length_mm))?
     );
+    Ok(SizedDevice {
+        chosen,
+        dp,
+        dev,
+        crimp_line,
+        pull_line,
+    })
+}
 
-    // New coordinates in the template deck's node order (heart in template order, stent,
-    // crimper: template_deck.rs), looked up by position; an id out of that order falls back to a
-    // map built on first use.
+/// The new node ids and coordinates in the template deck's node order: the heart's, then the
+/// device placed `depth` below the annulus (stent, crimper).
+fn deck_coordinates(
+    bundle: &Bundle,
+    split: &study::Split,
+    frame: &RootFrame,
+    dev: &td::Device,
+    depth: f64,
+) -> (Vec<u64>, Vec<V3>) {
+    let t = &bundle.mesh;
     let n_coord = t.nodes.len() + dev.stent.part.nodes.len() + dev.crimper.nodes.len();
     let mut ids: Vec<u64> = Vec::with_capacity(n_coord);
     let mut xs: Vec<V3> = Vec::with_capacity(n_coord);
     ids.extend_from_slice(&t.node_ids);
     xs.extend_from_slice(&split.heart_nodes);
-    let stent_x = td::place(&frame, &dev.stent.part.nodes, p.depth_below_annulus_mm);
+    let stent_x = td::place(frame, &dev.stent.part.nodes, depth);
     ids.extend((0..stent_x.len() as u64).map(|k| td::STENT_ID0 + 1 + k));
     xs.extend_from_slice(&stent_x);
-    let crimper_x = td::place(&frame, &dev.crimper.nodes, p.depth_below_annulus_mm);
+    let crimper_x = td::place(frame, &dev.crimper.nodes, depth);
     ids.extend((0..crimper_x.len() as u64).map(|k| td::CRIMPER_ID0 + 1 + k));
     xs.extend_from_slice(&crimper_x);
-    let coord = Coords {
-        ids: &ids,
-        xs: &xs,
-        by_id: std::sync::OnceLock::new(),
-    };
-    let axes: HashMap<String, (V3, V3)> = td::transform_axes(&split, bundle, &frame)?
-        .into_iter()
-        .collect();
+    (ids, xs)
+}
 
-    let ca = &split.ca;
-    let has_ca = !ca.tets.is_empty();
+/// What the rewrite puts into the template deck: the new coordinates (`n_coord` of them), the
+/// ring axes, the chosen size's crimper travel lines and the calcification.
+struct Replacements<'a> {
+    coord: &'a Coords<'a>,
+    n_coord: usize,
+    axes: &'a HashMap<String, (V3, V3)>,
+    crimp_line: &'a str,
+    pull_line: &'a str,
+    ca: &'a study::CaPart,
+}
+
+/// Copies the template deck's text, replacing the heading, the `*NODE` and `*TRANSFORM` data
+/// lines and the crimper travel, and writing each marker's calcification; checks every marker
+/// and node line was met. Returns the deck and the keyword lines it inserted.
+fn rewrite_template(
+    bundle: &Bundle,
+    tpl: &TemplateDeck,
+    p: &DeckParams,
+    prov: &Provenance,
+    r: &Replacements,
+) -> Result<(DeckWriter, usize), DeckError> {
+    let Replacements {
+        coord,
+        n_coord,
+        axes,
+        crimp_line,
+        pull_line,
+        ca,
+    } = *r;
     let mut w =
         DeckWriter::with_capacity(tpl.text.len() + ca.nodes.len() * 80 + ca.tets.len() * 50 + 4096);
     let mut kw = String::new();
@@ -421,75 +567,14 @@ pub(crate) fn build_deck_with<R: Send>(
         w.out.push_str(&text[copied_to..lines[i]]);
         if l.starts_with("** @TAVR-DECK") {
             markers += 1;
-            match l {
-                // Continues the one *NODE block (meshio reads only one): data lines, no keyword.
-                td::MARK_CA_NODES if !ca.nodes.is_empty() => {
-                    if kw != "NODE" {
-                        return Err(tl(
-                            i + 1,
-                            "the calcification-node marker must close the *NODE block".into(),
-                        ));
-                    }
-                    let ids: Vec<u64> = ca.nodes.iter().map(|n| n.0).collect();
-                    let xs: Vec<V3> = ca.nodes.iter().map(|n| n.1).collect();
-                    w.node_lines("calcification node", &ids, &xs)?;
-                }
-                td::MARK_CA_ELEMENTS if has_ca => {
-                    w.comment(
-                        "calcification tets; nodes shared with the tissue keep the template ids",
-                    );
-                    w.keyword(&format!("*ELEMENT, TYPE=C3D4, ELSET={CA_ELSET}"));
-                    inserted_keywords += 1;
-                    for (id, n) in &ca.tets {
-                        w.element_line(*id, n.iter().copied());
-                    }
-                }
-                td::MARK_CA_SURFACE if has_ca => {
-                    w.data(&format!("{CA_ELSET},"));
-                    w.keyword(&format!("*SURFACE, NAME={}, TYPE=ELEMENT", td::CA_SURFACE));
-                    w.data(&format!("{CA_ELSET},"));
-                    inserted_keywords += 1;
-                }
-                td::MARK_CA_CONTACT if has_ca => {
-                    // Calcium against all tissue, except the components it is stitched to:
-                    // their shared nodes would be in contact with themselves from the start.
-                    w.data(&format!("{}, TISSUE_S", td::CA_SURFACE));
-                    let shared = shared_components(bundle, ca);
-                    if !shared.is_empty() {
-                        w.keyword("*CONTACT EXCLUSIONS");
-                        inserted_keywords += 1;
-                        for c in shared {
-                            w.data(&format!(
-                                "{}, {}",
-                                td::CA_SURFACE,
-                                td::component_surface(&t.components[c].name)
-                            ));
-                        }
-                    }
-                }
-                td::MARK_CA_SECTION if has_ca => {
-                    w.keyword(&format!(
-                        "*SOLID SECTION, ELSET={CA_ELSET}, MATERIAL=CALCIUM"
-                    ));
-                    w.data(",");
-                    inserted_keywords += 1;
-                }
-                // Dropped: a comment inside the *NODE block or a *SURFACE data block would end
-                // meshio's node reading, and there is nothing to say.
-                td::MARK_CA_NODES
-                | td::MARK_CA_ELEMENTS
-                | td::MARK_CA_SURFACE
-                | td::MARK_CA_SECTION
-                | td::MARK_CA_CONTACT => {}
-                other => return Err(tl(i + 1, format!("unknown marker `{other}`"))),
-            }
+            inserted_keywords += write_marker(&mut w, l, &kw, bundle, ca, &tl, i)?;
             i += 1;
         } else if crimper_travel {
             // The chosen size's crimp travel and pull (the template's are its 26 mm frame's).
             w.data(if l.starts_with("CRIMPER_NODES, 1") {
-                &crimp_line
+                crimp_line
             } else {
-                &pull_line
+                pull_line
             });
             i += 1;
         } else {
@@ -504,7 +589,7 @@ pub(crate) fn build_deck_with<R: Send>(
                     let end = (i..lines.len() - 1)
                         .find(|&k| is_keyword_line(line(k)) || line(k).starts_with("**"))
                         .unwrap_or(lines.len() - 1);
-                    swapped += node_run(&mut w.out, &coord, i, end, &line, &tl)?;
+                    swapped += node_run(&mut w.out, coord, i, end, &line, &tl)?;
                     i = end;
                 }
                 _ => {
@@ -540,10 +625,98 @@ pub(crate) fn build_deck_with<R: Send>(
             ),
         });
     }
-    lap("rewrite");
+    Ok((w, inserted_keywords))
+}
+
+/// Writes what the `** @TAVR-DECK` marker `l` (template line index `i`, in a `*kw` block)
+/// stands for: the calcification's nodes, tets, surface, contact or section, nothing without
+/// calcification. Returns the keyword lines it inserted.
+fn write_marker(
+    w: &mut DeckWriter,
+    l: &str,
+    kw: &str,
+    bundle: &Bundle,
+    ca: &study::CaPart,
+    tl: &dyn Fn(usize, String) -> DeckError,
+    i: usize,
+) -> Result<usize, DeckError> {
+    let t = &bundle.mesh;
+    let has_ca = !ca.tets.is_empty();
+    let mut inserted_keywords = 0usize;
+    match l {
+        // Continues the one *NODE block (meshio reads only one): data lines, no keyword.
+        td::MARK_CA_NODES if !ca.nodes.is_empty() => {
+            if kw != "NODE" {
+                return Err(tl(
+                    i + 1,
+                    "the calcification-node marker must close the *NODE block".into(),
+                ));
+            }
+            let ids: Vec<u64> = ca.nodes.iter().map(|n| n.0).collect();
+            let xs: Vec<V3> = ca.nodes.iter().map(|n| n.1).collect();
+            w.node_lines("calcification node", &ids, &xs)?;
+        }
+        td::MARK_CA_ELEMENTS if has_ca => {
+            w.comment("calcification tets; nodes shared with the tissue keep the template ids");
+            w.keyword(&format!("*ELEMENT, TYPE=C3D4, ELSET={CA_ELSET}"));
+            inserted_keywords += 1;
+            for (id, n) in &ca.tets {
+                w.element_line(*id, n.iter().copied());
+            }
+        }
+        td::MARK_CA_SURFACE if has_ca => {
+            w.data(&format!("{CA_ELSET},"));
+            w.keyword(&format!("*SURFACE, NAME={}, TYPE=ELEMENT", td::CA_SURFACE));
+            w.data(&format!("{CA_ELSET},"));
+            inserted_keywords += 1;
+        }
+        td::MARK_CA_CONTACT if has_ca => {
+            // Calcium against all tissue, except the components it is stitched to:
+            // their shared nodes would be in contact with themselves from the start.
+            w.data(&format!("{}, TISSUE_S", td::CA_SURFACE));
+            let shared = shared_components(bundle, ca);
+            if !shared.is_empty() {
+                w.keyword("*CONTACT EXCLUSIONS");
+                inserted_keywords += 1;
+                for c in shared {
+                    w.data(&format!(
+                        "{}, {}",
+                        td::CA_SURFACE,
+                        td::component_surface(&t.components[c].name)
+                    ));
+                }
+            }
+        }
+        td::MARK_CA_SECTION if has_ca => {
+            w.keyword(&format!(
+                "*SOLID SECTION, ELSET={CA_ELSET}, MATERIAL=CALCIUM"
+            ));
+            w.data(",");
+            inserted_keywords += 1;
+        }
+        // Dropped: a comment inside the *NODE block or a *SURFACE data block would end
+        // meshio's node reading, and there is nothing to say.
+        td::MARK_CA_NODES
+        | td::MARK_CA_ELEMENTS
+        | td::MARK_CA_SURFACE
+        | td::MARK_CA_SECTION
+        | td::MARK_CA_CONTACT => {}
+        other => return Err(tl(i + 1, format!("unknown marker `{other}`"))),
+    }
+    Ok(inserted_keywords)
+}
+
+/// Checks the finished text (the deck rules with `inserted_keywords` more keyword lines than
+/// the template's), reads it back with the strict reader and digests it, side by side with
+/// `side`. Returns the mesh read back, its surface element count, the digest and `side`'s result.
+fn read_back<R: Send>(
+    text: &str,
+    tpl: &TemplateDeck,
+    inserted_keywords: usize,
+    side: impl FnOnce(&str) -> R + Send,
+) -> Result<(Mesh, usize, blake3::Hash, R), DeckError> {
     // The rule check, the strict read-back (rule 7) and the digest read the finished text
     // independently: run them side by side.
-    let text = w.out.as_str();
     let (rules, (parsed, digest), side) = std::thread::scope(|scope| {
         let side = scope.spawn(|| side(text));
         let (rules, parsed) = rayon::join(
@@ -564,24 +737,18 @@ pub(crate) fn build_deck_with<R: Send>(
     rules?;
     let (parsed, n_surface) = parsed?;
     let parsed = parsed.mesh;
-    let n_nodes = n_coord + ca.nodes.len();
-    let n_elements = t.elements.len()
-        + tpl.manifest.n_stent_elements
-        + tpl.manifest.n_crimper_elements
-        + ca.tets.len();
-    if parsed.nodes.len() != n_nodes
-        || parsed.elements.len() + n_surface != n_elements
-        || n_surface != tpl.manifest.n_crimper_elements
-    {
-        return Err(DeckError::SelfCheck {
-            reason: format!(
-                "read back {} nodes / {} elements, wrote {n_nodes} / {n_elements}",
-                parsed.nodes.len(),
-                parsed.elements.len() + n_surface
-            ),
-        });
-    }
-    lap("rules, read back and digest");
+    Ok((parsed, n_surface, digest, side))
+}
+
+/// Checks every node read back is where it was written (within the number format's relative
+/// error); returns the frame's lowest point's height over the annulus plane.
+fn compare_read_back(
+    parsed: &Mesh,
+    coord: &Coords,
+    n_coord: usize,
+    ca: &study::CaPart,
+    frame: &RootFrame,
+) -> Result<f64, DeckError> {
     let mut lowest = f64::INFINITY;
     let ca_x: FxHashMap<u64, V3> = ca.nodes.iter().copied().collect();
     for (k, (id, x)) in parsed.node_ids.iter().zip(&parsed.nodes).enumerate() {
@@ -602,44 +769,7 @@ pub(crate) fn build_deck_with<R: Send>(
             lowest = lowest.min(frame.height(*x));
         }
     }
-    lap("compare");
-    let summary = DeckSummary {
-        annulus_diameter_mm: frame.annulus_diameter_mm,
-        annulus_centre: frame.origin,
-        axis: frame.axis,
-        e1: frame.e1,
-        stent_offset_mm: p.depth_below_annulus_mm,
-        stent_lowest_point_below_annulus_mm: -lowest,
-        stent_length_mm: dev.stent.length_mm,
-        stent_crimped_length_mm: dp.stent.crimped_length(dp.steps.crimp_outer_diameter_mm),
-        sizing_in_range: chosen.in_range,
-        sizing_range_mm: chosen.annulus_range_mm,
-        device: chosen,
-        ring_axes: crate::ccx::RADIAL_RINGS
-            .iter()
-            .map(|r| (r.to_string(), [axes[*r].0, axes[*r].1]))
-            .collect(),
-        n_nodes,
-        n_elements,
-        n_ca_nodes: ca.nodes.len(),
-        n_ca_shared_nodes: ca.shared_nodes,
-        n_ca_elements: ca.tets.len(),
-        components: component_counts(bundle, &dev, ca)?,
-        frame_mesh: FrameMesh {
-            element_type: td::STENT_ELEMENT_TYPE.to_string(),
-            width_divisions: dp.stent.width_divisions,
-            thickness_divisions: dp.stent.thickness_divisions,
-            segments_per_strut: dp.stent.segments_per_strut,
-            n_elements: dev.stent.part.hexes.len(),
-            n_nodes: dev.stent.part.nodes.len(),
-        },
-        bundle_digest: bundle.digest.clone(),
-        template_deck_digest: tpl.manifest.deck_digest.clone(),
-        deck_digest: digest.to_hex().to_string(),
-        params: p.clone(),
-        provenance: prov.clone(),
-    };
-    Ok((w.out, summary, side))
+    Ok(lowest)
 }
 
 /// Template components (indices, ascending) that share at least one node with the
