@@ -633,11 +633,88 @@ pub fn fea_check_stage(
     out_dir: &Path,
 ) -> Result<FeaSummary, DeckError> {
     let (text, split) = ccx_deck(mesh, bundle, p)?;
-    let wr = |path: PathBuf, bytes: &[u8]| {
-        tavr_mesh::fsutil::atomic_write(&path, bytes)
-            .map_err(|source| DeckError::Write { path, source })
+    let work = write_inputs(out_dir, &text)?;
+
+    let mut reasons = Vec::new();
+    let floating = floating_pieces(bundle, &split);
+    if floating > 0 {
+        reasons.push(format!(
+            "{floating} mesh piece(s) not connected to the constrained heart (unstitched calcification?): the stiffness matrix is singular"
+        ));
+    }
+    let run = run_ccx(&work, "fea", p)?;
+    reasons.extend(ccx_problems(&run, p));
+    let frd = std::fs::read_to_string(work.join("fea.frd")).unwrap_or_default();
+    if !frd.trim_end().ends_with("9999") {
+        reasons.push("fea.frd is incomplete (no closing 9999)".into());
+    }
+    let step_time =
+        last_step_time(&std::fs::read_to_string(work.join("fea.sta")).unwrap_or_default());
+    if step_time.is_none_or(|s| (s - STEP_PERIOD).abs() > 1e-6 * STEP_PERIOD) {
+        reasons.push(format!("step time reached {step_time:?} of {STEP_PERIOD}"));
+    }
+    let disp = frd_last_block(&frd, "DISP");
+    let norm = |v: &Vec<f64>| (v.iter().take(3).map(|x| x * x).sum::<f64>()).sqrt();
+    let max_u = disp
+        .as_ref()
+        .map(|d| d.values().map(norm).fold(0.0, nan_max));
+    let sets = node_sets(bundle, &split);
+    let by_set: Vec<(String, f64)> = disp.as_ref().map_or_else(Vec::new, |d| {
+        sets.iter()
+            .map(|(name, ids)| {
+                let m = ids.iter().filter_map(|id| d.get(id)).map(norm);
+                (name.clone(), m.fold(0.0, nan_max))
+            })
+            .collect()
+    });
+    match max_u {
+        None => reasons.push("no displacement results in fea.frd".into()),
+        Some(u) => reasons.extend(displacement_verdict(u, &by_set, p)),
+    }
+    let max_vm = max_von_mises(&frd, &sets);
+    let summary = FeaSummary {
+        converged: reasons.is_empty(),
+        reasons: reasons.clone(),
+        n_nodes: bundle.mesh.nodes.len() + split.ca.nodes.len(),
+        n_elements: bundle.mesh.elements.len() + split.ca.tets.len(),
+        n_ca_elements: split.ca.tets.len(),
+        floating_pieces: floating,
+        exit_code: run.exit_code,
+        timed_out: run.timed_out,
+        wall_time_s: run.wall_time_s,
+        max_displacement_mm: max_u,
+        max_displacement_by_set_mm: by_set,
+        max_von_mises_mpa: max_vm,
+        step_time,
+        step_period: STEP_PERIOD,
+        params: p.clone(),
     };
-    wr(out_dir.join(FEA_INP), text.as_bytes())?;
+    let path = out_dir.join(FEA_SUMMARY_JSON);
+    let json = serde_json::to_vec_pretty(&summary).map_err(|source| DeckError::Json {
+        path: path.clone(),
+        source,
+    })?;
+    write_atomic(path, &json)?;
+    if reasons.is_empty() {
+        Ok(summary)
+    } else {
+        Err(DeckError::NotConverged {
+            dir: out_dir.to_path_buf(),
+            reasons,
+        })
+    }
+}
+
+/// Writes `path` atomically, as a [`DeckError::Write`] on failure.
+fn write_atomic(path: PathBuf, bytes: &[u8]) -> Result<(), DeckError> {
+    tavr_mesh::fsutil::atomic_write(&path, bytes)
+        .map_err(|source| DeckError::Write { path, source })
+}
+
+/// Writes `fea.inp` into `out_dir` and into a fresh `out_dir/ccx/` work folder; returns the
+/// work folder.
+fn write_inputs(out_dir: &Path, text: &str) -> Result<PathBuf, DeckError> {
+    write_atomic(out_dir.join(FEA_INP), text.as_bytes())?;
     let work = out_dir.join("ccx");
     if work.exists() {
         std::fs::remove_dir_all(&work).map_err(|source| DeckError::Write {
@@ -649,16 +726,14 @@ pub fn fea_check_stage(
         path: work.clone(),
         source,
     })?;
-    wr(work.join(FEA_INP), text.as_bytes())?;
+    write_atomic(work.join(FEA_INP), text.as_bytes())?;
+    Ok(work)
+}
 
+/// What the ccx run says is wrong: a timeout, a non-zero exit or a signal, `*ERROR` lines, no
+/// `Job finished`, an ignored card.
+fn ccx_problems(run: &CcxRun, p: &FeaCheckParams) -> Vec<String> {
     let mut reasons = Vec::new();
-    let floating = floating_pieces(bundle, &split);
-    if floating > 0 {
-        reasons.push(format!(
-            "{floating} mesh piece(s) not connected to the constrained heart (unstitched calcification?): the stiffness matrix is singular"
-        ));
-    }
-    let run = run_ccx(&work, "fea", p)?;
     if run.timed_out {
         reasons.push(format!("ccx timed out after {} s", p.timeout_s));
     }
@@ -698,20 +773,12 @@ pub fn fea_check_stage(
             ));
         }
     }
-    let frd = std::fs::read_to_string(work.join("fea.frd")).unwrap_or_default();
-    if !frd.trim_end().ends_with("9999") {
-        reasons.push("fea.frd is incomplete (no closing 9999)".into());
-    }
-    let step_time =
-        last_step_time(&std::fs::read_to_string(work.join("fea.sta")).unwrap_or_default());
-    if step_time.is_none_or(|s| (s - STEP_PERIOD).abs() > 1e-6 * STEP_PERIOD) {
-        reasons.push(format!("step time reached {step_time:?} of {STEP_PERIOD}"));
-    }
-    let disp = frd_last_block(&frd, "DISP");
-    let norm = |v: &Vec<f64>| (v.iter().take(3).map(|x| x * x).sum::<f64>()).sqrt();
-    let max_u = disp
-        .as_ref()
-        .map(|d| d.values().map(norm).fold(0.0, nan_max));
+    reasons
+}
+
+/// Node ids per element set: the template components, then the calcification (when it has
+/// tets).
+fn node_sets(bundle: &Bundle, split: &Split) -> Vec<(String, Vec<u64>)> {
     let t = &bundle.mesh;
     let ca_ids: HashSet<u64> = split
         .ca
@@ -735,21 +802,15 @@ pub fn fea_check_stage(
     if !ca_ids.is_empty() {
         sets.push((CA_ELSET.to_string(), ca_ids.iter().copied().collect()));
     }
-    let by_set: Vec<(String, f64)> = disp.as_ref().map_or_else(Vec::new, |d| {
-        sets.iter()
-            .map(|(name, ids)| {
-                let m = ids.iter().filter_map(|id| d.get(id)).map(norm);
-                (name.clone(), m.fold(0.0, nan_max))
-            })
-            .collect()
-    });
-    match max_u {
-        None => reasons.push("no displacement results in fea.frd".into()),
-        Some(u) => reasons.extend(displacement_verdict(u, &by_set, p)),
-    }
+    sets
+}
+
+/// The largest von Mises stress of each node set in the last `STRESS` block of `fea.frd`
+/// (none without one).
+fn max_von_mises(frd: &str, sets: &[(String, Vec<u64>)]) -> Vec<(String, f64)> {
     let mut max_vm = Vec::new();
-    if let Some(st) = frd_last_block(&frd, "STRESS") {
-        for (name, ids) in &sets {
+    if let Some(st) = frd_last_block(frd, "STRESS") {
+        for (name, ids) in sets {
             let m = ids
                 .iter()
                 .filter_map(|id| st.get(id))
@@ -759,37 +820,7 @@ pub fn fea_check_stage(
             max_vm.push((name.clone(), m));
         }
     }
-    let summary = FeaSummary {
-        converged: reasons.is_empty(),
-        reasons: reasons.clone(),
-        n_nodes: bundle.mesh.nodes.len() + split.ca.nodes.len(),
-        n_elements: bundle.mesh.elements.len() + split.ca.tets.len(),
-        n_ca_elements: split.ca.tets.len(),
-        floating_pieces: floating,
-        exit_code: run.exit_code,
-        timed_out: run.timed_out,
-        wall_time_s: run.wall_time_s,
-        max_displacement_mm: max_u,
-        max_displacement_by_set_mm: by_set,
-        max_von_mises_mpa: max_vm,
-        step_time,
-        step_period: STEP_PERIOD,
-        params: p.clone(),
-    };
-    let path = out_dir.join(FEA_SUMMARY_JSON);
-    let json = serde_json::to_vec_pretty(&summary).map_err(|source| DeckError::Json {
-        path: path.clone(),
-        source,
-    })?;
-    wr(path, &json)?;
-    if reasons.is_empty() {
-        Ok(summary)
-    } else {
-        Err(DeckError::NotConverged {
-            dir: out_dir.to_path_buf(),
-            reasons,
-        })
-    }
+    max_vm
 }
 
 #[cfg(test)]
