@@ -145,21 +145,80 @@ pub fn collect(s: &StudyInput, opts: &ChamferOptions) -> StudyFacts {
     };
     let times: Vec<f64> = s.stages.iter().filter_map(|st| st.duration_s).collect();
     facts.total_s = (!times.is_empty()).then(|| times.iter().sum());
-    let flags = &mut facts.flags;
-    let error = |flags: &mut Vec<Flag>, text: String| {
-        flags.push(Flag {
+    let mut failed_stages = stage_states(&mut facts, s);
+    let done = |stage: &str| {
+        s.stages
+            .iter()
+            .find(|st| st.stage == stage)
+            .and_then(|st| match &st.state {
+                StageState::Done { dir } => Some(dir.clone()),
+                _ => None,
+            })
+    };
+
+    if let Some(dir) = done("heart") {
+        heart_facts(&mut facts, &dir, s, opts);
+    }
+    if let Some(dir) = done("qc") {
+        qc_facts(&mut facts, &dir);
+    }
+    if let Some(dir) = done("ca_mesh") {
+        ca_mesh_facts(&mut facts, &dir);
+    }
+    if let Some(dir) = done("deck") {
+        deck_facts(&mut facts, &dir);
+    }
+    if let Some(dir) = done("fea_check") {
+        fea_facts(&mut facts, &dir);
+    }
+    if let Some(dir) = done("export") {
+        export_facts(&mut facts, &dir);
+    }
+    if facts.inverted.is_some_and(|n| n > 0)
+        && !facts
+            .flags
+            .iter()
+            .any(|g| g.text.contains("scaled Jacobian ≤ 0"))
+    {
+        let n = facts.inverted.unwrap_or(0);
+        facts.flags.push(Flag {
             level: Level::Error,
-            text,
-        })
-    };
-    let warn = |flags: &mut Vec<Flag>, text: String| {
-        flags.push(Flag {
-            level: Level::Warning,
-            text,
-        })
-    };
+            text: format!("{n} inverted element(s)"),
+        });
+    }
+    facts.flags.append(&mut failed_stages);
+    // Stable: within a level, root causes (gates, outputs) before the stages that failed.
+    facts.flags.sort_by_key(|g| g.level);
+    facts
+}
+
+/// Adds an error flag.
+fn error(flags: &mut Vec<Flag>, text: String) {
+    flags.push(Flag {
+        level: Level::Error,
+        text,
+    })
+}
+
+/// Adds a warning flag.
+fn warn(flags: &mut Vec<Flag>, text: String) {
+    flags.push(Flag {
+        level: Level::Warning,
+        text,
+    })
+}
+
+/// Warns of an output that cannot be read.
+fn unreadable(flags: &mut Vec<Flag>, e: String) {
+    warn(flags, format!("unreadable output: {e}"))
+}
+
+/// Sets the study's status (and a failed `fea_check`) from its stages' states, flags the
+/// stages not run yet, and returns the failed stages' flags (listed after the gates read
+/// from the outputs: a failed QC gate is why `deck` fails, so it goes first).
+fn stage_states(facts: &mut StudyFacts, s: &StudyInput) -> Vec<Flag> {
+    let flags = &mut facts.flags;
     let mut pending = Vec::new();
-    // Listed after the gates read below: a failed QC gate is why `deck` fails, so it goes first.
     let mut failed_stages = Vec::new();
     for st in &s.stages {
         match &st.state {
@@ -187,190 +246,181 @@ pub fn collect(s: &StudyInput, opts: &ChamferOptions) -> StudyFacts {
             text: format!("not run yet: {}", pending.join(", ")),
         });
     }
-    let done = |stage: &str| {
-        s.stages
-            .iter()
-            .find(|st| st.stage == stage)
-            .and_then(|st| match &st.state {
-                StageState::Done { dir } => Some(dir.clone()),
-                _ => None,
-            })
-    };
-    let unreadable =
-        |flags: &mut Vec<Flag>, e: String| warn(flags, format!("unreadable output: {e}"));
+    failed_stages
+}
 
-    if let Some(dir) = done("heart") {
-        match read_json(&dir.join("heart.json")) {
-            Ok(v) => {
-                for w in strings(&v, "/warnings") {
-                    warn(flags, format!("heart: {w}"));
-                }
-            }
-            Err(e) => unreadable(flags, e),
-        }
-        if let Some(truth) = &s.truth {
-            facts.chamfer = Some(chamfer_of(&dir.join("heart.vtu"), truth, opts));
-            if let Some(Err(e)) = &facts.chamfer {
-                warn(flags, format!("no Chamfer distance: {e}"));
+/// What `heart` recorded: its warnings, and the Chamfer distance to the truth mesh when the
+/// study has one.
+fn heart_facts(facts: &mut StudyFacts, dir: &Path, s: &StudyInput, opts: &ChamferOptions) {
+    let flags = &mut facts.flags;
+    match read_json(&dir.join("heart.json")) {
+        Ok(v) => {
+            for w in strings(&v, "/warnings") {
+                warn(flags, format!("heart: {w}"));
             }
         }
+        Err(e) => unreadable(flags, e),
     }
-    if let Some(dir) = done("qc") {
-        match read_json(&dir.join("qc.json")) {
-            Ok(v) => {
-                facts.min_scaled_jacobian = f(&v, "/quality/all/min_scaled_jacobian");
-                facts.mean_scaled_jacobian = f(&v, "/quality/all/mean_scaled_jacobian");
-                facts.max_skew = f(&v, "/quality/all/max_skew");
-                facts.inverted = v
-                    .pointer("/quality/all/n_nonpositive")
-                    .and_then(Value::as_u64);
-                facts.annulus_mm = f(&v, "/annulus/diameter_mm");
-                for g in strings(&v, "/failures") {
-                    error(flags, format!("QC gate failed: {g}"));
-                }
-                if v.get("passed") == Some(&Value::Bool(false))
-                    && strings(&v, "/failures").is_empty()
-                {
-                    error(flags, "QC gates failed".into());
-                }
-                for w in strings(&v, "/warnings") {
-                    warn(flags, format!("QC: {w}"));
-                }
-            }
-            Err(e) => unreadable(flags, e),
+    if let Some(truth) = &s.truth {
+        facts.chamfer = Some(chamfer_of(&dir.join("heart.vtu"), truth, opts));
+        if let Some(Err(e)) = &facts.chamfer {
+            warn(flags, format!("no Chamfer distance: {e}"));
         }
     }
-    if let Some(dir) = done("ca_mesh") {
-        match read_json(&dir.join("ca_mesh.json")) {
-            Ok(v) => {
-                facts.ca_volume_mm3 = f(&v, "/ca_volume_mm3");
-                if let Some(n) = v
-                    .get("n_nonpositive_jacobian")
-                    .and_then(Value::as_u64)
-                    .filter(|&n| n > 0)
-                {
-                    error(flags, format!("calcification mesh: {n} inverted tet(s)"));
-                }
-                if let Some(n) = v
-                    .get("n_collisions")
-                    .and_then(Value::as_u64)
-                    .filter(|&n| n > 0)
-                {
-                    warn(
-                        flags,
-                        format!("calcification mesh: {n} tet(s) inside heart elements"),
-                    );
-                }
-                // Pieces `ca_mesh` could not mesh and left out (the simulation misses them).
-                if let Some(d) = v
-                    .get("dropped_pieces")
-                    .and_then(Value::as_array)
-                    .filter(|d| !d.is_empty())
-                {
-                    let mm3: f64 = d
-                        .iter()
-                        .filter_map(|p| p.get("volume_mm3").and_then(Value::as_f64))
-                        .sum();
-                    warn(
-                        flags,
-                        format!(
-                            "calcification: {} piece(s), {mm3:.1} mm³ in total, left out of the mesh (no meshing strategy worked; ca_mesh.json `dropped_pieces`)",
-                            d.len()
-                        ),
-                    );
-                }
-                if let Some(note) = v.get("note").and_then(Value::as_str) {
-                    flags.push(Flag {
-                        level: Level::Info,
-                        text: format!("ca_mesh: {note}"),
-                    });
+}
+
+/// What `qc` recorded: the quality summary, the annulus, failed gates and warnings.
+fn qc_facts(facts: &mut StudyFacts, dir: &Path) {
+    let flags = &mut facts.flags;
+    match read_json(&dir.join("qc.json")) {
+        Ok(v) => {
+            facts.min_scaled_jacobian = f(&v, "/quality/all/min_scaled_jacobian");
+            facts.mean_scaled_jacobian = f(&v, "/quality/all/mean_scaled_jacobian");
+            facts.max_skew = f(&v, "/quality/all/max_skew");
+            facts.inverted = v
+                .pointer("/quality/all/n_nonpositive")
+                .and_then(Value::as_u64);
+            facts.annulus_mm = f(&v, "/annulus/diameter_mm");
+            for g in strings(&v, "/failures") {
+                error(flags, format!("QC gate failed: {g}"));
+            }
+            if v.get("passed") == Some(&Value::Bool(false)) && strings(&v, "/failures").is_empty() {
+                error(flags, "QC gates failed".into());
+            }
+            for w in strings(&v, "/warnings") {
+                warn(flags, format!("QC: {w}"));
+            }
+        }
+        Err(e) => unreadable(flags, e),
+    }
+}
+
+/// What `ca_mesh` recorded: the calcium volume, inverted or colliding tets, the pieces it left
+/// out, its note.
+fn ca_mesh_facts(facts: &mut StudyFacts, dir: &Path) {
+    let flags = &mut facts.flags;
+    match read_json(&dir.join("ca_mesh.json")) {
+        Ok(v) => {
+            facts.ca_volume_mm3 = f(&v, "/ca_volume_mm3");
+            if let Some(n) = v
+                .get("n_nonpositive_jacobian")
+                .and_then(Value::as_u64)
+                .filter(|&n| n > 0)
+            {
+                error(flags, format!("calcification mesh: {n} inverted tet(s)"));
+            }
+            if let Some(n) = v
+                .get("n_collisions")
+                .and_then(Value::as_u64)
+                .filter(|&n| n > 0)
+            {
+                warn(
+                    flags,
+                    format!("calcification mesh: {n} tet(s) inside heart elements"),
+                );
+            }
+            // Pieces `ca_mesh` could not mesh and left out (the simulation misses them).
+            if let Some(d) = v
+                .get("dropped_pieces")
+                .and_then(Value::as_array)
+                .filter(|d| !d.is_empty())
+            {
+                let mm3: f64 = d
+                    .iter()
+                    .filter_map(|p| p.get("volume_mm3").and_then(Value::as_f64))
+                    .sum();
+                warn(
+                    flags,
+                    format!(
+                        "calcification: {} piece(s), {mm3:.1} mm³ in total, left out of the mesh (no meshing strategy worked; ca_mesh.json `dropped_pieces`)",
+                        d.len()
+                    ),
+                );
+            }
+            if let Some(note) = v.get("note").and_then(Value::as_str) {
+                flags.push(Flag {
+                    level: Level::Info,
+                    text: format!("ca_mesh: {note}"),
+                });
+            }
+        }
+        Err(e) => unreadable(flags, e),
+    }
+}
+
+/// What `deck` recorded: an annulus outside the chosen device's sizing range.
+fn deck_facts(facts: &mut StudyFacts, dir: &Path) {
+    let flags = &mut facts.flags;
+    match read_json(&dir.join("deck.json")) {
+        Ok(v) => {
+            if v.get("sizing_in_range") == Some(&Value::Bool(false)) {
+                let r = v
+                    .get("sizing_range_mm")
+                    .map(Value::to_string)
+                    .unwrap_or_default();
+                // deck.json names the chosen size (`device`; older records: 26 mm).
+                let size = v
+                    .pointer("/device/size_mm")
+                    .and_then(Value::as_f64)
+                    .unwrap_or(26.0);
+                warn(
+                    flags,
+                    format!("annulus outside the {size} mm device's sizing range {r} mm"),
+                );
+            }
+        }
+        Err(e) => unreadable(flags, e),
+    }
+}
+
+/// What `fea_check` recorded: converged (and its wall time) or why not.
+fn fea_facts(facts: &mut StudyFacts, dir: &Path) {
+    let flags = &mut facts.flags;
+    match read_json(&dir.join("summary.json")) {
+        Ok(v) => {
+            if v.get("converged") == Some(&Value::Bool(true)) {
+                facts.fea = Fea::Converged {
+                    wall_s: f(&v, "/wall_time_s"),
+                };
+            } else {
+                facts.fea = Fea::Failed;
+                error(
+                    flags,
+                    format!(
+                        "fea_check did not converge: {}",
+                        strings(&v, "/reasons").join("; ")
+                    ),
+                );
+            }
+        }
+        Err(e) => unreadable(flags, e),
+    }
+}
+
+/// What `export` recorded: its pictures and the viewer mesh.
+fn export_facts(facts: &mut StudyFacts, dir: &Path) {
+    let flags = &mut facts.flags;
+    match read_json(&dir.join(tavr_export::EXPORT_JSON)) {
+        Ok(v) => {
+            for p in v
+                .get("pictures")
+                .and_then(Value::as_array)
+                .into_iter()
+                .flatten()
+            {
+                if let (Some(name), Some(file)) = (
+                    p.get(0).and_then(Value::as_str),
+                    p.get(1).and_then(Value::as_str),
+                ) {
+                    facts.pictures.push((name.to_string(), dir.join(file)));
                 }
             }
-            Err(e) => unreadable(flags, e),
-        }
-    }
-    if let Some(dir) = done("deck") {
-        match read_json(&dir.join("deck.json")) {
-            Ok(v) => {
-                if v.get("sizing_in_range") == Some(&Value::Bool(false)) {
-                    let r = v
-                        .get("sizing_range_mm")
-                        .map(Value::to_string)
-                        .unwrap_or_default();
-                    // deck.json names the chosen size (`device`; older records: 26 mm).
-                    let size = v
-                        .pointer("/device/size_mm")
-                        .and_then(Value::as_f64)
-                        .unwrap_or(26.0);
-                    warn(
-                        flags,
-                        format!("annulus outside the {size} mm device's sizing range {r} mm"),
-                    );
-                }
+            if let Some(m) = v.get("mesh").and_then(Value::as_str) {
+                facts.viewer_mesh = Some(dir.join(m));
             }
-            Err(e) => unreadable(flags, e),
         }
+        Err(e) => unreadable(flags, e),
     }
-    if let Some(dir) = done("fea_check") {
-        match read_json(&dir.join("summary.json")) {
-            Ok(v) => {
-                if v.get("converged") == Some(&Value::Bool(true)) {
-                    facts.fea = Fea::Converged {
-                        wall_s: f(&v, "/wall_time_s"),
-                    };
-                } else {
-                    facts.fea = Fea::Failed;
-                    error(
-                        flags,
-                        format!(
-                            "fea_check did not converge: {}",
-                            strings(&v, "/reasons").join("; ")
-                        ),
-                    );
-                }
-            }
-            Err(e) => unreadable(flags, e),
-        }
-    }
-    if let Some(dir) = done("export") {
-        match read_json(&dir.join(tavr_export::EXPORT_JSON)) {
-            Ok(v) => {
-                for p in v
-                    .get("pictures")
-                    .and_then(Value::as_array)
-                    .into_iter()
-                    .flatten()
-                {
-                    if let (Some(name), Some(file)) = (
-                        p.get(0).and_then(Value::as_str),
-                        p.get(1).and_then(Value::as_str),
-                    ) {
-                        facts.pictures.push((name.to_string(), dir.join(file)));
-                    }
-                }
-                if let Some(m) = v.get("mesh").and_then(Value::as_str) {
-                    facts.viewer_mesh = Some(dir.join(m));
-                }
-            }
-            Err(e) => unreadable(flags, e),
-        }
-    }
-    if facts.inverted.is_some_and(|n| n > 0)
-        && !facts
-            .flags
-            .iter()
-            .any(|g| g.text.contains("scaled Jacobian ≤ 0"))
-    {
-        let n = facts.inverted.unwrap_or(0);
-        facts.flags.push(Flag {
-            level: Level::Error,
-            text: format!("{n} inverted element(s)"),
-        });
-    }
-    facts.flags.append(&mut failed_stages);
-    // Stable: within a level, root causes (gates, outputs) before the stages that failed.
-    facts.flags.sort_by_key(|g| g.level);
-    facts
 }
 
 fn chamfer_of(
