@@ -304,45 +304,7 @@ pub fn heart_stage(
     let crop = Crop::read(crop_dir).map_err(InferError::Crop)?;
     let read_s = t_all.elapsed().as_secs_f64();
     let g = crop.geometry;
-    let mut warnings = Vec::new();
-    // `input.json` read once for the grid and the normalisation check.
-    let spec = model.input_spec()?;
-    let (want_n, want_s, who) = expected_grid_with(model, spec.as_ref(), &bundle.manifest)?;
-    check_crop_grid(g.size, g.spacing_mm, (want_n, want_s, who))?;
-    let trained_normalised = spec.as_ref().is_some_and(|s| s.normalise.enabled);
-    if trained_normalised != crop.normalisation.is_some() {
-        return Err(InferError::Mismatch {
-            reason: format!(
-                "the model was trained on crops {} intensity normalisation but the crop was \
-                 made {} it (crop stage `normalise.enabled`; the model's input.json sets it \
-                 unless the cohort overrides it)",
-                if trained_normalised {
-                    "with"
-                } else {
-                    "without"
-                },
-                if crop.normalisation.is_some() {
-                    "with"
-                } else {
-                    "without"
-                },
-            ),
-        });
-    }
-    let [lo, hi] = bundle.manifest.hu_window;
-    if (crop.window.min_hu as f64 - lo).abs() > 1e-3
-        || (crop.window.max_hu as f64 - hi).abs() > 1e-3
-    {
-        warnings.push(format!(
-            "crop window [{}, {}] HU differs from the bundle's [{lo}, {hi}] HU",
-            crop.window.min_hu, crop.window.max_hu
-        ));
-    }
-    if let crate::model::Weights::Seeded { seed } = model.weights {
-        warnings.push(format!(
-            "model weights are seeded random (seed {seed}), not trained"
-        ));
-    }
+    let mut warnings = check_inputs(&crop, bundle, model)?;
 
     let t = Instant::now();
     let digest = model.digest()?;
@@ -351,52 +313,17 @@ pub fn heart_stage(
 
     // First pass on the crop stage's crop, then re-centring passes on fresh crops of the CT.
     let first = g;
-    let mut geom = g;
-    let mut w = warp(&net, &crop.to_c_order(), &geom, bundle, params)?;
-    let mut passes = vec![PassRecord {
-        crop_centre: geom.centre,
-        shift_mm: norm(&w.shift),
-    }];
     let mut vol: Option<tavr_volume::Volume> = None;
     let mut ct_blake3 = None;
-    let mut net_s = w.net_s;
-    let mut field_s = w.field_s;
-    let mut warp_s = w.warp_s;
-    for _ in 0..params.recentre_passes {
-        let Some(src) = ct else { break };
-        if norm(&w.shift) < params.recentre_tol_mm {
-            break;
-        }
-        if vol.is_none() {
-            let v = read_ct(src)?;
-            ct_blake3 = v.info.digest.as_ref().map(|d| d.blake3.clone());
-            vol = Some(v);
-        }
-        let Some(v) = vol.as_ref() else { break };
-        let c = tavr_volume::crop::recrop(v, &crop, w.centre).map_err(|e| InferError::Recrop {
-            path: src.path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-        geom = c.geometry;
-        w = warp(&net, &c.to_c_order(), &geom, bundle, params)?;
-        net_s += w.net_s;
-        field_s += w.field_s;
-        warp_s += w.warp_s;
-        passes.push(PassRecord {
-            crop_centre: geom.centre,
-            shift_mm: norm(&w.shift),
-        });
-    }
-    if passes.len() > 1
-        && passes
-            .last()
-            .is_some_and(|p| p.shift_mm > passes[0].shift_mm)
-    {
-        warnings.push(format!(
-            "re-centring did not converge: the last pass still suggests a {:.1} mm move (first: {:.1} mm)",
-            passes[passes.len() - 1].shift_mm, passes[0].shift_mm
-        ));
-    }
+    let Passes {
+        w,
+        geom,
+        passes,
+        net_s,
+        field_s,
+        warp_s,
+    } = run_passes(&net, &crop, ct, bundle, params, &mut vol, &mut ct_blake3)?;
+    warnings.extend(recentre_warning(&passes));
     let Warp {
         mut mesh,
         mags,
@@ -419,25 +346,14 @@ pub fn heart_stage(
     let g = geom;
 
     let t = Instant::now();
-    let mut refine = None;
-    if params.refine.enabled {
-        match ct {
-            None => warnings.push("no CT given, so the mesh is not refined to the scan".into()),
-            Some(src) => {
-                if vol.is_none() {
-                    let v = read_ct(src)?;
-                    ct_blake3 = v.info.digest.as_ref().map(|d| d.blake3.clone());
-                    vol = Some(v);
-                }
-                if let Some(v) = vol.as_ref() {
-                    match crate::refine::refine(&mut mesh, v, &params.refine) {
-                        Ok(r) => refine = Some(r),
-                        Err(why) => warnings.push(format!("mesh not refined to the scan: {why:?}")),
-                    }
-                }
-            }
-        }
-    }
+    let refine = refine_to_scan(
+        &mut mesh,
+        ct,
+        &mut vol,
+        &mut ct_blake3,
+        params,
+        &mut warnings,
+    )?;
     let thickness = params
         .keep_leaflet_thickness
         .then(|| {
@@ -452,17 +368,7 @@ pub fn heart_stage(
     let refine_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    std::fs::create_dir_all(out_dir).map_err(|source| InferError::Io {
-        path: out_dir.to_path_buf(),
-        source,
-    })?;
-    let vtu = out_dir.join(HEART_VTU);
-    tavr_mesh::vtu::write_vtu(&mesh, &vtu, &[("displacement_mm", &elem_disp)]).map_err(|e| {
-        InferError::Mesh {
-            path: vtu.clone(),
-            reason: e.to_string(),
-        }
-    })?;
+    write_heart_vtu(out_dir, &mesh, &elem_disp)?;
     let mut summary = HeartSummary {
         record_format: HEART_RECORD_FORMAT,
         stage_version: HEART_STAGE_VERSION,
@@ -519,8 +425,201 @@ pub fn heart_stage(
     };
     summary.timings.write_s = t.elapsed().as_secs_f64();
     summary.timings.total_s = t_all.elapsed().as_secs_f64();
+    write_heart_json(out_dir, &summary)?;
+    Ok(summary)
+}
+
+/// Checks the crop against the model: its grid and whether it was intensity-normalised as the
+/// model's training crops were; returns the warnings for a crop window other than the bundle's
+/// and for seeded (untrained) weights.
+fn check_inputs(
+    crop: &Crop,
+    bundle: &Bundle,
+    model: &ModelFiles,
+) -> Result<Vec<String>, InferError> {
+    let g = crop.geometry;
+    let mut warnings = Vec::new();
+    // `input.json` read once for the grid and the normalisation check.
+    let spec = model.input_spec()?;
+    let (want_n, want_s, who) = expected_grid_with(model, spec.as_ref(), &bundle.manifest)?;
+    check_crop_grid(g.size, g.spacing_mm, (want_n, want_s, who))?;
+    let trained_normalised = spec.as_ref().is_some_and(|s| s.normalise.enabled);
+    if trained_normalised != crop.normalisation.is_some() {
+        return Err(InferError::Mismatch {
+            reason: format!(
+                "the model was trained on crops {} intensity normalisation but the crop was \
+                 made {} it (crop stage `normalise.enabled`; the model's input.json sets it \
+                 unless the cohort overrides it)",
+                if trained_normalised {
+                    "with"
+                } else {
+                    "without"
+                },
+                if crop.normalisation.is_some() {
+                    "with"
+                } else {
+                    "without"
+                },
+            ),
+        });
+    }
+    let [lo, hi] = bundle.manifest.hu_window;
+    if (crop.window.min_hu as f64 - lo).abs() > 1e-3
+        || (crop.window.max_hu as f64 - hi).abs() > 1e-3
+    {
+        warnings.push(format!(
+            "crop window [{}, {}] HU differs from the bundle's [{lo}, {hi}] HU",
+            crop.window.min_hu, crop.window.max_hu
+        ));
+    }
+    if let crate::model::Weights::Seeded { seed } = model.weights {
+        warnings.push(format!(
+            "model weights are seeded random (seed {seed}), not trained"
+        ));
+    }
+    Ok(warnings)
+}
+
+/// The warp of the last pass, its crop grid, every pass's record, and the net, field and warp
+/// seconds summed over the passes.
+struct Passes {
+    w: Warp,
+    geom: CropGeometry,
+    passes: Vec<PassRecord>,
+    net_s: f64,
+    field_s: f64,
+    warp_s: f64,
+}
+
+/// The first pass on the crop stage's crop, then up to `recentre_passes` re-centring passes on
+/// fresh crops of the CT (read into `vol` on first use) while the warp still moves the mesh by
+/// `recentre_tol_mm` or more.
+fn run_passes(
+    net: &HeartModel,
+    crop: &Crop,
+    ct: Option<CtSource<'_>>,
+    bundle: &Bundle,
+    params: &HeartParams,
+    vol: &mut Option<tavr_volume::Volume>,
+    ct_blake3: &mut Option<String>,
+) -> Result<Passes, InferError> {
+    let mut geom = crop.geometry;
+    let mut w = warp(net, &crop.to_c_order(), &geom, bundle, params)?;
+    let mut passes = vec![PassRecord {
+        crop_centre: geom.centre,
+        shift_mm: norm(&w.shift),
+    }];
+    let mut net_s = w.net_s;
+    let mut field_s = w.field_s;
+    let mut warp_s = w.warp_s;
+    for _ in 0..params.recentre_passes {
+        let Some(src) = ct else { break };
+        if norm(&w.shift) < params.recentre_tol_mm {
+            break;
+        }
+        if vol.is_none() {
+            let v = read_ct(src)?;
+            *ct_blake3 = v.info.digest.as_ref().map(|d| d.blake3.clone());
+            *vol = Some(v);
+        }
+        let Some(v) = vol.as_ref() else { break };
+        let c = tavr_volume::crop::recrop(v, crop, w.centre).map_err(|e| InferError::Recrop {
+            path: src.path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        geom = c.geometry;
+        w = warp(net, &c.to_c_order(), &geom, bundle, params)?;
+        net_s += w.net_s;
+        field_s += w.field_s;
+        warp_s += w.warp_s;
+        passes.push(PassRecord {
+            crop_centre: geom.centre,
+            shift_mm: norm(&w.shift),
+        });
+    }
+    Ok(Passes {
+        w,
+        geom,
+        passes,
+        net_s,
+        field_s,
+        warp_s,
+    })
+}
+
+/// A warning when the last re-centring pass still suggests a larger move than the first.
+fn recentre_warning(passes: &[PassRecord]) -> Option<String> {
+    if passes.len() > 1
+        && passes
+            .last()
+            .is_some_and(|p| p.shift_mm > passes[0].shift_mm)
+    {
+        Some(format!(
+            "re-centring did not converge: the last pass still suggests a {:.1} mm move (first: {:.1} mm)",
+            passes[passes.len() - 1].shift_mm,
+            passes[0].shift_mm
+        ))
+    } else {
+        None
+    }
+}
+
+/// Refines the mesh to the scan when `heart.refine` is on (the CT read into `vol` on first
+/// use); a missing CT or a refinement that gives up is a warning.
+fn refine_to_scan(
+    mesh: &mut tavr_mesh::Mesh,
+    ct: Option<CtSource<'_>>,
+    vol: &mut Option<tavr_volume::Volume>,
+    ct_blake3: &mut Option<String>,
+    params: &HeartParams,
+    warnings: &mut Vec<String>,
+) -> Result<Option<RefineRecord>, InferError> {
+    let mut refine = None;
+    if params.refine.enabled {
+        match ct {
+            None => warnings.push("no CT given, so the mesh is not refined to the scan".into()),
+            Some(src) => {
+                if vol.is_none() {
+                    let v = read_ct(src)?;
+                    *ct_blake3 = v.info.digest.as_ref().map(|d| d.blake3.clone());
+                    *vol = Some(v);
+                }
+                if let Some(v) = vol.as_ref() {
+                    match crate::refine::refine(mesh, v, &params.refine) {
+                        Ok(r) => refine = Some(r),
+                        Err(why) => warnings.push(format!("mesh not refined to the scan: {why:?}")),
+                    }
+                }
+            }
+        }
+    }
+    Ok(refine)
+}
+
+/// Writes `heart.vtu` (with each element's displacement) into `out_dir`, creating it.
+fn write_heart_vtu(
+    out_dir: &Path,
+    mesh: &tavr_mesh::Mesh,
+    elem_disp: &[f64],
+) -> Result<(), InferError> {
+    std::fs::create_dir_all(out_dir).map_err(|source| InferError::Io {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
+    let vtu = out_dir.join(HEART_VTU);
+    tavr_mesh::vtu::write_vtu(mesh, &vtu, &[("displacement_mm", elem_disp)]).map_err(|e| {
+        InferError::Mesh {
+            path: vtu.clone(),
+            reason: e.to_string(),
+        }
+    })?;
+    Ok(())
+}
+
+/// Writes `heart.json` (atomically, with a final newline) into `out_dir`.
+fn write_heart_json(out_dir: &Path, summary: &HeartSummary) -> Result<(), InferError> {
     let json_path = out_dir.join(HEART_JSON);
-    let mut text = serde_json::to_vec_pretty(&summary).map_err(|e| InferError::Mesh {
+    let mut text = serde_json::to_vec_pretty(summary).map_err(|e| InferError::Mesh {
         path: json_path.clone(),
         reason: e.to_string(),
     })?;
@@ -529,7 +628,7 @@ pub fn heart_stage(
         path: json_path.clone(),
         source,
     })?;
-    Ok(summary)
+    Ok(())
 }
 
 /// Mean thickness change (0–1) of a leaflet before [`crate::thickness`] from which
