@@ -209,42 +209,12 @@ pub fn submit(
     })?;
     let run_dir = crate::cohort::absolute(&record.dir);
     let slurm_dir = run_dir.join("slurm");
-    let write = |path: &Path, text: &str, exec: bool| -> Result<(), SubmitError> {
-        let err = |err| SubmitError::Write {
-            path: path.to_owned(),
-            err,
-        };
-        crate::store::write_atomic(path, text.as_bytes()).map_err(err)?;
-        if exec {
-            use std::os::unix::fs::PermissionsExt as _;
-            std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755)).map_err(err)?;
-        }
-        Ok(())
-    };
     record.write_plan(plan).map_err(|err| SubmitError::Write {
         path: run_dir.join("plan.json"),
         err,
     })?;
-    let studies_file = slurm_dir.join("studies.txt");
-    let mut list = studies.join("\n");
-    if !list.is_empty() {
-        list.push('\n');
-    }
-    write(&studies_file, &list, false)?;
-    let decks = if opts.with_abaqus {
-        abaqus_decks(plan, &studies)
-    } else {
-        Vec::new()
-    };
-    let decks_file = slurm_dir.join("decks.txt");
-    let lines: String = decks
-        .iter()
-        .map(|(_, study, v)| match v {
-            Some(v) => format!("{study} {v}\n"),
-            None => format!("{study}\n"),
-        })
-        .collect();
-    write(&decks_file, &lines, false)?;
+    let (studies_file, decks, decks_file) =
+        write_lists(&slurm_dir, &studies, plan, opts.with_abaqus)?;
 
     let pipeline = profile
         .pipeline
@@ -262,67 +232,7 @@ pub fn submit(
         modules: &profile.modules,
         setup: &profile.setup,
     };
-    for g in &groups {
-        let d = resource_directives(
-            &job_name(&cohort.name, g.name),
-            &profile.group(g.name),
-            profile,
-            None,
-            None,
-        );
-        write(
-            &slurm_dir.join(format!("{}.sbatch", g.name)),
-            &task_script(&env, g.name, &g.stages, &d),
-            true,
-        )?;
-    }
-    let d = resource_directives(
-        &job_name(&cohort.name, "report"),
-        &profile.report,
-        profile,
-        None,
-        None,
-    );
-    write(
-        &slurm_dir.join("report.sbatch"),
-        &report_script(&env, &d),
-        true,
-    )?;
-    // Written even when Abaqus is not submitted (or not installed here), to be run later.
-    let tools = slurm_dir.join("abaqus");
-    std::fs::create_dir_all(&tools).map_err(|e| SubmitError::Write {
-        path: tools.clone(),
-        err: e,
-    })?;
-    for (name, text) in ABAQUS_TOOLS {
-        write(&tools.join(name), text, false)?;
-    }
-    let ab = &profile.abaqus;
-    let cpus = ab.resources.cpus.unwrap_or(4);
-    let d = resource_directives(
-        &job_name(&cohort.name, "abaqus"),
-        &ab.resources,
-        profile,
-        ab.license_option(cpus).as_deref(),
-        Some(ab.requeue.unwrap_or(true)),
-    );
-    write(
-        &slurm_dir.join("abaqus.sbatch"),
-        &abaqus_script(
-            &env,
-            &d,
-            &AbaqusRun {
-                module: ab.module.as_deref(),
-                command: &ab.command,
-                cpus,
-                tokens: abaqus_tokens(cpus),
-                scratch: ab.scratch.as_deref(),
-                decks: &decks_file,
-                tools: &tools,
-            },
-        ),
-        true,
-    )?;
+    write_scripts(&slurm_dir, &env, cohort, &groups, profile, &decks_file)?;
 
     let deck_studies: Vec<usize> = decks.iter().map(|d| d.0).collect();
     let steps = submission_steps(
@@ -338,7 +248,7 @@ pub fn submit(
     let conf = std::env::var("SLURM_CONF")
         .map(|c| format!("Submitted with SLURM_CONF={c}."))
         .unwrap_or_default();
-    write(
+    write_file(
         &slurm_dir.join("submit.sh"),
         &submit_sh(&steps, &conf),
         true,
@@ -373,7 +283,7 @@ pub fn submit(
     };
     let jobs_path = slurm_dir.join("jobs.json");
     let save = |jobs: &JobsFile| {
-        write(
+        write_file(
             &jobs_path,
             &serde_json::to_string_pretty(jobs).unwrap_or_default(),
             false,
@@ -383,7 +293,139 @@ pub fn submit(
     if opts.dry_run {
         return Ok(Submission { run_dir, jobs });
     }
+    sbatch_steps(&steps, &mut jobs, &work_dir, &save)?;
+    Ok(Submission { run_dir, jobs })
+}
 
+/// Writes `text` to `path` atomically, executable when `exec`.
+fn write_file(path: &Path, text: &str, exec: bool) -> Result<(), SubmitError> {
+    let err = |err| SubmitError::Write {
+        path: path.to_owned(),
+        err,
+    };
+    crate::store::write_atomic(path, text.as_bytes()).map_err(err)?;
+    if exec {
+        use std::os::unix::fs::PermissionsExt as _;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755)).map_err(err)?;
+    }
+    Ok(())
+}
+
+/// Writes `studies.txt` (the studies submitted, one a line) and `decks.txt` (the Abaqus
+/// array's decks, `<study>[ <variant>]` a line; empty without `with_abaqus`); returns both
+/// paths and the decks.
+#[allow(clippy::type_complexity)]
+fn write_lists(
+    slurm_dir: &Path,
+    studies: &[String],
+    plan: &Plan,
+    with_abaqus: bool,
+) -> Result<(PathBuf, Vec<(usize, String, Option<String>)>, PathBuf), SubmitError> {
+    let studies_file = slurm_dir.join("studies.txt");
+    let mut list = studies.join("\n");
+    if !list.is_empty() {
+        list.push('\n');
+    }
+    write_file(&studies_file, &list, false)?;
+    let decks = if with_abaqus {
+        abaqus_decks(plan, studies)
+    } else {
+        Vec::new()
+    };
+    let decks_file = slurm_dir.join("decks.txt");
+    let lines: String = decks
+        .iter()
+        .map(|(_, study, v)| match v {
+            Some(v) => format!("{study} {v}\n"),
+            None => format!("{study}\n"),
+        })
+        .collect();
+    write_file(&decks_file, &lines, false)?;
+    Ok((studies_file, decks, decks_file))
+}
+
+/// Writes each stage group's task script, the report script, the Abaqus tools and the Abaqus
+/// array script (written even when Abaqus is not submitted, to be run later).
+fn write_scripts(
+    slurm_dir: &Path,
+    env: &ScriptEnv<'_>,
+    cohort: &Cohort,
+    groups: &[Group],
+    profile: &Profile,
+    decks_file: &Path,
+) -> Result<(), SubmitError> {
+    for g in groups {
+        let d = resource_directives(
+            &job_name(&cohort.name, g.name),
+            &profile.group(g.name),
+            profile,
+            None,
+            None,
+        );
+        write_file(
+            &slurm_dir.join(format!("{}.sbatch", g.name)),
+            &task_script(env, g.name, &g.stages, &d),
+            true,
+        )?;
+    }
+    let d = resource_directives(
+        &job_name(&cohort.name, "report"),
+        &profile.report,
+        profile,
+        None,
+        None,
+    );
+    write_file(
+        &slurm_dir.join("report.sbatch"),
+        &report_script(env, &d),
+        true,
+    )?;
+    // Written even when Abaqus is not submitted (or not installed here), to be run later.
+    let tools = slurm_dir.join("abaqus");
+    std::fs::create_dir_all(&tools).map_err(|e| SubmitError::Write {
+        path: tools.clone(),
+        err: e,
+    })?;
+    for (name, text) in ABAQUS_TOOLS {
+        write_file(&tools.join(name), text, false)?;
+    }
+    let ab = &profile.abaqus;
+    let cpus = ab.resources.cpus.unwrap_or(4);
+    let d = resource_directives(
+        &job_name(&cohort.name, "abaqus"),
+        &ab.resources,
+        profile,
+        ab.license_option(cpus).as_deref(),
+        Some(ab.requeue.unwrap_or(true)),
+    );
+    write_file(
+        &slurm_dir.join("abaqus.sbatch"),
+        &abaqus_script(
+            env,
+            &d,
+            &AbaqusRun {
+                module: ab.module.as_deref(),
+                command: &ab.command,
+                cpus,
+                tokens: abaqus_tokens(cpus),
+                scratch: ab.scratch.as_deref(),
+                decks: decks_file,
+                tools: &tools,
+            },
+        ),
+        true,
+    )?;
+    Ok(())
+}
+
+/// Makes the `sbatch` calls in order, recording each job id in `jobs` (saved after each);
+/// on a failed call cancels the jobs submitted before it.
+fn sbatch_steps(
+    steps: &[Step],
+    jobs: &mut JobsFile,
+    work_dir: &Path,
+    save: &dyn Fn(&JobsFile) -> Result<(), SubmitError>,
+) -> Result<(), SubmitError> {
     let mut ids: Vec<String> = Vec::new();
     for (i, step) in steps.iter().enumerate() {
         let mut cmd = Command::new("sbatch");
@@ -392,7 +434,7 @@ pub fn submit(
             .args(dependency_options(step, &ids))
             .arg(&step.script)
             .args(&step.script_args);
-        cmd.current_dir(&work_dir);
+        cmd.current_dir(work_dir);
         let out = cmd.output().map_err(SubmitError::Spawn)?;
         let stdout = String::from_utf8_lossy(&out.stdout);
         let parsed = if out.status.success() {
@@ -412,7 +454,7 @@ pub fn submit(
             Ok(id) => {
                 jobs.steps[i].job_id = Some(id);
                 ids.push(id.to_string());
-                save(&jobs)?;
+                save(jobs)?;
             }
             Err(e) => {
                 // No half submissions: what went in before this call is cancelled.
@@ -436,7 +478,7 @@ pub fn submit(
             }
         }
     }
-    Ok(Submission { run_dir, jobs })
+    Ok(())
 }
 
 /// How many studies one array task runs, and why.
