@@ -49,103 +49,13 @@ pub fn execute(
 ) -> Vec<Outcome> {
     let n = plan.jobs.len();
     let mut outcomes: Vec<Option<Outcome>> = vec![None; n];
-    let mut waiting = vec![0usize; n];
-    let mut dependents: Vec<Vec<usize>> = vec![Vec::new(); n];
-    let mut ready_cpu: BinaryHeap<Reverse<usize>> = BinaryHeap::new();
-    let mut ready_gpu: BinaryHeap<Reverse<usize>> = BinaryHeap::new();
-    let mut failed_any = false;
-
-    let settle = |on_event: &mut dyn FnMut(ExecEvent<'_>),
-                  i: usize,
-                  status: Status,
-                  duration: Option<Duration>,
-                  outcomes: &mut Vec<Option<Outcome>>| {
-        let o = Outcome {
-            status,
-            duration_s: duration.map(|d| d.as_secs_f64()),
-        };
-        on_event(ExecEvent::Finished {
-            index: i,
-            job: &plan.jobs[i],
-            outcome: &o,
-        });
-        outcomes[i] = Some(o);
-    };
-
-    // Jobs are in topological order, so one forward pass settles everything that does not
-    // run and counts what each runnable job waits for.
-    for (i, job) in plan.jobs.iter().enumerate() {
-        let upstream_bad =
-            job.deps
-                .iter()
-                .find_map(|&d| match outcomes[d].as_ref().map(|o| &o.status) {
-                    Some(Status::Failed { .. }) | Some(Status::Skipped { .. })
-                        if matches!(job.action, Action::Run { .. } | Action::Blocked { .. }) =>
-                    {
-                        Some(plan.jobs[d].stage)
-                    }
-                    _ => None,
-                });
-        match &job.action {
-            Action::Fresh => settle(
-                on_event,
-                i,
-                Status::Done { cached: true },
-                None,
-                &mut outcomes,
-            ),
-            Action::NotSelected => settle(
-                on_event,
-                i,
-                Status::Skipped {
-                    reason: "not selected (--only or not configured)".into(),
-                },
-                None,
-                &mut outcomes,
-            ),
-            Action::Blocked { .. } if upstream_bad.is_some() => {
-                let up = upstream_bad.unwrap_or_default();
-                settle(
-                    on_event,
-                    i,
-                    Status::Skipped {
-                        reason: format!("upstream `{up}` did not finish"),
-                    },
-                    None,
-                    &mut outcomes,
-                );
-            }
-            Action::Blocked { error } => {
-                failed_any = true;
-                let error = StageError::new(StageErrorKind::InvalidInput, error.clone());
-                record_failure(store, job, &error);
-                settle(on_event, i, Status::Failed { error }, None, &mut outcomes);
-            }
-            Action::Run { .. } => {
-                if let Some(up) = upstream_bad {
-                    settle(
-                        on_event,
-                        i,
-                        Status::Skipped {
-                            reason: format!("upstream `{up}` did not finish"),
-                        },
-                        None,
-                        &mut outcomes,
-                    );
-                    continue;
-                }
-                for &d in &job.deps {
-                    if outcomes[d].is_none() {
-                        waiting[i] += 1;
-                        dependents[d].push(i);
-                    }
-                }
-                if waiting[i] == 0 {
-                    push_ready(job, i, &mut ready_cpu, &mut ready_gpu);
-                }
-            }
-        }
-    }
+    let Pending {
+        mut waiting,
+        dependents,
+        mut ready_cpu,
+        mut ready_gpu,
+        mut failed_any,
+    } = first_pass(plan, store, on_event, &mut outcomes);
 
     let (tx, rx) = mpsc::channel::<Finished>();
     let (mut cpu_free, mut gpu_free) = (opts.jobs.max(1), opts.gpus.max(1));
@@ -210,6 +120,7 @@ pub fn execute(
             match done.result {
                 Ok(()) => {
                     settle(
+                        plan,
                         on_event,
                         i,
                         Status::Done { cached: false },
@@ -226,46 +137,198 @@ pub fn execute(
                 Err(error) => {
                     failed_any = true;
                     settle(
+                        plan,
                         on_event,
                         i,
                         Status::Failed { error },
                         Some(done.duration),
                         &mut outcomes,
                     );
-                    // Skip everything downstream of the failure (dependents are later in
-                    // plan order, so one pass in order covers transitive ones).
-                    let mut doomed = vec![false; n];
-                    doomed[i] = true;
-                    for j in i + 1..n {
-                        if outcomes[j].is_none() && plan.jobs[j].deps.iter().any(|&d| doomed[d]) {
-                            doomed[j] = true;
-                            let up = plan.jobs[j]
-                                .deps
-                                .iter()
-                                .find(|&&d| doomed[d])
-                                .map(|&d| plan.jobs[d].stage)
-                                .unwrap_or("?");
-                            settle(
-                                on_event,
-                                j,
-                                Status::Skipped {
-                                    reason: format!("upstream `{up}` did not finish"),
-                                },
-                                None,
-                                &mut outcomes,
-                            );
-                        }
-                    }
+                    skip_downstream(plan, on_event, i, &mut outcomes);
                     ready_cpu.retain(|Reverse(j)| outcomes[*j].is_none());
                     ready_gpu.retain(|Reverse(j)| outcomes[*j].is_none());
                 }
             }
         }
     });
-    // Whatever is left was never started (fail-fast).
+    settle_unstarted(plan, on_event, outcomes)
+}
+
+/// Settles job `i`: records its outcome and reports it.
+fn settle(
+    plan: &Plan,
+    on_event: &mut dyn FnMut(ExecEvent<'_>),
+    i: usize,
+    status: Status,
+    duration: Option<Duration>,
+    outcomes: &mut [Option<Outcome>],
+) {
+    let o = Outcome {
+        status,
+        duration_s: duration.map(|d| d.as_secs_f64()),
+    };
+    on_event(ExecEvent::Finished {
+        index: i,
+        job: &plan.jobs[i],
+        outcome: &o,
+    });
+    outcomes[i] = Some(o);
+}
+
+/// What the first pass leaves to run: how many unsettled upstream jobs each job waits for, the
+/// jobs waiting on each, the ready queues per resource class, and whether a job failed.
+struct Pending {
+    waiting: Vec<usize>,
+    dependents: Vec<Vec<usize>>,
+    ready_cpu: BinaryHeap<Reverse<usize>>,
+    ready_gpu: BinaryHeap<Reverse<usize>>,
+    failed_any: bool,
+}
+
+/// Jobs are in topological order, so one forward pass settles everything that does not
+/// run and counts what each runnable job waits for.
+fn first_pass(
+    plan: &Plan,
+    store: &Store,
+    on_event: &mut dyn FnMut(ExecEvent<'_>),
+    outcomes: &mut [Option<Outcome>],
+) -> Pending {
+    let n = plan.jobs.len();
+    let mut waiting = vec![0usize; n];
+    let mut dependents: Vec<Vec<usize>> = vec![Vec::new(); n];
+    let mut ready_cpu: BinaryHeap<Reverse<usize>> = BinaryHeap::new();
+    let mut ready_gpu: BinaryHeap<Reverse<usize>> = BinaryHeap::new();
+    let mut failed_any = false;
+    for (i, job) in plan.jobs.iter().enumerate() {
+        let upstream_bad =
+            job.deps
+                .iter()
+                .find_map(|&d| match outcomes[d].as_ref().map(|o| &o.status) {
+                    Some(Status::Failed { .. }) | Some(Status::Skipped { .. })
+                        if matches!(job.action, Action::Run { .. } | Action::Blocked { .. }) =>
+                    {
+                        Some(plan.jobs[d].stage)
+                    }
+                    _ => None,
+                });
+        match &job.action {
+            Action::Fresh => settle(
+                plan,
+                on_event,
+                i,
+                Status::Done { cached: true },
+                None,
+                outcomes,
+            ),
+            Action::NotSelected => settle(
+                plan,
+                on_event,
+                i,
+                Status::Skipped {
+                    reason: "not selected (--only or not configured)".into(),
+                },
+                None,
+                outcomes,
+            ),
+            Action::Blocked { .. } if upstream_bad.is_some() => {
+                let up = upstream_bad.unwrap_or_default();
+                settle(
+                    plan,
+                    on_event,
+                    i,
+                    Status::Skipped {
+                        reason: format!("upstream `{up}` did not finish"),
+                    },
+                    None,
+                    outcomes,
+                );
+            }
+            Action::Blocked { error } => {
+                failed_any = true;
+                let error = StageError::new(StageErrorKind::InvalidInput, error.clone());
+                record_failure(store, job, &error);
+                settle(plan, on_event, i, Status::Failed { error }, None, outcomes);
+            }
+            Action::Run { .. } => {
+                if let Some(up) = upstream_bad {
+                    settle(
+                        plan,
+                        on_event,
+                        i,
+                        Status::Skipped {
+                            reason: format!("upstream `{up}` did not finish"),
+                        },
+                        None,
+                        outcomes,
+                    );
+                    continue;
+                }
+                for &d in &job.deps {
+                    if outcomes[d].is_none() {
+                        waiting[i] += 1;
+                        dependents[d].push(i);
+                    }
+                }
+                if waiting[i] == 0 {
+                    push_ready(job, i, &mut ready_cpu, &mut ready_gpu);
+                }
+            }
+        }
+    }
+    Pending {
+        waiting,
+        dependents,
+        ready_cpu,
+        ready_gpu,
+        failed_any,
+    }
+}
+
+/// Skips everything downstream of the failed job `i` (dependents are later in plan order, so
+/// one pass in order covers transitive ones).
+fn skip_downstream(
+    plan: &Plan,
+    on_event: &mut dyn FnMut(ExecEvent<'_>),
+    i: usize,
+    outcomes: &mut [Option<Outcome>],
+) {
+    let n = plan.jobs.len();
+    let mut doomed = vec![false; n];
+    doomed[i] = true;
+    for j in i + 1..n {
+        if outcomes[j].is_none() && plan.jobs[j].deps.iter().any(|&d| doomed[d]) {
+            doomed[j] = true;
+            let up = plan.jobs[j]
+                .deps
+                .iter()
+                .find(|&&d| doomed[d])
+                .map(|&d| plan.jobs[d].stage)
+                .unwrap_or("?");
+            settle(
+                plan,
+                on_event,
+                j,
+                Status::Skipped {
+                    reason: format!("upstream `{up}` did not finish"),
+                },
+                None,
+                outcomes,
+            );
+        }
+    }
+}
+
+/// Skips whatever is left, never started (fail-fast), and returns the outcomes in plan order.
+fn settle_unstarted(
+    plan: &Plan,
+    on_event: &mut dyn FnMut(ExecEvent<'_>),
+    mut outcomes: Vec<Option<Outcome>>,
+) -> Vec<Outcome> {
+    let n = plan.jobs.len();
     for i in 0..n {
         if outcomes[i].is_none() {
             settle(
+                plan,
                 on_event,
                 i,
                 Status::Skipped {
