@@ -99,91 +99,12 @@ pub struct TrainArgs {
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
-    if args.input_size != 64 && args.input_size != 128 {
-        return Err(ExpectedError::Invalid(format!(
-            "--input-size must be 64 or 128, not {}",
-            args.input_size
-        ))
-        .into());
-    }
-    let [l0, l1, l2] = args.lambda[..] else {
-        return Err(ExpectedError::Invalid(format!(
-            "--lambda takes 3 comma-separated weights, not {:?}",
-            args.lambda
-        ))
-        .into());
-    };
-    if [l0, l1, l2].iter().any(|l| !(l.is_finite() && *l >= 0.0)) {
-        return Err(ExpectedError::Invalid(format!(
-            "--lambda weights must be finite and ≥ 0, not {:?}",
-            args.lambda
-        ))
-        .into());
-    }
-    if !(args.val_fraction > 0.0 && args.val_fraction < 1.0) {
-        return Err(ExpectedError::Invalid(format!(
-            "--val-fraction must lie in (0, 1), not {}",
-            args.val_fraction
-        ))
-        .into());
-    }
-    let cohort = crate::cohort::load(&args.data, registry()).map_err(ExpectedError::Cohort)?;
-    let mut studies = Vec::new();
-    for s in &cohort.studies {
-        let Some(truth) = &s.truth else {
-            return Err(ExpectedError::Invalid(format!(
-                "{}: study `{}` has no `truth:`; training needs one per study (a truth mesh or label maps, COHORT.md)",
-                args.data.display(),
-                s.info.id
-            ))
-            .into());
-        };
-        studies.push(LabelledStudy {
-            id: s.info.id.clone(),
-            ct: s.info.ct.clone(),
-            truth: truth.clone(),
-        });
-    }
+    let lambda = check_args(args)?;
+    let studies = labelled_studies(args)?;
     let bundle = tavr_template::bundle::Bundle::load(&args.bundle).map_err(|e| {
         ExpectedError::Invalid(format!("template bundle `{}`: {e}", args.bundle.display()))
     })?;
-    let mut params = TrainParams {
-        input_size: args.input_size,
-        lr: args.lr,
-        steps: args.steps,
-        seed: args.seed,
-        val_fraction: args.val_fraction,
-        checkpoint_every: args.checkpoint_every.max(1),
-        validate_every: args.validate_every.max(1),
-        centre_jitter_mm: args.centre_jitter_mm,
-        ..TrainParams::default()
-    };
-    if let Some(hu) = args.normalise_blood_hu {
-        params.normalise = tavr_volume::Normalise {
-            enabled: true,
-            blood_hu: hu,
-            ..tavr_volume::Normalise::default()
-        };
-        if let Some((field, value, reason)) = params.normalise.invalid() {
-            return Err(ExpectedError::Invalid(format!(
-                "--normalise-blood-hu {value}: {field} {reason}"
-            ))
-            .into());
-        }
-    }
-    params.augment.chance = args.augment_chance;
-    params.loss.lambda = [l0, l1, l2];
-    let base = match (args.base_filters, &args.init_from) {
-        (Some(b), _) => b,
-        (None, Some(dir)) => model_net(dir)?.base,
-        (None, None) => 16,
-    };
-    params.net = tavr_infer::NetConfig {
-        dropout: args.dropout,
-        ..tavr_infer::NetConfig::heart(base)
-    };
-    params.sampling.points_per_mm2 = args.points_per_mm2;
-    params.sampling.max_points = args.max_points;
+    let params = train_params(args, lambda)?;
 
     let bar = indicatif::ProgressBar::new(args.steps as u64);
     bar.set_style(
@@ -259,6 +180,130 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         }
         other => anyhow::Error::new(other),
     })?;
+    if let Some(err) = keep_failed {
+        return Err(err.context("--keep-weights-from: a checkpoint's weights were not kept (the run itself is resumable)"));
+    }
+    write_train_json(args, &bundle, &params, &state)?;
+    println!(
+        "trained {} of {} steps in {:.0} s this run ({:.0} s in all); best validation CD {}; model in {}",
+        state.next_step,
+        params.steps,
+        t0.elapsed().as_secs_f64(),
+        state.elapsed_s,
+        state
+            .best_cd_mm
+            .map_or("n/a".into(), |c| format!("{c:.3} mm")),
+        args.out.display()
+    );
+    Ok(PipelineExitCode::OK)
+}
+
+/// Checks `--input-size`, `--lambda` and `--val-fraction`; returns the three loss weights.
+fn check_args(args: &TrainArgs) -> anyhow::Result<[f64; 3]> {
+    if args.input_size != 64 && args.input_size != 128 {
+        return Err(ExpectedError::Invalid(format!(
+            "--input-size must be 64 or 128, not {}",
+            args.input_size
+        ))
+        .into());
+    }
+    let [l0, l1, l2] = args.lambda[..] else {
+        return Err(ExpectedError::Invalid(format!(
+            "--lambda takes 3 comma-separated weights, not {:?}",
+            args.lambda
+        ))
+        .into());
+    };
+    if [l0, l1, l2].iter().any(|l| !(l.is_finite() && *l >= 0.0)) {
+        return Err(ExpectedError::Invalid(format!(
+            "--lambda weights must be finite and ≥ 0, not {:?}",
+            args.lambda
+        ))
+        .into());
+    }
+    if !(args.val_fraction > 0.0 && args.val_fraction < 1.0) {
+        return Err(ExpectedError::Invalid(format!(
+            "--val-fraction must lie in (0, 1), not {}",
+            args.val_fraction
+        ))
+        .into());
+    }
+    Ok([l0, l1, l2])
+}
+
+/// The cohort's studies with their truth (every study needs one).
+fn labelled_studies(args: &TrainArgs) -> anyhow::Result<Vec<LabelledStudy>> {
+    let cohort = crate::cohort::load(&args.data, registry()).map_err(ExpectedError::Cohort)?;
+    let mut studies = Vec::new();
+    for s in &cohort.studies {
+        let Some(truth) = &s.truth else {
+            return Err(ExpectedError::Invalid(format!(
+                "{}: study `{}` has no `truth:`; training needs one per study (a truth mesh or label maps, COHORT.md)",
+                args.data.display(),
+                s.info.id
+            ))
+            .into());
+        };
+        studies.push(LabelledStudy {
+            id: s.info.id.clone(),
+            ct: s.info.ct.clone(),
+            truth: truth.clone(),
+        });
+    }
+    Ok(studies)
+}
+
+/// The training parameters the arguments set (the net's base width from `--init-from`'s model
+/// unless `--base-filters` gives it).
+fn train_params(args: &TrainArgs, lambda: [f64; 3]) -> anyhow::Result<TrainParams> {
+    let mut params = TrainParams {
+        input_size: args.input_size,
+        lr: args.lr,
+        steps: args.steps,
+        seed: args.seed,
+        val_fraction: args.val_fraction,
+        checkpoint_every: args.checkpoint_every.max(1),
+        validate_every: args.validate_every.max(1),
+        centre_jitter_mm: args.centre_jitter_mm,
+        ..TrainParams::default()
+    };
+    if let Some(hu) = args.normalise_blood_hu {
+        params.normalise = tavr_volume::Normalise {
+            enabled: true,
+            blood_hu: hu,
+            ..tavr_volume::Normalise::default()
+        };
+        if let Some((field, value, reason)) = params.normalise.invalid() {
+            return Err(ExpectedError::Invalid(format!(
+                "--normalise-blood-hu {value}: {field} {reason}"
+            ))
+            .into());
+        }
+    }
+    params.augment.chance = args.augment_chance;
+    params.loss.lambda = lambda;
+    let base = match (args.base_filters, &args.init_from) {
+        (Some(b), _) => b,
+        (None, Some(dir)) => model_net(dir)?.base,
+        (None, None) => 16,
+    };
+    params.net = tavr_infer::NetConfig {
+        dropout: args.dropout,
+        ..tavr_infer::NetConfig::heart(base)
+    };
+    params.sampling.points_per_mm2 = args.points_per_mm2;
+    params.sampling.max_points = args.max_points;
+    Ok(params)
+}
+
+/// Writes `train.json` into the model folder: the command, data, bundle, parameters and what
+/// the run did.
+fn write_train_json(
+    args: &TrainArgs,
+    bundle: &tavr_template::bundle::Bundle,
+    params: &TrainParams,
+    state: &tavr_train::train::CheckpointState,
+) -> anyhow::Result<()> {
     let record = serde_json::json!({
         "command": std::env::args().collect::<Vec<_>>().join(" "),
         "data": args.data,
@@ -274,26 +319,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<u8> {
         "best_val_cd_mm": state.best_cd_mm,
         "training_seconds": state.elapsed_s,
     });
-    if let Some(err) = keep_failed {
-        return Err(err.context("--keep-weights-from: a checkpoint's weights were not kept (the run itself is resumable)"));
-    }
     let p = args.out.join("train.json");
     let mut text = serde_json::to_vec_pretty(&record)?;
     text.push(b'\n');
     tavr_mesh::fsutil::atomic_write(&p, &text)
         .with_context(|| format!("failed to write `{}`", p.display()))?;
-    println!(
-        "trained {} of {} steps in {:.0} s this run ({:.0} s in all); best validation CD {}; model in {}",
-        state.next_step,
-        params.steps,
-        t0.elapsed().as_secs_f64(),
-        state.elapsed_s,
-        state
-            .best_cd_mm
-            .map_or("n/a".into(), |c| format!("{c:.3} mm")),
-        args.out.display()
-    );
-    Ok(PipelineExitCode::OK)
+    Ok(())
 }
 
 /// Copies the weights of the checkpoint just written (step `step`) to `out/snapshots/`.
