@@ -149,18 +149,7 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
         }
     });
 
-    // Keep `studies/<id>/<stage>` true: done jobs link to their entry, anything else has no
-    // link (an old one would show outputs that no longer match the cohort).
-    for (job, o) in plan.jobs.iter().zip(&outcomes) {
-        let name = job.name();
-        let linked = match (&o.status, &job.key) {
-            (Status::Done { .. }, Some(key)) => store.link_study(&job.study, &name, key),
-            _ => store.unlink_study(&job.study, &name),
-        };
-        linked.with_context(|| format!("failed to update the link of {}/{name}", job.study))?;
-    }
-    exec::prune_variant_links(&store, &plan)
-        .context("failed to remove the links of variants the cohort no longer asks for")?;
+    update_study_links(&store, &plan, &outcomes)?;
 
     let failed = outcomes
         .iter()
@@ -214,6 +203,26 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
         summary,
         run_dir,
     })
+}
+
+/// Keeps `studies/<id>/<stage>` true: done jobs link to their entry, anything else has no
+/// link (an old one would show outputs that no longer match the cohort).
+fn update_study_links(
+    store: &Store,
+    plan: &Plan,
+    outcomes: &[exec::Outcome],
+) -> anyhow::Result<()> {
+    for (job, o) in plan.jobs.iter().zip(outcomes) {
+        let name = job.name();
+        let linked = match (&o.status, &job.key) {
+            (Status::Done { .. }, Some(key)) => store.link_study(&job.study, &name, key),
+            _ => store.unlink_study(&job.study, &name),
+        };
+        linked.with_context(|| format!("failed to update the link of {}/{name}", job.study))?;
+    }
+    exec::prune_variant_links(store, plan)
+        .context("failed to remove the links of variants the cohort no longer asks for")?;
+    Ok(())
 }
 
 fn default_jobs() -> usize {
