@@ -240,25 +240,7 @@ pub fn ca_segment(
         return Err(params.band_components.clone());
     }
     let mut mask = vec![0i16; grid.len()];
-    let mut band_pts: Vec<P> = Vec::new();
-    let mut tets: Vec<[P; 4]> = Vec::new();
-    let mut all: Vec<[P; 4]> = Vec::new();
-    let (all_tets, parent) = heart.tet_split();
-    for (t, &e) in all_tets.iter().zip(&parent) {
-        let x = t.map(|n| heart.nodes[n as usize]);
-        if comps.contains(&heart.element_component[e as usize]) {
-            tets.push(x);
-        }
-        all.push(x);
-    }
-    for &c in &comps {
-        band_pts.extend(
-            heart
-                .component_nodes(c)
-                .iter()
-                .map(|&n| heart.nodes[n as usize]),
-        );
-    }
+    let (band_pts, tets, all) = band_geometry(heart, &comps);
     let mut n_band = 0;
     let mut n_grown = 0isize;
     let mut blood = None;
@@ -344,26 +326,8 @@ pub fn ca_segment(
                 *s = [s[0] + w[0], s[1] + w[1], s[2] + w[2]];
             }
         }
-        for ((s, sum), out) in sizes.iter().zip(&sums).zip(&outside) {
-            if *s < params.min_island_voxels {
-                removed += 1;
-                removed_vox += s;
-            } else if let Some((outside_voxels, level_hu)) = *out {
-                continues_outside.push(ContinuesOutside {
-                    voxels: *s,
-                    volume_mm3: *s as f64 * vv,
-                    centroid: sum.map(|x| x / *s as f64),
-                    outside_voxels,
-                    level_hu,
-                });
-            } else {
-                islands.push(CaIsland {
-                    voxels: *s,
-                    volume_mm3: *s as f64 * vv,
-                    centroid: sum.map(|x| x / *s as f64),
-                });
-            }
-        }
+        (islands, continues_outside, removed, removed_vox) =
+            classify_islands(&sizes, &sums, &outside, params.min_island_voxels, vv);
     }
     let n_window = ct
         .iter()
@@ -398,6 +362,68 @@ pub fn ca_segment(
         seconds: t0.elapsed().as_secs_f64(),
     };
     Ok((mask, summary))
+}
+
+/// The band components' nodes and tets, and every tet of the heart (its hex→tet split), as
+/// world points.
+#[allow(clippy::type_complexity)]
+fn band_geometry(heart: &Mesh, comps: &[u16]) -> (Vec<P>, Vec<[P; 4]>, Vec<[P; 4]>) {
+    let mut band_pts: Vec<P> = Vec::new();
+    let mut tets: Vec<[P; 4]> = Vec::new();
+    let mut all: Vec<[P; 4]> = Vec::new();
+    let (all_tets, parent) = heart.tet_split();
+    for (t, &e) in all_tets.iter().zip(&parent) {
+        let x = t.map(|n| heart.nodes[n as usize]);
+        if comps.contains(&heart.element_component[e as usize]) {
+            tets.push(x);
+        }
+        all.push(x);
+    }
+    for &c in comps {
+        band_pts.extend(
+            heart
+                .component_nodes(c)
+                .iter()
+                .map(|&n| heart.nodes[n as usize]),
+        );
+    }
+    (band_pts, tets, all)
+}
+
+/// Sorts the islands (voxel counts `sizes`, world coordinate sums `sums`): smaller than
+/// `min_island_voxels` (removed: their count and voxels), continuing outside the band (left
+/// out and listed), or calcium.
+fn classify_islands(
+    sizes: &[usize],
+    sums: &[[f64; 3]],
+    outside: &[Option<(usize, f32)>],
+    min_island_voxels: usize,
+    vv: f64,
+) -> (Vec<CaIsland>, Vec<ContinuesOutside>, usize, usize) {
+    let mut islands = Vec::new();
+    let mut continues_outside = Vec::new();
+    let (mut removed, mut removed_vox) = (0, 0);
+    for ((s, sum), out) in sizes.iter().zip(sums).zip(outside) {
+        if *s < min_island_voxels {
+            removed += 1;
+            removed_vox += s;
+        } else if let Some((outside_voxels, level_hu)) = *out {
+            continues_outside.push(ContinuesOutside {
+                voxels: *s,
+                volume_mm3: *s as f64 * vv,
+                centroid: sum.map(|x| x / *s as f64),
+                outside_voxels,
+                level_hu,
+            });
+        } else {
+            islands.push(CaIsland {
+                voxels: *s,
+                volume_mm3: *s as f64 * vv,
+                centroid: sum.map(|x| x / *s as f64),
+            });
+        }
+    }
+    (islands, continues_outside, removed, removed_vox)
 }
 
 /// Re-thresholds every 26-connected island of `sel` at its own `level(peak)` (`peak` its
