@@ -560,7 +560,7 @@ fn apply_alignment(mesh: &mut Mesh, a: &AlignRecord) {
 
 /// Rounding allowance of the quality floor: a similarity leaves every scaled Jacobian the same
 /// up to floating-point error, which must not count as pushing an element under its floor.
-const SJ_TOL: f64 = 1e-9;
+pub(crate) const SJ_TOL: f64 = 1e-9;
 
 /// Whether every element's scaled Jacobian is at or above its floor (up to [`SJ_TOL`]).
 fn above_floor(mesh: &Mesh, floor: &[f64]) -> bool {
@@ -584,14 +584,18 @@ fn apply_checked(mesh: &mut Mesh, floor: &[f64], moved: impl FnOnce(&mut Mesh)) 
 
 /// Scaled Jacobian of every element (NaN for a degenerate one counts as −1).
 fn scaled_jacobians(mesh: &Mesh) -> Vec<f64> {
-    mesh.elements
-        .iter()
-        .map(|el| {
-            let x = el.coords(&mesh.nodes);
-            let sj = scaled_jacobian(el.kind, &x[..el.nodes().len()]);
-            if sj.is_nan() { -1.0 } else { sj }
-        })
+    (0..mesh.elements.len() as u32)
+        .map(|e| element_scaled_jacobian(mesh, e))
         .collect()
+}
+
+/// Scaled Jacobian of element `e` (NaN for a degenerate one counts as −1): the quantity the
+/// quality floor of this module and of [`crate::thickness`] bounds.
+pub(crate) fn element_scaled_jacobian(mesh: &Mesh, e: u32) -> f64 {
+    let el = &mesh.elements[e as usize];
+    let x = el.coords(&mesh.nodes);
+    let sj = scaled_jacobian(el.kind, &x[..el.nodes().len()]);
+    if sj.is_nan() { -1.0 } else { sj }
 }
 
 /// Refines `mesh` in place (module docs).

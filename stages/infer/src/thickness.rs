@@ -31,15 +31,14 @@
 use std::collections::HashMap;
 
 use serde::{Deserialize, Serialize};
-use tavr_mesh::quality::{hex_thickness, scaled_jacobian};
+use tavr_mesh::quality::hex_thickness;
 use tavr_mesh::vec3::{dist2, sub};
 use tavr_mesh::{ComponentKind, ElementKind, Mesh};
 
+use crate::refine::{SJ_TOL, element_scaled_jacobian as sj};
+
 /// Passes of putting back the top nodes of elements under their floor.
 pub const QUALITY_PASSES: usize = 5;
-
-/// Rounding allowance of the quality floor (a restored element may be the same element).
-const SJ_TOL: f64 = 1e-9;
 
 /// What the step did to one component (in `heart.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -179,13 +178,6 @@ fn free_top_pairs(mesh: &Mesh, c: u16, owners: &[u16]) -> Option<Vec<(u32, u32)>
         }
     }
     (any && pairs.iter().all(|(_, t)| !bottoms.contains(t))).then_some(pairs)
-}
-
-fn sj(mesh: &Mesh, e: u32) -> f64 {
-    let el = &mesh.elements[e as usize];
-    let x = el.coords(&mesh.nodes);
-    let s = scaled_jacobian(el.kind, &x[..el.nodes().len()]);
-    if s.is_nan() { -1.0 } else { s }
 }
 
 /// (mean |t/t₀ − 1|, mean t, mean t₀) over the hexes of component `c`.
