@@ -12,7 +12,7 @@ use crate::geom::P;
 use crate::grid::{Grid, components, dilate, voxelise_tets};
 
 /// Version of the segmentation algorithm (part of the cache key with the params).
-pub const CA_SEGMENT_VERSION: u32 = 3;
+pub const CA_SEGMENT_VERSION: u32 = 4;
 
 /// Parameters of `ca_segment` (serialised into the cache key).
 ///
@@ -53,6 +53,10 @@ pub struct CaSegmentParams {
     /// [`VESSEL_REACH_MM`] beyond the band) lies outside the band; `None` keeps every island.
     /// See [`ContinuesOutside`].
     pub max_outside_share: Option<f32>,
+    /// Leave out an island larger than this (mm³), listed in `too_large` with a warning: no
+    /// single deposit of the valve and root is that large ([`MAX_ISLAND_MM3`]); `None` keeps
+    /// every island.
+    pub max_island_mm3: Option<f64>,
 }
 
 impl Default for CaSegmentParams {
@@ -69,6 +73,7 @@ impl Default for CaSegmentParams {
                 .to_vec(),
             min_island_voxels: 5,
             max_outside_share: Some(MAX_OUTSIDE_SHARE),
+            max_island_mm3: Some(MAX_ISLAND_MM3),
         }
     }
 }
@@ -93,6 +98,15 @@ pub const ISLAND_LEVEL: f32 = 0.35;
 /// region at ≥ 650 HU of which 1.2 cm³ fell inside the band and was taken for calcium), or the
 /// calcium of a neighbour (mitral annulus, a coronary artery), which the template does not mesh.
 pub const MAX_OUTSIDE_SHARE: f32 = 0.5;
+/// Default [`CaSegmentParams::max_island_mm3`]: 3 cm³. The *whole* aortic valve's calcium in
+/// severe stenosis measures 603 ± 398 mm³ by micro-CT of 35 excised valves (mean + 6 SD ≈
+/// 3,000 mm³; Qatar Foundation Annual Research Forum, Heart Valve proceedings 2012, "micro-CT
+/// … excised aortic valves"), and 701 mm³ (IQR 239–1,632) on non-contrast CT of TAVR patients,
+/// where blooming enlarges it (Egypt Heart J 2022, 74:71, "Aortic valve calcium volume as
+/// measured by native versus contrast-enhanced CT"). An island above this inside the band is
+/// a bright blood pool the mesh's wall runs through (on realistic phantoms, 7.8–8.7 cm³ of
+/// the superior vena cava's contrast under a misplaced wall), not calcium.
+pub const MAX_ISLAND_MM3: f64 = 3000.0;
 /// How far beyond the band (mm) an island's bright region is followed: far enough to tell a
 /// vessel of 10–25 mm from a nodule that bulges out of the band by a millimetre or two.
 pub const VESSEL_REACH_MM: f64 = 10.0;
@@ -158,6 +172,13 @@ pub struct CaSegmentSummary {
     /// Islands left out because their bright region continues outside the band.
     #[serde(default)]
     pub continues_outside: Vec<ContinuesOutside>,
+    /// Islands left out as larger than [`CaSegmentParams::max_island_mm3`].
+    #[serde(default)]
+    pub too_large: Vec<CaIsland>,
+    /// What a reader should check (the report's amber flags): one line per island in
+    /// `too_large`.
+    #[serde(default)]
+    pub warnings: Vec<String>,
     /// Set when the study has no calcium after segmentation.
     pub note: Option<String>,
     pub seconds: f64,
@@ -245,9 +266,7 @@ pub fn ca_segment(
     let mut n_grown = 0isize;
     let mut blood = None;
     let mut t_seed = params.hu_lower;
-    let mut islands = Vec::new();
-    let mut continues_outside = Vec::new();
-    let (mut removed, mut removed_vox) = (0, 0);
+    let mut sorted = Sorted::default();
     if let Some((lo, hi)) = index_box(&band_pts, grid, params.band_mm + 1.0) {
         let sub = grid.refined_box(lo, hi, 1);
         let mut b = voxelise_tets(&tets, &sub);
@@ -301,49 +320,61 @@ pub fn ca_segment(
         };
         let vv = grid.voxel_volume();
         let mut sums = vec![[0.0f64; 3]; sizes.len()];
-        #[allow(clippy::needless_range_loop)] // n is the voxel index of `sub` (ijk, label)
-        for n in 0..sub.len() {
-            let l = label[n];
-            if l == 0 {
-                continue;
-            }
-            let [i, j, k] = sub.ijk(n);
-            if sizes[l as usize - 1] < params.min_island_voxels || outside[l as usize - 1].is_some()
-            {
-                continue;
-            }
-            mask[grid.idx(lo[0] + i, lo[1] + j, lo[2] + k)] = 1;
-            let w = sub.world([i as f64, j as f64, k as f64]);
-            let s = &mut sums[l as usize - 1];
-            *s = [s[0] + w[0], s[1] + w[1], s[2] + w[2]];
-        }
-        // The centroids of dropped islands too (the mask loop above skips them).
         for (n, &l) in label.iter().enumerate() {
-            if l > 0 && outside[l as usize - 1].is_some() {
-                let [i, j, k] = sub.ijk(n);
-                let w = sub.world([i as f64, j as f64, k as f64]);
+            if l > 0 {
+                let w = sub.world(sub.ijk(n).map(|x| x as f64));
                 let s = &mut sums[l as usize - 1];
                 *s = [s[0] + w[0], s[1] + w[1], s[2] + w[2]];
             }
         }
-        (islands, continues_outside, removed, removed_vox) =
-            classify_islands(&sizes, &sums, &outside, params.min_island_voxels, vv);
+        let max_voxels = params.max_island_mm3.map(|v| v / vv);
+        sorted = classify_islands(
+            &sizes,
+            &sums,
+            &outside,
+            params.min_island_voxels,
+            max_voxels,
+            vv,
+        );
+        for (n, &l) in label.iter().enumerate() {
+            if l > 0 && sorted.kept[l as usize - 1] {
+                let [i, j, k] = sub.ijk(n);
+                mask[grid.idx(lo[0] + i, lo[1] + j, lo[2] + k)] = 1;
+            }
+        }
     }
     let n_window = ct
         .iter()
         .filter(|&&v| (t_seed..=upper).contains(&v))
         .count();
-    let n_voxels = islands.iter().map(|i| i.voxels).sum::<usize>();
+    let n_voxels = sorted.islands.iter().map(|i| i.voxels).sum::<usize>();
     let note = (n_voxels == 0).then(|| {
         format!(
-            "no calcium: {n_window} voxels in [{t_seed}, {}] HU, {n_band} within {} mm of {:?}, none left after removing islands < {} voxels and {} whose bright region continues outside the band",
+            "no calcium: {n_window} voxels in [{t_seed}, {}] HU, {n_band} within {} mm of {:?}, none left after removing islands < {} voxels, {} whose bright region continues outside the band and {} too large for calcium",
             params.hu_upper.map_or("max".to_string(), |u| u.to_string()),
             params.band_mm,
             params.band_components,
             params.min_island_voxels,
-            continues_outside.len()
+            sorted.continues_outside.len(),
+            sorted.too_large.len()
         )
     });
+    let warnings = sorted
+        .too_large
+        .iter()
+        .map(|i| {
+            let c = i.centroid;
+            format!(
+                "a bright region of {:.1} cm³ at RAS ({:.0}, {:.0}, {:.0}) mm within {} mm of the aortic wall or leaflets was left out: larger than any calcium deposit of the valve ({:.1} cm³ at most), it is contrast in a vessel or chamber the mesh's wall runs through; check the mesh there",
+                i.volume_mm3 / 1000.0,
+                c[0],
+                c[1],
+                c[2],
+                params.band_mm,
+                params.max_island_mm3.unwrap_or(f64::INFINITY) / 1000.0
+            )
+        })
+        .collect();
     let summary = CaSegmentSummary {
         stage_version: CA_SEGMENT_VERSION,
         params: params.clone(),
@@ -354,10 +385,12 @@ pub fn ca_segment(
         n_grown_voxels: n_grown,
         n_voxels,
         volume_mm3: n_voxels as f64 * grid.voxel_volume(),
-        islands,
-        removed_islands: removed,
-        removed_island_voxels: removed_vox,
-        continues_outside,
+        islands: sorted.islands,
+        removed_islands: sorted.removed,
+        removed_island_voxels: sorted.removed_voxels,
+        continues_outside: sorted.continues_outside,
+        too_large: sorted.too_large,
+        warnings,
         note,
         seconds: t0.elapsed().as_secs_f64(),
     };
@@ -390,40 +423,57 @@ fn band_geometry(heart: &Mesh, comps: &[u16]) -> (Vec<P>, Vec<[P; 4]>, Vec<[P; 4
     (band_pts, tets, all)
 }
 
+/// The islands sorted by [`classify_islands`].
+#[derive(Default)]
+struct Sorted {
+    islands: Vec<CaIsland>,
+    continues_outside: Vec<ContinuesOutside>,
+    too_large: Vec<CaIsland>,
+    /// Per island: written to the mask.
+    kept: Vec<bool>,
+    /// Islands smaller than `min_island_voxels`, and their voxels.
+    removed: usize,
+    removed_voxels: usize,
+}
+
 /// Sorts the islands (voxel counts `sizes`, world coordinate sums `sums`): smaller than
 /// `min_island_voxels` (removed: their count and voxels), continuing outside the band (left
-/// out and listed), or calcium.
+/// out and listed), larger than `max_voxels` (left out and listed), or calcium.
 fn classify_islands(
     sizes: &[usize],
     sums: &[[f64; 3]],
     outside: &[Option<(usize, f32)>],
     min_island_voxels: usize,
+    max_voxels: Option<f64>,
     vv: f64,
-) -> (Vec<CaIsland>, Vec<ContinuesOutside>, usize, usize) {
-    let mut islands = Vec::new();
-    let mut continues_outside = Vec::new();
-    let (mut removed, mut removed_vox) = (0, 0);
-    for ((s, sum), out) in sizes.iter().zip(sums).zip(outside) {
-        if *s < min_island_voxels {
-            removed += 1;
-            removed_vox += s;
-        } else if let Some((outside_voxels, level_hu)) = *out {
-            continues_outside.push(ContinuesOutside {
-                voxels: *s,
-                volume_mm3: *s as f64 * vv,
-                centroid: sum.map(|x| x / *s as f64),
+) -> Sorted {
+    let mut out = Sorted::default();
+    for ((&s, sum), o) in sizes.iter().zip(sums).zip(outside) {
+        let island = CaIsland {
+            voxels: s,
+            volume_mm3: s as f64 * vv,
+            centroid: sum.map(|x| x / s as f64),
+        };
+        out.kept.push(false);
+        if s < min_island_voxels {
+            out.removed += 1;
+            out.removed_voxels += s;
+        } else if let Some((outside_voxels, level_hu)) = *o {
+            out.continues_outside.push(ContinuesOutside {
+                voxels: s,
+                volume_mm3: island.volume_mm3,
+                centroid: island.centroid,
                 outside_voxels,
                 level_hu,
             });
+        } else if max_voxels.is_some_and(|m| s as f64 > m) {
+            out.too_large.push(island);
         } else {
-            islands.push(CaIsland {
-                voxels: *s,
-                volume_mm3: *s as f64 * vv,
-                centroid: sum.map(|x| x / *s as f64),
-            });
+            out.islands.push(island);
+            *out.kept.last_mut().expect("pushed above") = true;
         }
     }
-    (islands, continues_outside, removed, removed_vox)
+    out
 }
 
 /// Re-thresholds every 26-connected island of `sel` at its own `level(peak)` (`peak` its

@@ -480,3 +480,74 @@ fn a_bright_vessel_beside_the_wall_is_not_calcium() {
     assert!(v.outside_voxels > v.voxels, "{v:?}");
     assert_eq!(m, m_clean, "the true calcium is kept exactly");
 }
+
+/// A bright blood pool that the mesh's wall runs through (on realistic phantoms, the superior
+/// vena cava under a misplaced wall) lies almost wholly inside the band, so the outside-share
+/// rule keeps it; it is far larger than any calcium deposit, so the volume bound leaves it
+/// out, lists it with a warning, and the true calcium stays as it was.
+#[test]
+fn a_blood_pool_under_the_wall_is_not_calcium() {
+    let s = common::study(7);
+    let g = Grid::new(s.params.dims, s.params.affine).expect("grid");
+    let mut ct: Vec<f32> = s.ct.iter().map(|&v| f32::from(v)).collect();
+    let params = CaSegmentParams::default();
+    let mesh = &s.patient.mesh;
+    let (m_clean, s_clean) = tavr_calcify::ca_segment(&ct, &g, mesh, &params).expect("seg");
+    assert!(s_clean.too_large.is_empty(), "{:?}", s_clean.too_large);
+    // 900 HU within 3 mm of the wall's nodes in its top quarter (the nodes above the 75th
+    // percentile of height), a shell about the wall that the 4 mm band holds.
+    let aorta = mesh.component_index("AORTA").expect("AORTA");
+    let mut pts: Vec<[f64; 3]> = mesh
+        .component_nodes(aorta)
+        .into_iter()
+        .map(|n| mesh.nodes[n as usize])
+        .collect();
+    pts.sort_by(|a, b| a[2].total_cmp(&b[2]));
+    let top = &pts[pts.len() * 3 / 4..];
+    let r = 3.0;
+    for p in top {
+        let v = g.voxel(*p);
+        let h = g.spacing.map(|s| (r / s).ceil() as i64);
+        for dk in -h[2]..=h[2] {
+            for dj in -h[1]..=h[1] {
+                for di in -h[0]..=h[0] {
+                    let q = [
+                        v[0].round() as i64 + di,
+                        v[1].round() as i64 + dj,
+                        v[2].round() as i64 + dk,
+                    ];
+                    if (0..3).any(|a| q[a] < 0 || q[a] >= g.dims[a] as i64) {
+                        continue;
+                    }
+                    let q = q.map(|x| x as usize);
+                    let w = g.world(q.map(|x| x as f64));
+                    if (0..3).map(|a| (w[a] - p[a]).powi(2)).sum::<f64>() < r * r {
+                        ct[g.idx(q[0], q[1], q[2])] = 900.0;
+                    }
+                }
+            }
+        }
+    }
+    let (_, s_kept) = tavr_calcify::ca_segment(
+        &ct,
+        &g,
+        mesh,
+        &CaSegmentParams {
+            max_island_mm3: None,
+            ..Default::default()
+        },
+    )
+    .expect("seg");
+    assert!(
+        s_kept.volume_mm3 > s_clean.volume_mm3 + 3000.0,
+        "without the bound the pool becomes calcium: {} vs {} mm³",
+        s_kept.volume_mm3,
+        s_clean.volume_mm3
+    );
+    let (m, summary) = tavr_calcify::ca_segment(&ct, &g, mesh, &params).expect("seg");
+    assert_eq!(summary.too_large.len(), 1, "{:?}", summary.too_large);
+    assert!(summary.too_large[0].volume_mm3 > 3000.0);
+    assert_eq!(summary.warnings.len(), 1, "{:?}", summary.warnings);
+    assert!(summary.warnings[0].contains("larger than any calcium deposit"));
+    assert_eq!(m, m_clean, "the true calcium is kept exactly");
+}

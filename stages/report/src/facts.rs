@@ -162,6 +162,9 @@ pub fn collect(s: &StudyInput, opts: &ChamferOptions) -> StudyFacts {
     if let Some(dir) = done("qc") {
         qc_facts(&mut facts, &dir);
     }
+    if let Some(dir) = done("ca_segment") {
+        ca_segment_facts(&mut facts, &dir);
+    }
     if let Some(dir) = done("ca_mesh") {
         ca_mesh_facts(&mut facts, &dir);
     }
@@ -292,6 +295,18 @@ fn qc_facts(facts: &mut StudyFacts, dir: &Path) {
             }
         }
         Err(e) => unreadable(flags, e),
+    }
+}
+
+/// What `ca_segment` recorded: its warnings (bright regions left out as too large for calcium).
+fn ca_segment_facts(facts: &mut StudyFacts, dir: &Path) {
+    match read_json(&dir.join("ca_segment.json")) {
+        Ok(v) => {
+            for w in strings(&v, "/warnings") {
+                warn(&mut facts.flags, format!("ca_segment: {w}"));
+            }
+        }
+        Err(e) => unreadable(&mut facts.flags, e),
     }
 }
 
@@ -480,12 +495,23 @@ mod tests {
                 ]
             }),
         );
+        write(
+            &r.join("ca_segment"),
+            "ca_segment.json",
+            serde_json::json!({
+                "warnings": ["a bright region of 7.8 cm³ at RAS (17, -20, 43) mm … was left out"]
+            }),
+        );
         let s = StudyInput {
             id: "s1".into(),
             ct: r.join("ct.nii.gz"),
             truth: None,
             stages: vec![
                 done("qc", r),
+                StageInput {
+                    duration_s: None,
+                    ..done("ca_segment", r)
+                },
                 done("ca_mesh", r),
                 StageInput {
                     stage: "deck".into(),
@@ -537,6 +563,13 @@ mod tests {
         assert!(
             f.flags.iter().any(|g| g.level == Level::Warning
                 && g.text.contains("2 piece(s), 3.8 mm³ in total, left out")),
+            "{:?}",
+            f.flags
+        );
+        // What ca_segment left out as too large for calcium: a warning.
+        assert!(
+            f.flags.iter().any(|g| g.level == Level::Warning
+                && g.text.starts_with("ca_segment: a bright region of 7.8 cm³")),
             "{:?}",
             f.flags
         );
