@@ -111,8 +111,8 @@ pub fn write(
     let plan = plan::plan(cohort, registry, &store, &digests, &PlanOptions::default())
         .map_err(ExpectedError::from)?;
     let durations = recorded_durations(&store);
-    // A stage's variants are columns of their own (`deck/d3-auto`); the report reads the
-    // summaries of a stage by its id, so a study with deck variants shows no `deck` figures.
+    // A stage's variants are columns of their own (`deck/d3-auto`); the report's facts read
+    // each variant's `deck.json` as well as the study's own.
     let stage_ids: Vec<String> = plan.columns(registry);
 
     // Study-major, stages topological: a job's upstream jobs have their state already.

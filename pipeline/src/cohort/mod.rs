@@ -651,7 +651,16 @@ impl<'de> Visitor<'de> for OptionsSeed<'_> {
                 continue;
             }
             if !fields.contains(&key.as_str()) {
-                return Err(A::Error::unknown_field(&key, fields));
+                if !self.stage.takes_variants() {
+                    return Err(A::Error::unknown_field(&key, fields));
+                }
+                // The list serde would print, with `variants`, which is not a params field.
+                let mut all: Vec<String> = fields.iter().map(|f| format!("`{f}`")).collect();
+                all.push(format!("`{VARIANTS}`"));
+                return Err(A::Error::custom(format!(
+                    "unknown field `{key}`, expected one of {}",
+                    all.join(", ")
+                )));
             }
             let value: serde_json::Value = map.next_value()?;
             let mut one = serde_json::Map::new();
@@ -1168,6 +1177,15 @@ studies:
         );
         assert_eq!(line, 5, "{m}");
         assert!(m.contains("stage `deck` `device_size` value `+0`"), "{m}");
+        // A misspelt field of a stage with variants lists `variants` among the fields.
+        let (line, m) = err(
+            "cohort: v\nwork_dir: w\nstages:\n  deck:\n    varints: { device_size: [auto] }\nstudies: [{ id: a, ct: a.nii.gz }]\n",
+        );
+        assert_eq!(line, 5, "{m}");
+        assert!(
+            m.contains("unknown field `varints`, expected one of `depth_below_annulus_mm`, `device`, `variants`"),
+            "{m}"
+        );
     }
 
     #[test]

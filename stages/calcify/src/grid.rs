@@ -178,20 +178,33 @@ pub fn close(mask: &[bool], g: &Grid, r: f64) -> Vec<bool> {
     back.into_iter().map(|b| !b).collect()
 }
 
+/// The 26 neighbour offsets of a voxel.
+pub(crate) const NEIGHBOURS_26: [[i64; 3]; 26] = {
+    let mut n = [[0i64; 3]; 26];
+    let mut c = 0;
+    let mut k = -1;
+    while k <= 1 {
+        let mut j = -1;
+        while j <= 1 {
+            let mut i = -1;
+            while i <= 1 {
+                if !(i == 0 && j == 0 && k == 0) {
+                    n[c] = [i, j, k];
+                    c += 1;
+                }
+                i += 1;
+            }
+            j += 1;
+        }
+        k += 1;
+    }
+    n
+};
+
 /// 26-connected components of the set voxels: (label per voxel, 0 = background; sizes, index
 /// `label - 1`).
 pub fn components(mask: &[bool], g: &Grid) -> (Vec<u32>, Vec<usize>) {
-    let mut all = Vec::with_capacity(26);
-    for dk in -1i64..=1 {
-        for dj in -1i64..=1 {
-            for di in -1i64..=1 {
-                if (di, dj, dk) != (0, 0, 0) {
-                    all.push([di, dj, dk]);
-                }
-            }
-        }
-    }
-    components_by(mask, g, &all)
+    components_by(mask, g, &NEIGHBOURS_26)
 }
 
 /// Connected components of the set voxels in the connectivity of [`crate::march::march`]:

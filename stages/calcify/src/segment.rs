@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use tavr_mesh::Mesh;
 
 use crate::geom::P;
-use crate::grid::{Grid, components, dilate, voxelise_tets};
+use crate::grid::{Grid, NEIGHBOURS_26, components, dilate, voxelise_tets};
 
 /// Version of the segmentation algorithm (part of the cache key with the params).
 pub const CA_SEGMENT_VERSION: u32 = 4;
@@ -508,24 +508,19 @@ fn rethreshold_islands(
     }
     while let Some((n, l)) = stack.pop() {
         let [i, j, k] = g.ijk(n);
-        for dk in -1i64..=1 {
-            for dj in -1i64..=1 {
-                for di in -1i64..=1 {
-                    let (a, b, c) = (i as i64 + di, j as i64 + dj, k as i64 + dk);
-                    if a < 0 || b < 0 || c < 0 || a >= nx as i64 || b >= ny as i64 || c >= nz as i64
-                    {
-                        continue;
-                    }
-                    let m = g.idx(a as usize, b as usize, c as usize);
-                    if sel[m] || !band[m] {
-                        continue;
-                    }
-                    let v = hu(m);
-                    if v >= level[l as usize - 1] && v <= upper {
-                        sel[m] = true;
-                        stack.push((m, l));
-                    }
-                }
+        for [di, dj, dk] in NEIGHBOURS_26 {
+            let (a, b, c) = (i as i64 + di, j as i64 + dj, k as i64 + dk);
+            if a < 0 || b < 0 || c < 0 || a >= nx as i64 || b >= ny as i64 || c >= nz as i64 {
+                continue;
+            }
+            let m = g.idx(a as usize, b as usize, c as usize);
+            if sel[m] || !band[m] {
+                continue;
+            }
+            let v = hu(m);
+            if v >= level[l as usize - 1] && v <= upper {
+                sel[m] = true;
+                stack.push((m, l));
             }
         }
     }
@@ -609,29 +604,6 @@ fn outside_voxels(
     }
     out
 }
-
-/// The 26 neighbour offsets of a voxel.
-const NEIGHBOURS_26: [[i64; 3]; 26] = {
-    let mut n = [[0i64; 3]; 26];
-    let mut c = 0;
-    let mut k = -1;
-    while k <= 1 {
-        let mut j = -1;
-        while j <= 1 {
-            let mut i = -1;
-            while i <= 1 {
-                if !(i == 0 && j == 0 && k == 0) {
-                    n[c] = [i, j, k];
-                    c += 1;
-                }
-                i += 1;
-            }
-            j += 1;
-        }
-        k += 1;
-    }
-    n
-};
 
 /// CT index box containing `pts` grown by `margin_mm`, clamped to the grid.
 pub(crate) fn index_box(pts: &[P], g: &Grid, margin_mm: f64) -> Option<([usize; 3], [usize; 3])> {

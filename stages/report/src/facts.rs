@@ -168,8 +168,18 @@ pub fn collect(s: &StudyInput, opts: &ChamferOptions) -> StudyFacts {
     if let Some(dir) = done("ca_mesh") {
         ca_mesh_facts(&mut facts, &dir);
     }
-    if let Some(dir) = done("deck") {
-        deck_facts(&mut facts, &dir);
+    // The study's deck, or each of its variants' (`deck/<variant>` jobs).
+    for st in &s.stages {
+        let variant = match st.stage.as_str() {
+            "deck" => None,
+            id => match id.strip_prefix("deck/") {
+                Some(v) => Some(v),
+                None => continue,
+            },
+        };
+        if let StageState::Done { dir } = &st.state {
+            deck_facts(&mut facts, dir, variant);
+        }
     }
     if let Some(dir) = done("fea_check") {
         fea_facts(&mut facts, &dir);
@@ -363,8 +373,10 @@ fn ca_mesh_facts(facts: &mut StudyFacts, dir: &Path) {
     }
 }
 
-/// What `deck` recorded: an annulus outside the chosen device's sizing range.
-fn deck_facts(facts: &mut StudyFacts, dir: &Path) {
+/// What `deck` (or its `variant`) recorded: an annulus outside the chosen device's sizing
+/// range.
+fn deck_facts(facts: &mut StudyFacts, dir: &Path, variant: Option<&str>) {
+    let of = variant.map_or(String::new(), |v| format!(" (deck variant {v})"));
     let flags = &mut facts.flags;
     match read_json(&dir.join("deck.json")) {
         Ok(v) => {
@@ -380,7 +392,7 @@ fn deck_facts(facts: &mut StudyFacts, dir: &Path) {
                     .unwrap_or(26.0);
                 warn(
                     flags,
-                    format!("annulus outside the {size} mm device's sizing range {r} mm"),
+                    format!("annulus outside the {size} mm device's sizing range {r} mm{of}"),
                 );
             }
         }
@@ -575,6 +587,38 @@ mod tests {
         );
         // Red first.
         assert_eq!(f.flags[0].level, Level::Error);
+    }
+
+    #[test]
+    fn each_deck_variant_outside_its_sizing_range_is_flagged() {
+        let d = tempfile::tempdir().expect("tmp");
+        let r = d.path();
+        let deck = |in_range: bool, size: f64| {
+            serde_json::json!({
+                "sizing_in_range": in_range,
+                "sizing_range_mm": [23.0, 26.0],
+                "device": { "size_mm": size }
+            })
+        };
+        write(&r.join("deck"), "deck.json", deck(true, 26.0));
+        write(&r.join("deck/d3-p1"), "deck.json", deck(false, 29.0));
+        let s = StudyInput {
+            id: "s3".into(),
+            ct: r.join("ct.nii.gz"),
+            truth: None,
+            stages: vec![done("deck", r), done("deck/d3-p1", r)],
+        };
+        let f = collect(&s, &ChamferOptions::default());
+        let amber: Vec<&str> = f
+            .flags
+            .iter()
+            .filter(|g| g.level == Level::Warning)
+            .map(|g| g.text.as_str())
+            .collect();
+        assert_eq!(
+            amber,
+            ["annulus outside the 29 mm device's sizing range [23.0,26.0] mm (deck variant d3-p1)"]
+        );
     }
 
     #[test]
