@@ -55,12 +55,14 @@
 //! - At least 2 slices.
 //!
 //! # Values
-//! One frame per file (NumberOfFrames (0028,0008) absent or 1: enhanced multi-frame CT is
-//! refused for now), SamplesPerPixel 1, PhotometricInterpretation MONOCHROME2 (PS3.3
-//! C.8.2.1.1.2 requires it for CT), BitsAllocated 8 or 16. Stored values are decoded by
-//! dicom-pixeldata without its LUTs, then RescaleSlope (0028,1053) / RescaleIntercept
-//! (0028,1052) of *each* file are applied in f64 (PS3.3 C.11.1.1.2; absent in a file: 1 and
-//! 0, with a warning).
+//! One slice per file, or per frame of an enhanced multi-frame CT file (NumberOfFrames
+//! (0028,0008) > 1 with a PerFrameFunctionalGroupsSequence: each frame's geometry, rescale and
+//! phase from its functional groups, [`enhanced`]; a multi-frame file without them is refused,
+//! as where its frames lie is not recorded), SamplesPerPixel 1, PhotometricInterpretation
+//! MONOCHROME2 (PS3.3 C.8.2.1.1.2 requires it for CT), BitsAllocated 8 or 16. Stored values
+//! are decoded by dicom-pixeldata without its LUTs, then RescaleSlope (0028,1053) /
+//! RescaleIntercept (0028,1052) of *each* file (frame) are applied in f64 (PS3.3 C.11.1.1.2;
+//! absent in a file: 1 and 0, with a warning).
 //!
 //! # World frame
 //! DICOM's patient frame is LPS (PS3.3 C.7.6.2.1.1); this project's world is RAS, so the
@@ -76,6 +78,9 @@
 //! `tests/dicom.rs` checks JPEG 2000 lossless (the fixture), implicit, explicit and deflated
 //! little endian (rewritten by dicom-object), RLE lossless and JPEG lossless SV1 (transcoded
 //! by DCMTK) against the same voxels; JPEG baseline/extended (lossy) are not exercised.
+//! `tests/dicom_enhanced.rs` reads an enhanced multi-frame CT file written by pydicom (frames
+//! stored out of order) to the volume of its golden (checked against dcm2niix) and of the same
+//! frames as a classic series.
 //!
 //! # Hardening
 //! Every error names the file and, where one is to blame, the tag. Before anything sized by
@@ -92,8 +97,8 @@
 //! belongs to the orchestrator (as for NIfTI).
 //!
 //! # Speed
-//! Headers are scanned, and slices read, digested and decoded, in parallel (rayon), each slice
-//! straight into its place in the volume; where several files are at fault, the error reported
+//! Headers are scanned, and files read, digested and decoded, in parallel (rayon), each slice
+//! (frame) straight into its place in the volume; where several files are at fault, the error reported
 //! is still the first in name order (scan) or slice order (read). 16-bit frames are converted
 //! from dicom-pixeldata's decoded bytes directly (the values `to_vec_frame_with_options` would
 //! give). `cargo bench -p tavr-volume --bench dicom_read` times a 512×512×600 series against
@@ -105,6 +110,8 @@
 //! location; changing any byte of any slice changes it); `sha256` likewise over SHA-256. The
 //! planner computes the same `blake3` from [`series_files`] and its per-file digest cache.
 
+mod attrs;
+mod enhanced;
 pub mod geometry;
 pub mod phase;
 pub mod survey;
@@ -119,7 +126,7 @@ use std::path::{Path, PathBuf};
 use dicom_dictionary_std::tags;
 use dicom_encoding::TransferSyntaxIndex;
 use dicom_object::file::ReadPreamble;
-use dicom_object::{DefaultDicomObject, FileMetaTable, OpenFileOptions};
+use dicom_object::{DefaultDicomObject, FileMetaTable, InMemDicomObject, OpenFileOptions};
 use dicom_pixeldata::{ConvertOptions, ModalityLutOption, PixelDecoder, PixelRepresentation};
 use dicom_transfer_syntax_registry::TransferSyntaxRegistry;
 use rayon::prelude::*;
@@ -130,6 +137,7 @@ use crate::error::ReadError;
 use crate::header::{DataType, Endian, XformSource};
 use crate::options::ReadOptions;
 use crate::volume::{SourceDigest, Volume, VolumeInfo, hex};
+use attrs::{floats, lenient_f64, lenient_str, opt_str, required, uint};
 use geometry::SliceGeom;
 use phase::Phase;
 
@@ -151,6 +159,8 @@ pub struct SeriesCandidate {
     pub phase: Option<Phase>,
     /// Files in name order.
     pub files: Vec<PathBuf>,
+    /// Slices: one per file, or per frame of an enhanced multi-frame file.
+    pub slices: usize,
 }
 
 impl SeriesCandidate {
@@ -165,7 +175,7 @@ impl SeriesCandidate {
                 "phase {} %, ",
                 phase::format_percent(p.percent)
             )),
-            self.files.len()
+            self.slices
         )
     }
 }
@@ -173,6 +183,8 @@ impl SeriesCandidate {
 /// Header values of one file (everything but the pixels).
 #[derive(Clone, Debug, PartialEq)]
 struct SliceHeader {
+    /// The frame of its file (0-based; 0 for a single-frame file).
+    frame: usize,
     uid: String,
     number: Option<i64>,
     description: String,
@@ -462,117 +474,29 @@ const TAG_IOP: &str = "ImageOrientationPatient (0020,0037)";
 const TAG_PS: &str = "PixelSpacing (0028,0030)";
 const TAG_ROWS: &str = "Rows (0028,0010)";
 const TAG_COLS: &str = "Columns (0028,0011)";
+const TAG_FRAMES: &str = "NumberOfFrames (0028,0008)";
 
-fn opt_str(
-    obj: &DefaultDicomObject,
-    path: &Path,
-    tag: dicom_core::Tag,
-    name: &'static str,
-) -> Result<Option<String>, ReadError> {
-    match obj.element_opt(tag) {
-        Ok(None) => Ok(None),
-        Ok(Some(e)) => match e.to_str() {
-            Ok(s) => Ok(Some(
-                s.trim_matches(|c: char| c.is_whitespace() || c == '\0')
-                    .to_owned(),
-            )),
-            Err(err) => Err(ReadError::DicomBadTag {
-                path: path.to_owned(),
-                tag: name,
-                reason: err.to_string(),
-            }),
-        },
-        Err(err) => Err(ReadError::DicomBadTag {
-            path: path.to_owned(),
-            tag: name,
-            reason: err.to_string(),
-        }),
-    }
-}
-
-fn floats(
-    obj: &DefaultDicomObject,
-    path: &Path,
-    tag: dicom_core::Tag,
-    name: &'static str,
-    n: usize,
-) -> Result<Option<Vec<f64>>, ReadError> {
-    let bad = |reason: String| ReadError::DicomBadTag {
-        path: path.to_owned(),
-        tag: name,
-        reason,
-    };
-    let Some(e) = obj.element_opt(tag).map_err(|e| bad(e.to_string()))? else {
-        return Ok(None);
-    };
-    let v = e.to_multi_float64().map_err(|e| bad(e.to_string()))?;
-    if v.len() != n {
-        return Err(bad(format!("{} value(s), expected {n}", v.len())));
-    }
-    if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-        return Err(bad(format!("value {x} is not finite")));
-    }
-    Ok(Some(v))
-}
-
-fn required<T>(v: Option<T>, path: &Path, tag: &'static str) -> Result<T, ReadError> {
-    v.ok_or_else(|| ReadError::DicomMissingTag {
-        path: path.to_owned(),
-        tag,
-    })
-}
-
-fn uint(
-    obj: &DefaultDicomObject,
-    path: &Path,
-    tag: dicom_core::Tag,
-    name: &'static str,
-) -> Result<Option<u32>, ReadError> {
-    let bad = |reason: String| ReadError::DicomBadTag {
-        path: path.to_owned(),
-        tag: name,
-        reason,
-    };
-    let Some(e) = obj.element_opt(tag).map_err(|e| bad(e.to_string()))? else {
-        return Ok(None);
-    };
-    e.to_int::<u32>().map(Some).map_err(|e| bad(e.to_string()))
-}
-
-/// A text attribute as read, or `None` when absent or unreadable (for optional facts only).
-fn lenient_str(obj: &DefaultDicomObject, tag: dicom_core::Tag) -> Option<String> {
-    let e = obj.element_opt(tag).ok()??;
-    let s = e.to_str().ok()?;
-    Some(
-        s.trim_matches(|c: char| c.is_whitespace() || c == '\0')
-            .to_owned(),
-    )
-}
-
-/// A numeric attribute's first value, or `None` when absent or unreadable.
-fn lenient_f64(obj: &DefaultDicomObject, tag: dicom_core::Tag) -> Option<f64> {
-    let e = obj.element_opt(tag).ok()??;
-    e.to_float64().ok().filter(|v| v.is_finite())
-}
-
-/// The slice's cardiac phase ([`phase`]): optional, so an unreadable or implausible value is
+/// The slice's cardiac phase ([`phase`]), `nominal` (an enhanced frame's
+/// NominalPercentageOfCardiacPhase) first: optional, so an unreadable or implausible value is
 /// no phase rather than a refused file.
-fn read_phase(obj: &DefaultDicomObject, description: &str) -> Option<Phase> {
+fn read_phase(obj: &InMemDicomObject, description: &str, nominal: Option<f64>) -> Option<Phase> {
     phase::phase_of(
-        lenient_f64(obj, tags::NOMINAL_PERCENTAGE_OF_CARDIAC_PHASE),
+        nominal.or_else(|| lenient_f64(obj, tags::NOMINAL_PERCENTAGE_OF_CARDIAC_PHASE)),
         description,
         lenient_str(obj, tags::IMAGE_COMMENTS).as_deref(),
     )
 }
 
-/// Reads the header values this module uses and applies the per-file rules: the series'
-/// identity, then for a CT slice its geometry (`slice_geom`), pixel format (`pixel_format`)
-/// and rescale (`rescale`), and the geometry rules of [`geometry::check_slice`].
-fn slice_header(
+/// Reads the header values this module uses and applies the per-file rules, one header per
+/// slice the file holds: the series' identity, then for CT its pixel format
+/// (`pixel_format`) and, for a single-frame file, its geometry (`slice_geom`) and rescale
+/// (`rescale`), for an enhanced multi-frame file each frame's ([`enhanced`]); then the
+/// geometry rules of [`geometry::check_slice`] for each slice.
+fn slice_headers(
     obj: &DefaultDicomObject,
     path: &Path,
     opts: &ReadOptions,
-) -> Result<SliceHeader, ReadError> {
+) -> Result<Vec<SliceHeader>, ReadError> {
     let ts = obj.meta().transfer_syntax().to_owned();
     let uid = opt_str(obj, path, tags::SERIES_INSTANCE_UID, TAG_UID)?.unwrap_or_default();
     let number = match opt_str(obj, path, tags::SERIES_NUMBER, "SeriesNumber (0020,0011)")? {
@@ -592,8 +516,8 @@ fn slice_header(
     )?
     .unwrap_or_default();
     let modality = opt_str(obj, path, tags::MODALITY, "Modality (0008,0060)")?.unwrap_or_default();
-    let phase = read_phase(obj, &description);
-    let header = |geom, bits_allocated, signed, slope, intercept| SliceHeader {
+    let header = |frame, phase, geom, bits_allocated, signed, slope, intercept| SliceHeader {
+        frame,
         uid: uid.clone(),
         number,
         description: description.clone(),
@@ -616,13 +540,88 @@ fn slice_header(
             rows: 0,
             columns: 0,
         };
-        return Ok(header(geom, 0, false, None, None));
+        let phase = read_phase(obj, &description, None);
+        return Ok(vec![header(0, phase, geom, 0, false, None, None)]);
     }
-    let geom = slice_geom(obj, path)?;
+    let frames = number_of_frames(obj, path)?;
     let (bits, signed) = pixel_format(obj, path)?;
-    let (slope, intercept) = rescale(obj, path)?;
-    geometry::check_slice(&geom, opts.pixdim_range_mm)?;
-    Ok(header(geom, bits, signed, slope, intercept))
+    if frames == 1 && !enhanced::is_enhanced(obj) {
+        let geom = slice_geom(obj, path)?;
+        let (slope, intercept) = rescale(obj, path)?;
+        geometry::check_slice(&geom, opts.pixdim_range_mm)?;
+        let phase = read_phase(obj, &description, None);
+        return Ok(vec![header(0, phase, geom, bits, signed, slope, intercept)]);
+    }
+    if !enhanced::is_enhanced(obj) {
+        return Err(ReadError::DicomBadTag {
+            path: path.to_owned(),
+            tag: TAG_FRAMES,
+            reason: format!(
+                "{frames} frames but no PerFrameFunctionalGroupsSequence (5200,9230): where each frame lies is not recorded"
+            ),
+        });
+    }
+    let groups = enhanced::groups(obj, path, frames)?;
+    let (rows, columns) = matrix(obj, path)?;
+    // The file's own rescale, where its frames' Pixel Value Transformation has none.
+    let (top_slope, top_intercept) = rescale(obj, path)?;
+    let mut out = Vec::with_capacity(frames);
+    for f in 0..frames {
+        let geom = groups.geom(f, rows, columns, path)?;
+        geometry::check_slice(&geom, opts.pixdim_range_mm)?;
+        let (slope, intercept) = groups.rescale(f, path)?;
+        let slope = slope.or(top_slope);
+        if slope == Some(0.0) {
+            return Err(ReadError::DicomBadTag {
+                path: path.to_owned(),
+                tag: "RescaleSlope (0028,1053)",
+                reason: format!("0 in frame {} would erase the image", f + 1),
+            });
+        }
+        let phase = read_phase(obj, &description, groups.phase_percent(f));
+        out.push(header(
+            f,
+            phase,
+            geom,
+            bits,
+            signed,
+            slope,
+            intercept.or(top_intercept),
+        ));
+    }
+    Ok(out)
+}
+
+/// NumberOfFrames (0028,0008): 1 when absent or empty, else a positive integer.
+fn number_of_frames(obj: &DefaultDicomObject, path: &Path) -> Result<usize, ReadError> {
+    match opt_str(obj, path, tags::NUMBER_OF_FRAMES, TAG_FRAMES)? {
+        None => Ok(1),
+        Some(f) if f.is_empty() => Ok(1),
+        Some(f) => match f.parse::<usize>() {
+            Ok(n) if n > 0 => Ok(n),
+            _ => Err(ReadError::DicomBadTag {
+                path: path.to_owned(),
+                tag: TAG_FRAMES,
+                reason: format!("{f:?}, expected a positive integer"),
+            }),
+        },
+    }
+}
+
+/// Rows and Columns, both required and positive.
+fn matrix(obj: &DefaultDicomObject, path: &Path) -> Result<(usize, usize), ReadError> {
+    let rows = required(uint(obj, path, tags::ROWS, TAG_ROWS)?, path, TAG_ROWS)?;
+    let columns = required(uint(obj, path, tags::COLUMNS, TAG_COLS)?, path, TAG_COLS)?;
+    for (v, name) in [(rows, TAG_ROWS), (columns, TAG_COLS)] {
+        if v == 0 {
+            return Err(ReadError::DicomBadTag {
+                path: path.to_owned(),
+                tag: name,
+                reason: "0, expected a positive size".to_owned(),
+            });
+        }
+    }
+    Ok((rows as usize, columns as usize))
 }
 
 /// A CT slice's geometry: ImagePositionPatient, ImageOrientationPatient, PixelSpacing, Rows
@@ -643,46 +642,20 @@ fn slice_geom(obj: &DefaultDicomObject, path: &Path) -> Result<SliceGeom, ReadEr
         path,
         TAG_PS,
     )?;
-    let rows = required(uint(obj, path, tags::ROWS, TAG_ROWS)?, path, TAG_ROWS)?;
-    let columns = required(uint(obj, path, tags::COLUMNS, TAG_COLS)?, path, TAG_COLS)?;
-    for (v, name) in [(rows, TAG_ROWS), (columns, TAG_COLS)] {
-        if v == 0 {
-            return Err(ReadError::DicomBadTag {
-                path: path.to_owned(),
-                tag: name,
-                reason: "0, expected a positive size".to_owned(),
-            });
-        }
-    }
+    let (rows, columns) = matrix(obj, path)?;
     Ok(SliceGeom {
         path: path.to_owned(),
         ipp: [ipp[0], ipp[1], ipp[2]],
         iop: [iop[0], iop[1], iop[2], iop[3], iop[4], iop[5]],
         pixel_spacing: [ps[0], ps[1]],
-        rows: rows as usize,
-        columns: columns as usize,
+        rows,
+        columns,
     })
 }
 
-/// A CT slice's pixel format: one frame, one greyscale sample (MONOCHROME2), 8 or 16 bits
+/// A CT file's pixel format: one greyscale sample (MONOCHROME2), 8 or 16 bits
 /// allocated, unsigned or signed. Returns (BitsAllocated, signed).
 fn pixel_format(obj: &DefaultDicomObject, path: &Path) -> Result<(u16, bool), ReadError> {
-    let frames = opt_str(
-        obj,
-        path,
-        tags::NUMBER_OF_FRAMES,
-        "NumberOfFrames (0028,0008)",
-    )?;
-    if let Some(f) = frames
-        && !f.is_empty()
-        && f != "1"
-    {
-        return Err(ReadError::DicomBadTag {
-            path: path.to_owned(),
-            tag: "NumberOfFrames (0028,0008)",
-            reason: format!("{f}: multi-frame (enhanced) CT is not supported yet"),
-        });
-    }
     let spp = uint(
         obj,
         path,
@@ -778,24 +751,36 @@ struct Chosen {
 
 type Group = (SeriesCandidate, Vec<SliceHeader>);
 
+/// The files of `hs` (a file's frames are consecutive), each once, in order.
+fn file_paths(hs: &[SliceHeader]) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = Vec::new();
+    for h in hs {
+        if v.last() != Some(&h.geom.path) {
+            v.push(h.geom.path.clone());
+        }
+    }
+    v
+}
+
 /// Scans `dir` (headers only): the CT series, and a line per non-CT group.
 fn scan(dir: &Path, opts: &ReadOptions) -> Result<(Vec<Group>, Vec<String>), ReadError> {
     let files = list_files(dir)?;
     // Headers are parsed in parallel; the first error in name order is the one reported, as a
     // sequential scan would.
-    let scanned: Vec<Result<SliceHeader, ReadError>> = files
+    let scanned: Vec<Result<Vec<SliceHeader>, ReadError>> = files
         .par_iter()
         .map(|path| {
             guarded(path, || {
                 let (obj, _) = open_header(path, opts.max_bytes)?;
-                slice_header(&obj, path, opts)
+                slice_headers(&obj, path, opts)
             })
         })
         .collect();
+    // A file's slices (its frames) stay together, in frame order.
     let mut groups: BTreeMap<String, Vec<SliceHeader>> = BTreeMap::new();
-    for h in scanned {
-        let h = h?;
-        groups.entry(h.uid.clone()).or_default().push(h);
+    for hs in scanned {
+        let hs = hs?;
+        groups.entry(hs[0].uid.clone()).or_default().extend(hs);
     }
     let mut candidates = Vec::new();
     let mut others = Vec::new();
@@ -815,7 +800,8 @@ fn scan(dir: &Path, opts: &ReadOptions) -> Result<(Vec<Group>, Vec<String>), Rea
             description: first.description.clone(),
             modality: first.modality.clone(),
             phase: first.phase,
-            files: hs.iter().map(|h| h.geom.path.clone()).collect(),
+            files: file_paths(&hs),
+            slices: hs.len(),
         };
         if cand.modality == "CT" {
             candidates.push((cand, hs));
@@ -1118,16 +1104,16 @@ pub fn read_series(dir: &Path, opts: &ReadOptions) -> Result<Volume, ReadError> 
         })?;
     data.resize(p.voxels, 0.0);
     let per_slice = p.dims[0] * p.dims[1]; // > 0: Rows and Columns are checked positive
-    // Slices are read, digested and decoded in parallel, each straight into its place in the
-    // volume; the first error in slice order is the one reported, as a sequential read would.
-    /// A slice read: its file's length and (BLAKE3, SHA-256) hex digests when asked for.
-    type SliceRead = (u64, Option<(String, String)>);
-    let slices: Vec<Result<SliceRead, ReadError>> = data
-        .par_chunks_mut(per_slice)
-        .zip(p.geom.order.par_iter())
-        .map(|(out, &i)| {
-            let scanned = &p.chosen.headers[i];
-            let path = scanned.geom.path.as_path();
+    // Files are read, digested and decoded in parallel, each frame straight into its place in
+    // the volume (one file may hold several: enhanced multi-frame); the first error in slice
+    // order is the one reported, as a sequential read would.
+    let files = file_slots(&p, &mut data, per_slice);
+    /// A file read: its length and (BLAKE3, SHA-256) hex digests when asked for.
+    type FileRead = (u64, Option<(String, String)>);
+    let read: Vec<Result<FileRead, ReadError>> = files
+        .into_par_iter()
+        .map(|(headers, mut slots)| {
+            let path = headers[0].geom.path.as_path();
             let bytes = read_file(path, opts.max_bytes)?;
             let digests = opts.digest.then(|| {
                 (
@@ -1135,14 +1121,16 @@ pub fn read_series(dir: &Path, opts: &ReadOptions) -> Result<Volume, ReadError> 
                     hex(&sha2::Sha256::digest(&bytes)),
                 )
             });
-            guarded(path, || decode_slice(path, &bytes, scanned, out, opts))?;
+            guarded(path, || {
+                decode_file(path, &bytes, headers, &mut slots, opts)
+            })?;
             Ok((bytes.len() as u64, digests))
         })
         .collect();
     let mut total_bytes = 0u64;
-    let mut b3s = Vec::with_capacity(p.geom.order.len());
-    let mut shas = Vec::with_capacity(p.geom.order.len());
-    for r in slices {
+    let mut b3s = Vec::with_capacity(read.len());
+    let mut shas = Vec::with_capacity(read.len());
+    for r in read {
         let (len, digests) = r?;
         total_bytes += len;
         if let Some((b3, sha)) = digests {
@@ -1164,13 +1152,52 @@ pub fn read_series(dir: &Path, opts: &ReadOptions) -> Result<Volume, ReadError> 
     })
 }
 
-/// Reads one DICOM file as a slice: the per-file rules of [`read_series`] (header, transfer
-/// syntax, sizes, pixels, rescale) without the series rules. Returns (Columns, Rows, HU in
+/// A file's scanned headers (its frames, in frame order) and where each of them goes: (frame,
+/// its slice of the volume).
+type FileSlots<'d> = (&'d [SliceHeader], Vec<(usize, &'d mut [f32])>);
+
+/// Splits `data` into the slices of `p`'s order and hands each file the slices of its frames;
+/// files in the order of their first slice.
+fn file_slots<'d>(p: &'d Planned, data: &'d mut [f32], per_slice: usize) -> Vec<FileSlots<'d>> {
+    let hs = &p.chosen.headers;
+    // Each file's headers are consecutive in `hs`: the range of the file of header `i`.
+    let mut start = vec![0usize; hs.len()];
+    let mut end = vec![hs.len(); hs.len()];
+    for i in 1..hs.len() {
+        start[i] = if hs[i].geom.path == hs[i - 1].geom.path {
+            start[i - 1]
+        } else {
+            i
+        };
+    }
+    for i in (0..hs.len().saturating_sub(1)).rev() {
+        end[i] = if hs[i].geom.path == hs[i + 1].geom.path {
+            end[i + 1]
+        } else {
+            i + 1
+        };
+    }
+    let mut of_file: BTreeMap<usize, usize> = BTreeMap::new();
+    let mut files: Vec<FileSlots<'d>> = Vec::new();
+    for (out, &i) in data.chunks_mut(per_slice).zip(&p.geom.order) {
+        let n = *of_file.entry(start[i]).or_insert_with(|| {
+            files.push((&hs[start[i]..end[i]], Vec::new()));
+            files.len() - 1
+        });
+        files[n].1.push((hs[i].frame, out));
+    }
+    files
+}
+
+/// Reads one DICOM file as a slice (the first frame of a multi-frame file): the per-file rules
+/// of [`read_series`] (header, transfer syntax, sizes, pixels, rescale) without the series
+/// rules. Returns (Columns, Rows, HU in
 /// row-major order). For tools and the fuzz target; panics are caught as in [`read_series`].
 pub fn read_slice(path: &Path, opts: &ReadOptions) -> Result<(usize, usize, Vec<f32>), ReadError> {
     guarded(path, || {
         let (obj, _) = open_header(path, opts.max_bytes)?;
-        let scanned = slice_header(&obj, path, opts)?;
+        let headers = slice_headers(&obj, path, opts)?;
+        let scanned = &headers[0];
         if scanned.modality != "CT" {
             return Err(ReadError::DicomNoSeries {
                 dir: path.to_owned(),
@@ -1196,7 +1223,7 @@ pub fn read_slice(path: &Path, opts: &ReadOptions) -> Result<(usize, usize, Vec<
                 cap: opts.max_bytes,
             })?;
         values.resize(per_slice, 0.0);
-        decode_slice(path, &bytes, &scanned, &mut values, opts)?;
+        decode_file(path, &bytes, &headers, &mut [(0, &mut values[..])], opts)?;
         Ok((nx, ny, values))
     })
 }
@@ -1230,24 +1257,26 @@ fn read_file(path: &Path, cap: u64) -> Result<Vec<u8>, ReadError> {
     Ok(bytes)
 }
 
-/// Parses one whole file, checks it against its scanned header, decodes and rescales into
-/// `out` (Rows × Columns values, all written on success).
-fn decode_slice(
+/// Parses one whole file, checks it against its scanned headers (`scanned`: every frame's, in
+/// frame order), decodes its pixel data once and writes each frame of `slots` (frame, Rows ×
+/// Columns values, all written on success) with that frame's rescale.
+fn decode_file(
     path: &Path,
     bytes: &[u8],
-    scanned: &SliceHeader,
-    out: &mut [f32],
+    scanned: &[SliceHeader],
+    slots: &mut [(usize, &mut [f32])],
     opts: &ReadOptions,
 ) -> Result<(), ReadError> {
-    let per_slice = out.len();
     let obj = open_bytes(path, bytes, opts.max_bytes)?;
-    let h = slice_header(&obj, path, opts)?;
-    if &h != scanned {
+    let hs = slice_headers(&obj, path, opts)?;
+    if hs != scanned {
         return Err(ReadError::DicomChanged {
             path: path.to_owned(),
             reason: "its header differs from the one scanned before".to_owned(),
         });
     }
+    let h = &hs[0];
+    let per_slice = h.geom.rows * h.geom.columns;
     let pixel = obj
         .element_opt(tags::PIXEL_DATA)
         .map_err(|e| ReadError::DicomBadTag {
@@ -1263,7 +1292,7 @@ fn decode_slice(
         .get(&h.ts)
         .is_some_and(|ts| !ts.is_encapsulated_pixel_data());
     if native {
-        let expected = per_slice as u64 * u64::from(h.bits_allocated / 8);
+        let expected = (per_slice * hs.len()) as u64 * u64::from(h.bits_allocated / 8);
         // The byte length of the parsed value (what `to_bytes` would return, without the copy);
         // 0 for an encapsulated value in a native transfer syntax.
         let got = pixel
@@ -1275,7 +1304,7 @@ fn decode_slice(
                 path: path.to_owned(),
                 tag: "PixelData (7FE0,0010)",
                 reason: format!(
-                    "{got} bytes, but Rows × Columns × BitsAllocated/8 needs {expected}"
+                    "{got} bytes, but Rows × Columns × BitsAllocated/8 × frames needs {expected}"
                 ),
             });
         }
@@ -1295,23 +1324,50 @@ fn decode_slice(
             h.geom.columns
         )));
     }
-    let slope = h.slope.unwrap_or(1.0);
-    let inter = h.intercept.unwrap_or(0.0);
+    if decoded.number_of_frames() as usize != hs.len() {
+        return Err(decode_err(format!(
+            "decoded {} frame(s), NumberOfFrames says {}",
+            decoded.number_of_frames(),
+            hs.len()
+        )));
+    }
+    for (frame, out) in slots.iter_mut() {
+        let f = &hs[*frame];
+        decode_frame(&decoded, *frame, f.slope, f.intercept, out, &decode_err)?;
+    }
+    Ok(())
+}
+
+/// Writes frame `frame` of `decoded` into `out` as HU (stored × slope + intercept; 1 and 0
+/// when absent).
+fn decode_frame(
+    decoded: &dicom_pixeldata::DecodedPixelData<'_>,
+    frame: usize,
+    slope: Option<f64>,
+    intercept: Option<f64>,
+    out: &mut [f32],
+    decode_err: &dyn Fn(String) -> ReadError,
+) -> Result<(), ReadError> {
+    let per_slice = out.len();
+    let slope = slope.unwrap_or(1.0);
+    let inter = intercept.unwrap_or(0.0);
     let hu = |v: f64| (v * slope + inter) as f32;
     if decoded.bits_allocated() == 16 && decoded.samples_per_pixel() == 1 {
         // What `to_vec_frame_with_options` does for 16-bit samples without the modality LUT
-        // (frame 0's bytes as native-endian u16 or i16, by PixelRepresentation), without its
+        // (the frame's bytes as native-endian u16 or i16, by PixelRepresentation), without its
         // intermediate f64 vector: the same values, written in place.
-        let frame = decoded.frame_data(0).map_err(|e| decode_err(chain(&e)))?;
-        if frame.len() != per_slice * 2 {
+        let data = decoded
+            .frame_data(frame as u32)
+            .map_err(|e| decode_err(chain(&e)))?;
+        if data.len() != per_slice * 2 {
             return Err(decode_err(format!(
                 "{} values decoded, Rows × Columns = {per_slice}",
-                frame.len() / 2
+                data.len() / 2
             )));
         }
         // Plain slice zips (no adapter in between) so that the loops vectorise.
         let signed = decoded.pixel_representation() == PixelRepresentation::Signed;
-        for (o, b) in out.iter_mut().zip(frame.chunks_exact(2)) {
+        for (o, b) in out.iter_mut().zip(data.chunks_exact(2)) {
             let b = [b[0], b[1]];
             let v = if signed {
                 f64::from(i16::from_ne_bytes(b))
@@ -1324,7 +1380,7 @@ fn decode_slice(
     }
     let stored: Vec<f64> = decoded
         .to_vec_frame_with_options(
-            0,
+            frame as u32,
             &ConvertOptions::new().with_modality_lut(ModalityLutOption::None),
         )
         .map_err(|e| decode_err(chain(&e)))?;

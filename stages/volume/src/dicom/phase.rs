@@ -5,8 +5,8 @@
 //! 1. NominalPercentageOfCardiacPhase (0020,9241) (FL; the standard attribute, defined in
 //!    PS3.3's Cardiac Synchronization functional group macro, C.7.6.16.2), read from the top
 //!    level of the data set, where classic single-frame CT images carry it when they do. In
-//!    enhanced multi-frame CT it sits inside the per-frame CardiacSynchronizationSequence
-//!    (0018,9118), which is not opened because enhanced CT is refused for now.
+//!    enhanced multi-frame CT it sits inside each frame's CardiacSynchronizationSequence
+//!    (0018,9118) (or the shared one), which is read first (`super::enhanced`).
 //! 2. A percentage written in SeriesDescription (0008,103E), then in ImageComments
 //!    (0020,4000): exactly one number from 0 to 100 directly followed by `%` (a space
 //!    between is allowed), e.g. `"Cardiac 75%"`, `"CTA 0.6 Bv36 75 %"`. Reconstructions of

@@ -7,7 +7,7 @@
 //! `read_series` refuses a directory holding such a file, as a problem of every series whose
 //! folder holds it); a file whose header breaks a per-file rule is a problem of its series.
 //! The same walk ([`super::list_files`]), header parser and per-file rules
-//! ([`super::slice_header`]) and series geometry rules ([`super::geometry::series_geometry`])
+//! ([`super::slice_headers`]) and series geometry rules ([`super::geometry::series_geometry`])
 //! as `read_series` decide the problems, so an entry without problems is a series that
 //! `read_series` reads when the `ct:` directory is [`SeriesSummary::dir`] and `series:` its
 //! SeriesInstanceUID (pixel-data decoding aside, which only reading checks).
@@ -19,9 +19,10 @@ use dicom_dictionary_std::tags;
 use dicom_object::DefaultDicomObject;
 use serde::{Deserialize, Serialize};
 
+use super::attrs::{lenient_f64, lenient_str};
 use super::geometry::{self, SliceGeom};
 use super::phase::{self, Phase};
-use super::{SliceHeader, guarded, lenient_f64, lenient_str, list_files, open_header_with};
+use super::{SliceHeader, guarded, list_files, open_header_with};
 use crate::error::ReadError;
 use crate::options::ReadOptions;
 
@@ -141,7 +142,7 @@ fn ident(obj: &DefaultDicomObject) -> Ident {
     Ident {
         uid: s(tags::SERIES_INSTANCE_UID),
         number: lenient_str(obj, tags::SERIES_NUMBER).and_then(|v| v.parse().ok()),
-        phase: super::read_phase(obj, &description),
+        phase: super::read_phase(obj, &description, None),
         description,
         modality: s(tags::MODALITY),
         image_type: s(tags::IMAGE_TYPE)
@@ -165,7 +166,8 @@ fn ident(obj: &DefaultDicomObject) -> Ident {
 struct Scanned {
     path: PathBuf,
     ident: Ident,
-    header: Result<SliceHeader, String>,
+    /// One per slice (frame) of the file.
+    header: Result<Vec<SliceHeader>, String>,
 }
 
 /// Surveys `dir` (recursively, the walk of [`super::read_series`]). Fails only when the
@@ -189,10 +191,16 @@ pub fn survey(dir: &Path, opts: &ReadOptions) -> Result<Survey, ReadError> {
         let ident = ident(&obj);
         let header = match ts_problem {
             Some(e) => Err(e.to_string()),
-            None => {
-                guarded(&path, || super::slice_header(&obj, &path, opts)).map_err(|e| e.to_string())
-            }
+            None => guarded(&path, || super::slice_headers(&obj, &path, opts))
+                .map_err(|e| e.to_string()),
         };
+        let mut ident = ident;
+        if ident.phase.is_none()
+            && let Ok(hs) = &header
+        {
+            // An enhanced file's phase is its frames' (functional groups).
+            ident.phase = hs[0].phase;
+        }
         groups.entry(ident.uid.clone()).or_default().push(Scanned {
             path,
             ident,
@@ -343,6 +351,7 @@ fn summarise(files: Vec<Scanned>, opts: &ReadOptions) -> SeriesSummary {
     }
     let geoms: Vec<SliceGeom> = headers
         .iter()
+        .flat_map(|hs| hs.iter())
         .filter(|_| is_ct)
         .map(|h| h.geom.clone())
         .collect();
@@ -387,7 +396,11 @@ fn summarise(files: Vec<Scanned>, opts: &ReadOptions) -> SeriesSummary {
         study_date: first.study_date.clone(),
         contrast_agent: first.contrast_agent.clone(),
         phase: first.phase,
-        slices: files.len(),
+        slices: if is_ct && failed == 0 {
+            geoms.len()
+        } else {
+            files.len()
+        },
         rows: g0.map(|g| g.rows),
         columns: g0.map(|g| g.columns),
         pixel_spacing_mm: g0.map(|g| g.pixel_spacing),
