@@ -151,14 +151,7 @@ impl<'a> Groups<'a> {
             "PixelMeasuresSequence (0028,9110) > PixelSpacing (0028,0030)",
             2,
         )?;
-        Ok(SliceGeom {
-            path: path.to_owned(),
-            ipp: [ipp[0], ipp[1], ipp[2]],
-            iop: [iop[0], iop[1], iop[2], iop[3], iop[4], iop[5]],
-            pixel_spacing: [ps[0], ps[1]],
-            rows,
-            columns,
-        })
+        Ok(SliceGeom::from_values(path, &ipp, &iop, &ps, rows, columns))
     }
 
     /// Frame `f`'s RescaleSlope and RescaleIntercept, when its Pixel Value Transformation

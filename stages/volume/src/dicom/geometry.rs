@@ -35,6 +35,28 @@ pub struct SliceGeom {
     pub columns: usize,
 }
 
+impl SliceGeom {
+    /// From the attributes as read: ImagePositionPatient (3 values), ImageOrientationPatient
+    /// (6), PixelSpacing (2); the readers check the counts.
+    pub(super) fn from_values(
+        path: &std::path::Path,
+        ipp: &[f64],
+        iop: &[f64],
+        ps: &[f64],
+        rows: usize,
+        columns: usize,
+    ) -> SliceGeom {
+        SliceGeom {
+            path: path.to_owned(),
+            ipp: [ipp[0], ipp[1], ipp[2]],
+            iop: [iop[0], iop[1], iop[2], iop[3], iop[4], iop[5]],
+            pixel_spacing: [ps[0], ps[1]],
+            rows,
+            columns,
+        }
+    }
+}
+
 /// The result: slice order, voxel→RAS affine, and facts for the record.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SeriesGeom {

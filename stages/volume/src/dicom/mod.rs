@@ -643,14 +643,7 @@ fn slice_geom(obj: &DefaultDicomObject, path: &Path) -> Result<SliceGeom, ReadEr
         TAG_PS,
     )?;
     let (rows, columns) = matrix(obj, path)?;
-    Ok(SliceGeom {
-        path: path.to_owned(),
-        ipp: [ipp[0], ipp[1], ipp[2]],
-        iop: [iop[0], iop[1], iop[2], iop[3], iop[4], iop[5]],
-        pixel_spacing: [ps[0], ps[1]],
-        rows,
-        columns,
-    })
+    Ok(SliceGeom::from_values(path, &ipp, &iop, &ps, rows, columns))
 }
 
 /// A CT file's pixel format: one greyscale sample (MONOCHROME2), 8 or 16 bits
