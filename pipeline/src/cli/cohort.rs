@@ -476,6 +476,9 @@ fn import(args: &ImportArgs) -> anyhow::Result<u8> {
     }
     y.push_str("studies:\n");
     let mut used = BTreeSet::new();
+    // `patient:` names (study-id rules, unique: two PatientIDs that clean to the same name
+    // must not merge into one cardiac cycle).
+    let mut used_patients = BTreeSet::new();
     let (mut studies, mut skipped_patients) = (0usize, 0usize);
     for (index, (patient, series)) in patients.iter().enumerate() {
         let id_base = match args.ids {
@@ -511,9 +514,15 @@ fn import(args: &ImportArgs) -> anyhow::Result<u8> {
         for n in &notes {
             y.push_str(&format!("  # {n}\n"));
         }
+        // `--phases all`: the phases of one patient, which the report joins into a cycle.
+        let patient_name = (args.phases == Phases::All && chosen.iter().any(|c| c.phase.is_some()))
+            .then(|| study_id(&id_base, "", &mut used_patients));
         for c in &chosen {
             studies += 1;
             y.push_str(&format!("  - id: {}\n", c.id));
+            if let (Some(p), Some(_)) = (&patient_name, c.phase) {
+                y.push_str(&format!("    patient: {}\n", yaml_str(p)));
+            }
             y.push_str(&format!(
                 "    ct: {}\n",
                 yaml_str(&ct_path(&c.series.dir, &cohort_dir).display().to_string())

@@ -51,9 +51,10 @@ pub struct PhantomArgs {
     #[arg(long, default_value = "nifti")]
     pub format: CtFormat,
     /// With `--format dicom`: N series per study in `<study>/dicom/`, one per cardiac phase
-    /// (NominalPercentageOfCardiacPhase 0, 100/N, … %, to a tenth; the same voxels in each, as
-    /// the phantom does not beat), and cohort.yaml's `phase:` the one nearest 75 %. 1: one
-    /// series without a phase.
+    /// (NominalPercentageOfCardiacPhase 0, 100/N, … %, to a tenth) of a beating phantom (root
+    /// dilating, leaflets opening and closing; phase 0 is the single-phase study; each phase's
+    /// truth in `<study>/truth/phases/p<percent>/`), and cohort.yaml's `phase:` the one nearest
+    /// 75 % with its truth. 1: one series without a phase.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=20))]
     pub phases: u16,
     /// Model folder to name in the written cohort.yaml (e.g. fea_templates/default/model); the
@@ -66,6 +67,13 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<u8> {
     if args.phases > 1 && args.format != CtFormat::Dicom {
         eprintln!(
             "error: `--phases {}` needs `--format dicom` (a NIfTI file holds one volume)",
+            args.phases
+        );
+        return Ok(PipelineExitCode::USAGE);
+    }
+    if args.phases > 1 && args.labels {
+        eprintln!(
+            "error: `--labels` writes one phase's label map, not {} (leave out --labels or --phases)",
             args.phases
         );
         return Ok(PipelineExitCode::USAGE);

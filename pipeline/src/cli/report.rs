@@ -93,7 +93,22 @@ pub fn run(args: &ReportArgs, registry: &'static Registry) -> anyhow::Result<u8>
         done.flagged,
         done.images
     );
+    print_cycles(&done);
     Ok(PipelineExitCode::OK)
+}
+
+/// One line per patient with several phases: its ParaView series, or why there is none
+/// (stderr), and what the series leaves out.
+pub fn print_cycles(done: &tavr_report::ReportOutcome) {
+    for (patient, pvd, problems) in &done.cycles {
+        match pvd {
+            Some(p) => println!("cardiac cycle of {patient}: {}", p.display()),
+            None => eprintln!("cardiac cycle of {patient}: no ParaView series"),
+        }
+        for pr in problems {
+            eprintln!("  {patient}: {pr}");
+        }
+    }
 }
 
 /// Writes the report of `cohort`'s work dir to `out` (images beside it, or inside it with
@@ -160,6 +175,8 @@ pub fn write(
                 .as_ref()
                 .and_then(|t| t.mesh())
                 .map(|p| p.to_path_buf()),
+            patient: s.patient.clone(),
+            phase: s.info.phase,
             stages: plan
                 .jobs
                 .iter()

@@ -192,6 +192,7 @@ pub fn execute(args: &RunArgs, registry: &'static Registry) -> anyhow::Result<Ru
                 );
                 if mode == OutputMode::Human {
                     println!("{line}");
+                    super::report::print_cycles(&done);
                 }
             }
             Err(e) => eprintln!("warning: the QC report was not written: {e:#}"),

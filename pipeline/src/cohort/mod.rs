@@ -47,6 +47,10 @@ pub struct Study {
     /// `pipeline train`; a truth mesh also gives the report's Chamfer distance and `pipeline
     /// eval`'s metrics. In no cache key.
     pub truth: Option<tavr_train::labels::Truth>,
+    /// The patient this study is one cardiac phase of (`patient:`; `pipeline cohort import
+    /// --phases all` writes it): the report joins a patient's phases into a cardiac cycle.
+    /// In no cache key.
+    pub patient: Option<String>,
 }
 
 /// `resources:`.
@@ -135,6 +139,9 @@ struct RawStudy {
     /// directory (COHORT.md, "DICOM series").
     #[serde(default)]
     phase: Option<f64>,
+    /// The patient whose cardiac phase this study is (COHORT.md).
+    #[serde(default)]
+    patient: Option<String>,
     #[serde(default)]
     truth: Option<RawTruth>,
     #[serde(default, deserialize_with = "de_stage_options")]
@@ -358,7 +365,16 @@ fn resolve(raw: RawCohort, file: &Path, registry: &Registry) -> Result<Cohort, C
                 s.ct.display()
             )));
         }
+        if let Some(p) = &s.patient
+            && let Err(e) = validate_study_id(p)
+        {
+            return Err(invalid(format!(
+                "studies[{i}] ({}): `patient` {p:?}: {e} (it names the patient's folder of the report's cardiac cycle, so it follows the rules of a study id)",
+                s.id
+            )));
+        }
         studies.push(Study {
+            patient: s.patient,
             info: StudyInfo {
                 id: s.id,
                 ct: at(&s.ct),

@@ -217,6 +217,15 @@ fn dicom_ls_and_cohort_import_choose_the_cta() {
         ],
         "{text}"
     );
+    // Each phase names its patient (the report's cardiac cycle); the study without phases
+    // names none.
+    let patients: Vec<Option<String>> = studies(&phases)
+        .iter()
+        .map(|s| s["patient"].as_str().map(str::to_owned))
+        .collect();
+    let mut want = vec![Some("P001".to_owned()); 6];
+    want.insert(0, None);
+    assert_eq!(patients, want, "{text}");
     assert!(
         text.contains("series 2 \"CaScore 3.0 Qr36\" (1.9.1.2): less contrast evidence"),
         "{text}"

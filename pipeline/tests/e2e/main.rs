@@ -20,6 +20,10 @@ mod dicom_import;
 /// the series still loads shuffled into sub-folders.
 mod phantom_dicom;
 
+/// A 10-phase DICOM phantom patient: cohort import of every phase, the report's ParaView cycle
+/// (opened with VTK's reader) and the annulus over the cycle against the phantom's truth.
+mod beat;
+
 /// The public real CTA on the shipped defaults: meshed and decked, or refused with reasons.
 mod real_cta;
 

@@ -244,8 +244,9 @@ fn phantom_as_dicom_loads_and_meshes_like_its_nifti() {
     assert_eq!(load_moved["source"]["digest"], load_dcm["source"]["digest"]);
 }
 
-/// `--phases 4`: four series of the same voxels in one folder at 0, 25, 50 and 75 %, the
-/// cohort names the 75 % one, and `load` reads that one; NIfTI cannot hold phases.
+/// `--phases 4`: four series of the beating phantom in one folder at 0, 25, 50 and 75 %, the
+/// cohort names the 75 % one (and its truth), and `load` reads that one; NIfTI cannot hold
+/// phases.
 #[test]
 fn phantom_phases_write_one_series_per_phase() {
     let tmp = tempfile::tempdir().expect("tmp");
@@ -306,14 +307,36 @@ fn phantom_phases_write_one_series_per_phase() {
             .join("load/volume.json"),
     );
     assert_eq!(vol["dicom"]["series_number"], 4);
-    // Each phase holds the same voxels as the single series `--format dicom` writes.
+    // Phase 0 holds the voxels of the single series `--format dicom` writes; the phantom beats,
+    // so the 25 % phase (systole: root dilated, valve open) differs, on the same grid.
     let single = tmp.path().join("single");
     phantom(&single, "dicom");
     let one = read(&single.join(STUDY).join("dicom"));
-    let opts = ReadOptions {
-        phase: Some(25.0),
-        ..ReadOptions::default()
+    let at = |p: f64| {
+        let opts = ReadOptions {
+            phase: Some(p),
+            ..ReadOptions::default()
+        };
+        read_volume(&series, &opts).unwrap_or_else(|e| panic!("the {p} % series: {e}"))
     };
-    let second = read_volume(&series, &opts).expect("the 25 % series");
-    assert_same_volume(&one, &second, "phase 25 % vs the single series");
+    assert_same_volume(&one, &at(0.0), "phase 0 % vs the single series");
+    let systole = at(25.0);
+    assert_eq!(systole.dims, one.dims);
+    assert!(systole.data != one.data, "the 25 % phase has phase 0's voxels");
+    // Every phase's truth, and the cohort's study names the truth of the phase it reads.
+    for p in ["p0", "p25", "p50", "p75"] {
+        let t = out.join(STUDY).join("truth/phases").join(p);
+        for f in ["mesh.vtu", "landmarks.json", "phase.json"] {
+            assert!(t.join(f).is_file(), "{p}/{f}");
+        }
+    }
+    assert!(
+        cohort.contains(&format!("    truth: {STUDY}/truth/phases/p75/mesh.vtu\n")),
+        "{cohort}"
+    );
+    assert!(
+        std::fs::read(out.join(STUDY).join("truth/phases/p0/mesh.vtu")).expect("p0")
+            == std::fs::read(single.join(STUDY).join("truth/mesh.vtu")).expect("single"),
+        "phase 0's truth is the single-phase truth"
+    );
 }

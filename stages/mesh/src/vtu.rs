@@ -6,7 +6,8 @@
 //! `tests/fixtures/meshio/check_meshio.py`).
 //!
 //! # Contents
-//! - Points: node coordinates (Float64, RAS mm); point data `node_id` (Int64).
+//! - Points: node coordinates (Float64, RAS mm); point data `node_id` (Int64), then any
+//!   Float64 3-vector arrays the caller passes ([`write_vtu_with`], e.g. a displacement).
 //! - Cells: VTK types 10/12/13/14, nodes permuted by [`ElementKind::vtk_order`] (the identity
 //!   for all four kinds; measured against VTK 9.7.2) and back on reading.
 //! - Cell data: `component` (Int32 component index), `element_id` (Int64), the quality arrays
@@ -81,6 +82,12 @@ pub enum VtuError {
         len: usize,
         expected: usize,
     },
+    #[error("point array `{name}` has {len} values for {expected} points")]
+    PointLength {
+        name: String,
+        len: usize,
+        expected: usize,
+    },
     #[error("extra cell array name `{name}` is not allowed: {reason}")]
     BadArrayName { name: String, reason: &'static str },
     #[error("`{path}` is not a single-piece inline UnstructuredGrid: {reason}")]
@@ -133,6 +140,55 @@ fn component_table_name(components: &[Component]) -> String {
 
 /// Renders `mesh` as `.vtu` bytes (see [`write_vtu`]).
 pub fn to_vtu_bytes(mesh: &Mesh, extra: &[(&str, &[f64])]) -> Result<Vec<u8>, VtuError> {
+    to_vtu_bytes_with(mesh, extra, &[])
+}
+
+/// [`write_vtu`] with Float64 3-vector point arrays too (`point_vectors`, each parallel to
+/// `mesh.nodes`; VTK `Vectors`, e.g. a displacement ParaView can warp by).
+pub fn write_vtu_with(
+    mesh: &Mesh,
+    path: &Path,
+    extra: &[(&str, &[f64])],
+    point_vectors: &[(&str, &[[f64; 3]])],
+) -> Result<(), VtuError> {
+    let bytes = to_vtu_bytes_with(mesh, extra, point_vectors)?;
+    atomic_write(path, &bytes).map_err(|source| VtuError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Checks an extra array's name: printable ASCII without markup characters, not reserved,
+/// not used twice (`seen` collects the names of its kind).
+fn check_array_name<'a>(name: &'a str, seen: &mut Vec<&'a str>) -> Result<(), VtuError> {
+    let bad = |reason| VtuError::BadArrayName {
+        name: name.to_string(),
+        reason,
+    };
+    if name.is_empty() {
+        return Err(bad("it is empty"));
+    }
+    if !name
+        .chars()
+        .all(|c| c.is_ascii_graphic() && !"<>&\"'".contains(c))
+    {
+        return Err(bad(
+            "only printable ASCII without spaces, < > & \" ' is allowed",
+        ));
+    }
+    if name.starts_with(COMPONENT_NAMES_PREFIX) || seen.contains(&name) {
+        return Err(bad("it is reserved or used twice"));
+    }
+    seen.push(name);
+    Ok(())
+}
+
+/// [`to_vtu_bytes`] with 3-vector point arrays ([`write_vtu_with`]).
+pub fn to_vtu_bytes_with(
+    mesh: &Mesh,
+    extra: &[(&str, &[f64])],
+    point_vectors: &[(&str, &[[f64; 3]])],
+) -> Result<Vec<u8>, VtuError> {
     mesh.check()
         .map_err(|reason| VtuError::InvalidMesh { reason })?;
     for c in &mesh.components {
@@ -151,25 +207,18 @@ pub fn to_vtu_bytes(mesh: &Mesh, extra: &[(&str, &[f64])]) -> Result<Vec<u8>, Vt
                 expected: ne,
             });
         }
-        let bad = |reason| VtuError::BadArrayName {
-            name: name.to_string(),
-            reason,
-        };
-        if name.is_empty() {
-            return Err(bad("it is empty"));
+        check_array_name(name, &mut seen)?;
+    }
+    let mut seen_points = vec!["node_id"];
+    for (name, values) in point_vectors {
+        if values.len() != mesh.nodes.len() {
+            return Err(VtuError::PointLength {
+                name: name.to_string(),
+                len: values.len(),
+                expected: mesh.nodes.len(),
+            });
         }
-        if !name
-            .chars()
-            .all(|c| c.is_ascii_graphic() && !"<>&\"'".contains(c))
-        {
-            return Err(bad(
-                "only printable ASCII without spaces, < > & \" ' is allowed",
-            ));
-        }
-        if name.starts_with(COMPONENT_NAMES_PREFIX) || seen.contains(name) {
-            return Err(bad("it is reserved or used twice"));
-        }
-        seen.push(name);
+        check_array_name(name, &mut seen_points)?;
     }
 
     let points: Vec<f64> = mesh.nodes.iter().flat_map(|p| p.iter().copied()).collect();
@@ -215,7 +264,7 @@ pub fn to_vtu_bytes(mesh: &Mesh, extra: &[(&str, &[f64])]) -> Result<Vec<u8>, Vt
         })
         .collect();
     cell.push(Attribute::generic(component_table_name(&mesh.components), 1).with_data(kinds));
-    let point = vec![
+    let mut point = vec![
         Attribute::scalars("node_id", 1).with_data(
             mesh.node_ids
                 .iter()
@@ -223,6 +272,10 @@ pub fn to_vtu_bytes(mesh: &Mesh, extra: &[(&str, &[f64])]) -> Result<Vec<u8>, Vt
                 .collect::<Vec<i64>>(),
         ),
     ];
+    for (name, values) in point_vectors {
+        let flat: Vec<f64> = values.iter().flatten().copied().collect();
+        point.push(Attribute::vectors(*name).with_data(flat));
+    }
 
     let vtk = Vtk {
         version: Version::new_xml(1, 0),
@@ -669,6 +722,38 @@ mod tests {
             to_vtu_bytes(&m2, &[]),
             Err(VtuError::BadComponentName { .. })
         ));
+    }
+
+    #[test]
+    fn point_vectors_are_written_as_three_component_arrays_and_read_back_past() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("m.vtu");
+        let m = mixed_mesh();
+        let disp: Vec<[f64; 3]> = (0..m.nodes.len()).map(|i| [i as f64, 0.5, -1.0]).collect();
+        write_vtu_with(&m, &path, &[], &[("displacement", &disp)]).expect("write");
+        let text = std::fs::read_to_string(&path).expect("read");
+        let tag = text
+            .split('<')
+            .find(|t| t.contains("Name=\"displacement\""))
+            .expect("the array");
+        assert!(tag.contains("NumberOfComponents=\"3\""), "{tag}");
+        assert!(tag.contains("Float64"), "{tag}");
+        let back = read_vtu(&path).expect("read back");
+        assert_eq!(back.nodes, m.nodes);
+        assert_eq!(back.node_ids, m.node_ids);
+        assert!(matches!(
+            to_vtu_bytes_with(&m, &[], &[("d", &disp[..2])]),
+            Err(VtuError::PointLength { .. })
+        ));
+        assert!(matches!(
+            to_vtu_bytes_with(&m, &[], &[("node_id", &disp)]),
+            Err(VtuError::BadArrayName { .. })
+        ));
+        // Without point arrays the bytes are those of `to_vtu_bytes`.
+        assert_eq!(
+            to_vtu_bytes_with(&m, &[], &[]).expect("with"),
+            to_vtu_bytes(&m, &[]).expect("plain")
+        );
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! A study's CT as a DICOM series (`pipeline phantom --format dicom`): the same int16 HU
 //! voxels and voxel → world affine as `ct.nii.gz`, written by [`tavr_volume::dicom::write`]
 //! (classic single-frame CT Image Storage, one file per slice, explicit VR little endian) into
-//! `<study>/dicom/`; with `--phases N`, N series of those voxels tagged with cardiac phases
-//! (the phantom does not beat, so they are copies: enough to exercise phase selection).
+//! `<study>/dicom/`; with `--phases N`, N series tagged with cardiac phases, one per phase of
+//! the beating phantom ([`crate::beat`]: the first is the single-phase study's voxels).
 //!
 //! The UIDs are derived from the generator's options, the appearance, the study index and the
 //! phase series' number (a BLAKE3 hash turned into a UUID-derived UID, `2.25.<decimal>`, PS3.5
@@ -52,8 +52,8 @@ pub fn cohort_phase(n: usize) -> Option<f64> {
 /// The identifying attributes of study `index`'s series: PatientID = the study id,
 /// StudyInstanceUID and SeriesInstanceUID derived from `params`, `look` and `index`,
 /// SeriesNumber 1, SliceThickness = the slice spacing, and the generator's options in
-/// ImageComments. With `phases` > 1, that many series of the same voxels (the phantom does not
-/// beat), series `k` numbered `k + 1` with its own UID and NominalPercentageOfCardiacPhase
+/// ImageComments. With `phases` > 1, that many series (one per phase of the beating phantom,
+/// [`crate::beat`]), series `k` numbered `k + 1` with its own UID and NominalPercentageOfCardiacPhase
 /// (0020,9241) = [`phase_percent`]`(k, phases)`; with 0 or 1, one series without a phase.
 pub fn series_tags(
     params: &PhantomParams,
@@ -105,11 +105,19 @@ pub fn write_ct_dicom(dir: &Path, s: &Study, series: &[SeriesTags]) -> Result<()
     if out.exists() {
         std::fs::remove_dir_all(&out).map_err(|e| werr(&out)(Box::new(e)))?;
     }
+    for tags in series {
+        add_series(dir, s, tags)?;
+    }
+    Ok(())
+}
+
+/// Writes `s`'s CT as one more series (`tags`) into `dir/dicom/`, leaving the folder's other
+/// series as they are (a beating phantom's phases, [`crate::beat`]).
+pub fn add_series(dir: &Path, s: &Study, tags: &SeriesTags) -> Result<(), PhantomError> {
+    let out = dir.join(DICOM_DIR);
     let p = &s.params;
     let hu: Vec<f32> = s.ct.iter().map(|&v| f32::from(v)).collect();
-    for tags in series {
-        write_series(&out, p.dims, &hu, &p.affine, tags).map_err(|e| werr(&out)(Box::new(e)))?;
-    }
+    write_series(&out, p.dims, &hu, &p.affine, tags).map_err(|e| werr(&out)(Box::new(e)))?;
     Ok(())
 }
 

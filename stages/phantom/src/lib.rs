@@ -18,6 +18,11 @@
 //!    oblique affines), written as int16 NIfTI with sform and qform, or as a DICOM CT series
 //!    of the same voxels ([`CtFormat::Dicom`], [`dicom`]).
 //!
+//! **Beating** ([`beat`], `--format dicom --phases N`): phase 0 is the study above; every
+//! other phase rebuilds the mesh with the aortic root dilated or contracted and the leaflets
+//! opened or closed as over the R-R interval, and renders it again with the same scene and
+//! noise, so each phase has its own truth with the template's connectivity.
+//!
 //! **Appearance** ([`Appearance`], `pipeline phantom --appearance`): `default` is the above,
 //! unchanged for a seed (the shipped model's data; pinned by a digest test); `realistic`
 //! (arterial-phase cardiac CTA from published values: contrast levels, right heart with inflow
@@ -33,6 +38,7 @@
 //! Truth meshes and landmarks are in world RAS millimetres, as every stage output is.
 
 pub mod appearance;
+pub mod beat;
 pub mod dicom;
 pub mod field;
 pub mod labels;
@@ -188,6 +194,9 @@ pub struct Study {
     pub ct: Vec<i16>,
     /// Calcification mask (1 = calcium), same grid.
     pub ca_mask: Vec<i16>,
+    /// The seed of the image's noise (and of a non-default appearance's acquisition), kept so
+    /// the phases of a beating phantom ([`beat`]) are rendered with the same noise.
+    pub render_seed: u64,
 }
 
 fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
@@ -385,7 +394,8 @@ pub fn generate_study_with(
         let mut arng = ChaCha8Rng::seed_from_u64(params.seed ^ APPEARANCE_STREAM);
         arng.set_stream(index as u64 + 1);
         let ap = appearance::sample(look, &mut arng, &mut sp, &patient);
-        let out = appearance::render(&sp, &ap, &patient, arng.random());
+        let render_seed = arng.random();
+        let out = appearance::render(&sp, &ap, &patient, render_seed);
         sp.appearance = Some(ap);
         return Ok(Study {
             id: study_id(index),
@@ -393,6 +403,7 @@ pub fn generate_study_with(
             patient,
             ct: out.0,
             ca_mask: out.1,
+            render_seed,
         });
     };
     Ok(Study {
@@ -401,6 +412,7 @@ pub fn generate_study_with(
         patient,
         ct,
         ca_mask,
+        render_seed: noise_seed,
     })
 }
 
@@ -459,6 +471,23 @@ fn werr(path: &Path) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) ->
     }
 }
 
+/// The landmarks of a study's truth mesh (`truth/landmarks.json`).
+pub fn landmarks_file(s: &Study) -> LandmarksFile {
+    let m = &s.patient.mesh;
+    let lm = &s.patient.landmarks;
+    let pos = |ids: [u32; 3]| ids.map(|i| m.nodes[i as usize]);
+    let nid = |ids: [u32; 3]| ids.map(|i| m.node_ids[i as usize]);
+    LandmarksFile {
+        commissures: pos(lm.commissures),
+        hinges: pos(lm.hinges),
+        tips: pos(lm.tips),
+        commissure_ids: nid(lm.commissures),
+        hinge_ids: nid(lm.hinges),
+        tip_ids: nid(lm.tips),
+        annulus_diameter_mm: 2.0 * s.params.anatomy.r_annulus,
+    }
+}
+
 /// Writes one study: `dir/ct.nii.gz`, `dir/preview.png` and `dir/truth/{mesh.vtu, landmarks.json,
 /// ca_mask.nii.gz, anatomy.json}`.
 pub fn write_study(dir: &Path, s: &Study) -> Result<(), PhantomError> {
@@ -489,21 +518,9 @@ pub fn write_study_as(
         .map_err(|e| werr(&mask)(Box::new(e)))?;
     let vtu = truth.join("mesh.vtu");
     tavr_mesh::vtu::write_vtu(&s.patient.mesh, &vtu, &[]).map_err(|e| werr(&vtu)(Box::new(e)))?;
-    let m = &s.patient.mesh;
-    let lm = &s.patient.landmarks;
-    let pos = |ids: [u32; 3]| ids.map(|i| m.nodes[i as usize]);
-    let nid = |ids: [u32; 3]| ids.map(|i| m.node_ids[i as usize]);
-    let lf = LandmarksFile {
-        commissures: pos(lm.commissures),
-        hinges: pos(lm.hinges),
-        tips: pos(lm.tips),
-        commissure_ids: nid(lm.commissures),
-        hinge_ids: nid(lm.hinges),
-        tip_ids: nid(lm.tips),
-        annulus_diameter_mm: 2.0 * p.anatomy.r_annulus,
-    };
     let lpath = truth.join("landmarks.json");
-    tavr_volume::write::write_json_atomic(&lpath, &lf).map_err(|e| werr(&lpath)(Box::new(e)))?;
+    tavr_volume::write::write_json_atomic(&lpath, &landmarks_file(s))
+        .map_err(|e| werr(&lpath)(Box::new(e)))?;
     let ppath = dir.join("preview.png");
     preview::write_preview(&ppath, s).map_err(werr(&ppath))?;
     let apath = truth.join("anatomy.json");
@@ -571,6 +588,12 @@ pub fn generate_cohort_opts(
             opts.phases
         )));
     }
+    if opts.phases > 1 && opts.labels {
+        return Err(PhantomError::Options(format!(
+            "label maps are written for one phase, not for {} (leave out --labels or --phases)",
+            opts.phases
+        )));
+    }
     std::fs::create_dir_all(out).map_err(|e| werr(out)(Box::new(e)))?;
     let mut ids = Vec::with_capacity(count);
     for index in 0..count {
@@ -578,7 +601,15 @@ pub fn generate_cohort_opts(
         let s = generate_study_with(index, params, opts.look)?;
         let tags = (opts.format == CtFormat::Dicom)
             .then(|| dicom::series_tags(params, opts.look, index, &s, opts.phases));
-        write_study_as(&out.join(&s.id), &s, tags.as_deref())?;
+        match tags.as_deref() {
+            // A beating study: phase 0 as a single study is written, then the other phases.
+            Some(tags) if tags.len() > 1 => {
+                let dir = out.join(&s.id);
+                write_study_as(&dir, &s, Some(&tags[..1]))?;
+                beat::write_phases(&dir, &s, params, tags)?;
+            }
+            tags => write_study_as(&out.join(&s.id), &s, tags)?,
+        }
         if opts.labels {
             labels::write_labels(&out.join(&s.id), &s)?;
         }
@@ -626,7 +657,14 @@ pub fn cohort_yaml(ids: &[String], opts: &CohortOptions<'_>) -> String {
         {
             s.push_str(&format!("    phase: {p}\n"));
         }
-        s.push_str(&format!("    truth: {id}/truth/mesh.vtu\n"));
+        match dicom::cohort_phase(opts.phases).filter(|_| opts.format == CtFormat::Dicom) {
+            // A beating phantom: the truth of the phase the study reads.
+            Some(p) => s.push_str(&format!(
+                "    truth: {id}/{}/mesh.vtu\n",
+                beat::phase_truth_dir(p)
+            )),
+            None => s.push_str(&format!("    truth: {id}/truth/mesh.vtu\n")),
+        }
     }
     s
 }

@@ -506,6 +506,8 @@ mod tests {
             id: "s1".into(),
             ct: r.join("ct.nii.gz"),
             truth: None,
+            patient: None,
+            phase: None,
             stages: vec![
                 done("qc", r),
                 StageInput {
@@ -584,6 +586,8 @@ mod tests {
             id: "s2".into(),
             ct: d.path().join("ct.nii.gz"),
             truth: None,
+            patient: None,
+            phase: None,
             stages: vec![
                 done("qc", d.path()),
                 StageInput {

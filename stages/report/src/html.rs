@@ -2,6 +2,7 @@
 
 use maud::{DOCTYPE, Markup, PreEscaped, html};
 
+use crate::cycle::PatientCycle;
 use crate::facts::{Fea, Level, StudyFacts, StudyStatus};
 use crate::plots::Plot;
 use crate::{Assets, CohortInput, ReportError, StageState};
@@ -24,6 +25,7 @@ tr.flagged td:first-child { border-left: 4px solid #d00; }
 .badge { font-size: 0.7em; padding: 2px 8px; border-radius: 8px; color: white; vertical-align: middle; }
 .badge.done { background: #137333; } .badge.failed { background: #c00; } .badge.pending { background: #888; }
 .plots img { border: 1px solid #ddd; margin: 4px; }
+section.cycle { margin: 0.8em 0 1.6em 0; }
 section.study { border: 1px solid #ccc; border-radius: 6px; padding: 0.8em 1em; margin: 1.2em 0; }
 section.study.flagged { border: 2px solid #d00; background: #fff7f7; }
 ul.flags { padding-left: 1.2em; } ul.flags li.error { font-weight: 600; }
@@ -240,11 +242,47 @@ fn study_section(f: &StudyFacts, assets: &mut Assets, lazy: bool) -> Result<Mark
     })
 }
 
+/// The cardiac-cycle section: per patient, the annulus plot, the link to the ParaView series
+/// and the phases' figures.
+fn cycles_section(cycles: &[PatientCycle]) -> Markup {
+    let f = |v: Option<f64>, p: usize| v.map_or("—".to_owned(), |v| format!("{v:.p$}"));
+    html! {
+        h2 { "Cardiac cycle" }
+        p.meta {
+            "Patients scanned at several phases (cohort " code { "patient:" } " and " code { "phase:" } "). "
+            "Diameter: the annulus qc measures (circumcircle of the hinges); area: the aortic lumen's cross-section in that plane; "
+            "displacement: each node's move from the first phase (the series' point array " code { (crate::cycle::DISPLACEMENT) } ")."
+        }
+        @for c in cycles {
+            section.cycle id=(format!("cycle-{}", c.patient)) {
+                h3 { "patient " (c.patient) ": " (c.phases.len()) " phases" }
+                @match &c.pvd {
+                    Some((href, _)) => p { "ParaView time series: " a href=(href) { (c.patient) ".pvd" } " (open it in ParaView; time = phase in % of R-R)" },
+                    None => p.warning { "no ParaView time series" },
+                }
+                @if !c.problems.is_empty() {
+                    ul.flags { @for pr in &c.problems { li.warning { (pr) } } }
+                }
+                div.plots { img src=(c.plot) alt=(format!("annulus over the cycle, {}", c.patient)) width="520" height="420"; }
+                table {
+                    thead { tr { th { "phase (%)" } th.l { "study" } th { "annulus (mm)" } th { "area (mm²)" } th { "mean disp. (mm)" } th { "max disp. (mm)" } } }
+                    tbody { @for p in &c.phases { tr {
+                        td { (p.percent) } td.l { a href=(format!("#study-{}", p.study)) { (p.study) } }
+                        td { (f(p.diameter_mm, 2)) } td { (f(p.area_mm2, 1)) }
+                        td { (f(p.displacement_mm.map(|d| d.0), 2)) } td { (f(p.displacement_mm.map(|d| d.1), 2)) }
+                    } } }
+                }
+            }
+        }
+    }
+}
+
 /// The whole page as HTML text.
 pub fn page(
     input: &CohortInput,
     facts: &[StudyFacts],
     plots: &[Plot],
+    cycles: &[PatientCycle],
     assets: &mut Assets,
     embed: bool,
 ) -> Result<String, ReportError> {
@@ -297,6 +335,7 @@ pub fn page(
                 div.plots {
                     @for p in plots { img src=(p.src) alt=(p.title) title=(p.title) width=(p.width) height=(p.height); }
                 }
+                @if !cycles.is_empty() { (cycles_section(cycles)) }
                 h2 { "Studies" }
                 (legend())
                 @for s in &sections { (s) }

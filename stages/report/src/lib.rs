@@ -26,6 +26,7 @@
 
 pub mod abaqus;
 pub mod chamfer;
+pub mod cycle;
 mod facts;
 mod html;
 mod plots;
@@ -62,6 +63,11 @@ pub struct StudyInput {
     pub ct: PathBuf,
     /// Ground-truth mesh (`.vtu` with named components), if the study has one.
     pub truth: Option<PathBuf>,
+    /// The patient whose cardiac phase this study is (cohort `patient:`), and the phase
+    /// (percent of the R-R interval, cohort `phase:`): studies of one patient at two or more
+    /// phases make a cardiac cycle ([`cycle`]).
+    pub patient: Option<String>,
+    pub phase: Option<f64>,
     /// One entry per planned stage, in pipeline order.
     pub stages: Vec<StageInput>,
 }
@@ -111,6 +117,9 @@ pub struct ReportOutcome {
     pub flagged: usize,
     /// `<img>` elements in the page.
     pub images: usize,
+    /// Per patient with several phases ([`cycle`]): the patient, its ParaView series
+    /// (`.pvd`) when written, and why not or which phases it leaves out.
+    pub cycles: Vec<(String, Option<PathBuf>, Vec<String>)>,
 }
 
 /// Errors of the report.
@@ -127,6 +136,12 @@ pub enum ReportError {
         path: PathBuf,
         #[source]
         err: std::io::Error,
+    },
+    #[error("failed to write `{path}`")]
+    WriteMesh {
+        path: PathBuf,
+        #[source]
+        err: tavr_mesh::vtu::VtuError,
     },
     #[error("failed to draw plot `{name}`: {message}")]
     Plot { name: String, message: String },
@@ -259,7 +274,8 @@ pub fn write_report(
     let files_dir = beside.as_ref().map(|(d, _)| d.clone());
     let mut assets = Assets { beside, images: 0 };
     let plots = plots::cohort_plots(input, &facts, &mut assets)?;
-    let page = html::page(input, &facts, &plots, &mut assets, opts.embed)?;
+    let cycles = cycle::patient_cycles(input, &mut assets)?;
+    let page = html::page(input, &facts, &plots, &cycles, &mut assets, opts.embed)?;
     write_file(out_html, page.as_bytes())?;
     Ok(ReportOutcome {
         html: out_html.to_path_buf(),
@@ -267,6 +283,10 @@ pub fn write_report(
         studies: facts.len(),
         flagged: facts.iter().filter(|f| f.is_flagged()).count(),
         images: assets.images,
+        cycles: cycles
+            .into_iter()
+            .map(|c| (c.patient, c.pvd.map(|p| p.1), c.problems))
+            .collect(),
     })
 }
 
@@ -324,12 +344,16 @@ mod tests {
                     id: "good".into(),
                     ct: root.join("good.nii.gz"),
                     truth: None,
+                    patient: None,
+                    phase: None,
                     stages: vec![done(&good, "qc"), done(&good, "export")],
                 },
                 StudyInput {
                     id: "bad".into(),
                     ct: root.join("bad.nii.gz"),
                     truth: None,
+                    patient: None,
+                    phase: None,
                     stages: vec![
                         done(&bad, "qc"),
                         StageInput {
