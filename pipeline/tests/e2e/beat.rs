@@ -9,7 +9,9 @@ use std::path::Path;
 
 use crate::util::{json, run};
 
-const SEED: &str = "3";
+/// Study 0 of seed 2: a 25 mm annulus (a 0.75 mm swing over the cycle) and a valve closed at
+/// phase 0 (`closure` 0.64), so the leaflets visibly open in systole.
+const SEED: &str = "2";
 const STUDY: &str = "phantom-000";
 const PHASES: usize = 10;
 
@@ -76,7 +78,7 @@ fn a_ten_phase_phantom_patient_gives_a_paraview_cycle_and_its_annulus() {
         .collect();
     for p in &percents {
         assert!(
-            text.contains(&format!("  - id: {STUDY}-p{p}\n    patient: {STUDY}\n")),
+            text.contains(&format!("  - id: {STUDY}-p{p}\n    patient: \"{STUDY}\"\n")),
             "{text}"
         );
     }
@@ -88,11 +90,15 @@ fn a_ten_phase_phantom_patient_gives_a_paraview_cycle_and_its_annulus() {
         .join("work/runs/latest/report_files/cycle")
         .join(STUDY)
         .join(format!("{STUDY}.pvd"));
+    assert!(pvd.is_file(), "{stdout}\n{err}");
+    // `pipeline report` writes the same page again and names the series.
+    let (code, stdout, err) = run(&["report", cohort.to_str().expect("utf8")]);
+    assert_eq!(code, 0, "{stdout}\n{err}");
     assert!(
-        stdout.contains(&format!("cardiac cycle of {STUDY}: ")),
+        stdout.lines().any(|l| l.starts_with(&format!("cardiac cycle of {STUDY}: "))
+            && l.ends_with(&format!("runs/latest/report_files/cycle/{STUDY}/{STUDY}.pvd"))),
         "{stdout}\n{err}"
     );
-    assert!(pvd.is_file(), "{stdout}\n{err}");
 
     // 10 heart meshes, the template's connectivity in each.
     let studies = tmp.path().join("work/studies");
@@ -121,7 +127,7 @@ fn a_ten_phase_phantom_patient_gives_a_paraview_cycle_and_its_annulus() {
     );
     assert!(page.contains(&format!("src=\"report_files/cycle/{STUDY}/annulus.svg\"")));
     if let Some(v) = vtk_read(&pvd) {
-        eprintln!("VTK {}: {}", v["vtk"], v["datasets"]);
+        eprintln!("{}: {}", v["reader"], v["datasets"]);
         let sets = v["datasets"].as_array().expect("datasets");
         assert_eq!(sets.len(), PHASES, "{v}");
         for (k, (s, m)) in sets.iter().zip(&meshes).enumerate() {
