@@ -823,6 +823,20 @@ studies:
     }
 
     #[test]
+    fn patient_names_a_cycle_and_follows_the_study_id_rules() {
+        let text = |patient: &str| {
+            format!(
+                "cohort: d\nwork_dir: w\nstudies:\n  - {{ id: a-p10, ct: dicom/a, phase: 10, patient: {patient} }}\n  - {{ id: b, ct: b.nii }}\n"
+            )
+        };
+        let c = parse_str(&text("a")).expect("patient");
+        assert_eq!(c.studies[0].patient.as_deref(), Some("a"));
+        assert_eq!(c.studies[1].patient, None);
+        let e = parse_str(&text("\"../x\"")).expect_err("a path");
+        assert!(e.to_string().contains("`patient` \"../x\""), "{e}");
+    }
+
+    #[test]
     fn series_is_a_number_or_a_uid() {
         let text = |series: &str| {
             format!(

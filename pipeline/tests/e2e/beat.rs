@@ -95,8 +95,12 @@ fn a_ten_phase_phantom_patient_gives_a_paraview_cycle_and_its_annulus() {
     let (code, stdout, err) = run(&["report", cohort.to_str().expect("utf8")]);
     assert_eq!(code, 0, "{stdout}\n{err}");
     assert!(
-        stdout.lines().any(|l| l.starts_with(&format!("cardiac cycle of {STUDY}: "))
-            && l.ends_with(&format!("runs/latest/report_files/cycle/{STUDY}/{STUDY}.pvd"))),
+        stdout
+            .lines()
+            .any(|l| l.starts_with(&format!("cardiac cycle of {STUDY}: "))
+                && l.ends_with(&format!(
+                    "runs/latest/report_files/cycle/{STUDY}/{STUDY}.pvd"
+                ))),
         "{stdout}\n{err}"
     );
 
@@ -120,9 +124,7 @@ fn a_ten_phase_phantom_patient_gives_a_paraview_cycle_and_its_annulus() {
     let page =
         std::fs::read_to_string(tmp.path().join("work/runs/latest/report.html")).expect("page");
     assert!(
-        page.contains(&format!(
-            "href=\"report_files/cycle/{STUDY}/{STUDY}.pvd\""
-        )),
+        page.contains(&format!("href=\"report_files/cycle/{STUDY}/{STUDY}.pvd\"")),
         "the page links the series"
     );
     assert!(page.contains(&format!("src=\"report_files/cycle/{STUDY}/annulus.svg\"")));
@@ -164,7 +166,10 @@ fn a_ten_phase_phantom_patient_gives_a_paraview_cycle_and_its_annulus() {
         rows.push((p.clone(), got, want));
     }
     for (p, got, want) in &rows {
-        eprintln!("phase {p:>3} %: qc {got:.2} mm, truth {want:.2} mm, error {:+.2} mm", got - want);
+        eprintln!(
+            "phase {p:>3} %: qc {got:.2} mm, truth {want:.2} mm, error {:+.2} mm",
+            got - want
+        );
     }
     for (p, got, want) in &rows {
         assert!(

@@ -322,7 +322,10 @@ fn phantom_phases_write_one_series_per_phase() {
     assert_same_volume(&one, &at(0.0), "phase 0 % vs the single series");
     let systole = at(25.0);
     assert_eq!(systole.dims, one.dims);
-    assert!(systole.data != one.data, "the 25 % phase has phase 0's voxels");
+    assert!(
+        systole.data != one.data,
+        "the 25 % phase has phase 0's voxels"
+    );
     // Every phase's truth, and the cohort's study names the truth of the phase it reads.
     for p in ["p0", "p25", "p50", "p75"] {
         let t = out.join(STUDY).join("truth/phases").join(p);

@@ -163,7 +163,8 @@ fn move_nodules(nodules: &[render::Nodule], from: &Mesh, to: &Mesh) -> Vec<rende
                 .site
                 .strip_prefix("LEAFLET")
                 .or_else(|| n.site.strip_prefix("HINGE"));
-            let mut pool = k.map_or_else(Vec::new, |k| component_nodes(from, &format!("LEAFLET{k}")));
+            let mut pool =
+                k.map_or_else(Vec::new, |k| component_nodes(from, &format!("LEAFLET{k}")));
             if pool.is_empty() {
                 pool = (0..from.nodes.len() as u32).collect();
             }
@@ -283,7 +284,10 @@ pub fn write_phases(
         tavr_mesh::vtu::write_vtu(&s.patient.mesh, &vtu, &[])
             .map_err(|e| werr(&vtu)(Box::new(e)))?;
         for (name, value) in [
-            ("landmarks.json", serde_json::to_value(crate::landmarks_file(&s))),
+            (
+                "landmarks.json",
+                serde_json::to_value(crate::landmarks_file(&s)),
+            ),
             ("phase.json", serde_json::to_value(&b)),
         ] {
             let path = truth.join(name);
@@ -305,7 +309,10 @@ mod tests {
         assert_eq!(root_scale(0.0), 1.0);
         assert!((root_profile(ROOT_PEAK) - 1.0).abs() < 1e-12);
         assert!((root_profile(ROOT_TROUGH) + 1.0).abs() < 1e-12);
-        assert!((root_profile(1.0) - root_profile(0.0)).abs() < 1e-12, "periodic");
+        assert!(
+            (root_profile(1.0) - root_profile(0.0)).abs() < 1e-12,
+            "periodic"
+        );
         let swing = root_scale(ROOT_PEAK) - root_scale(ROOT_TROUGH);
         assert!((swing - ROOT_SWING).abs() < 1e-12, "{swing}");
         // Continuous at both joins.
@@ -336,7 +343,11 @@ mod tests {
             assert!((b.root_scale - root_scale(t)).abs() < 1e-12);
             // The hinge ring follows the anatomy's annulus (the field is smooth).
             let ratio = b.hinge_circumcircle_mm / b0.hinge_circumcircle_mm;
-            assert!((ratio - b.root_scale).abs() < 0.01, "{ratio} vs {}", b.root_scale);
+            assert!(
+                (ratio - b.root_scale).abs() < 0.01,
+                "{ratio} vs {}",
+                b.root_scale
+            );
             assert!(s.ct != s0.ct, "{pct} %: the image did not change");
             // Only the heart moved: the LV apex region far from the root stays within 1 mm.
             let far = s0

@@ -83,9 +83,17 @@ fn qc_annulus(dir: &Path) -> Option<([f64; 3], [f64; 3], f64)> {
     let a = &v["annulus"];
     let vec3 = |x: &serde_json::Value| -> Option<[f64; 3]> {
         let arr = x.as_array()?;
-        Some([arr.first()?.as_f64()?, arr.get(1)?.as_f64()?, arr.get(2)?.as_f64()?])
+        Some([
+            arr.first()?.as_f64()?,
+            arr.get(1)?.as_f64()?,
+            arr.get(2)?.as_f64()?,
+        ])
     };
-    Some((vec3(&a["centre"])?, vec3(&a["normal"])?, a["diameter_mm"].as_f64()?))
+    Some((
+        vec3(&a["centre"])?,
+        vec3(&a["normal"])?,
+        a["diameter_mm"].as_f64()?,
+    ))
 }
 
 /// Area (mm²) of the lumen of component `AORTA` in the plane through `centre` with unit
@@ -244,9 +252,12 @@ fn write_series(
     }
     let first = with_mesh[0];
     let (first_nodes, first_elements, first_id) = {
-        let m = loaded[first].mesh.as_ref().map_or((Vec::new(), Vec::new()), |m| {
-            (m.nodes.clone(), m.elements.clone())
-        });
+        let m = loaded[first]
+            .mesh
+            .as_ref()
+            .map_or((Vec::new(), Vec::new()), |m| {
+                (m.nodes.clone(), m.elements.clone())
+            });
         (m.0, m.1, loaded[first].phase.study.clone())
     };
     for &i in &with_mesh[1..] {
@@ -285,12 +296,12 @@ fn write_series(
         l.phase.displacement_mm = Some((mean, max));
         let name = format!("{}.vtu", l.phase.study);
         let path = dir.join(&name);
-        tavr_mesh::vtu::write_vtu_with(m, &path, &[], &[(DISPLACEMENT, &disp)]).map_err(
-            |err| ReportError::WriteMesh {
+        tavr_mesh::vtu::write_vtu_with(m, &path, &[], &[(DISPLACEMENT, &disp)]).map_err(|err| {
+            ReportError::WriteMesh {
                 path: path.clone(),
                 err,
-            },
-        )?;
+            }
+        })?;
         sets.push((l.phase.percent, name));
     }
     let pvd = dir.join(format!("{patient}.pvd"));
@@ -408,7 +419,11 @@ pub(crate) fn patient_cycles(
             name: format!("{rel}/annulus.svg"),
             message,
         })?;
-        let plot = assets.put_bytes(&format!("{rel}/annulus.svg"), svg.as_bytes(), "image/svg+xml")?;
+        let plot = assets.put_bytes(
+            &format!("{rel}/annulus.svg"),
+            svg.as_bytes(),
+            "image/svg+xml",
+        )?;
         out.push(PatientCycle {
             patient,
             phases,
