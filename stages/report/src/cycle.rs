@@ -455,6 +455,115 @@ mod tests {
         assert!((area / circle - 1.0).abs() < 0.03, "{area} vs {circle}");
     }
 
+    /// A cohort of one patient at `meshes.len()` phases (0, 50, … %), each with its heart mesh
+    /// and a `qc.json` whose annulus is the mesh's hinge circle.
+    fn cohort(root: &Path, meshes: &[Mesh], hinges: [u32; 3]) -> CohortInput {
+        let studies = meshes
+            .iter()
+            .enumerate()
+            .map(|(k, m)| {
+                let id = format!("P-p{}", 50 * k);
+                let dir = root.join(&id);
+                std::fs::create_dir_all(dir.join("heart")).expect("mkdir");
+                std::fs::create_dir_all(dir.join("qc")).expect("mkdir");
+                tavr_mesh::vtu::write_vtu(m, &dir.join("heart/heart.vtu"), &[]).expect("vtu");
+                let h = hinges.map(|i| m.nodes[i as usize]);
+                let n = cross(sub(h[1], h[0]), sub(h[2], h[0]));
+                let l = dot(n, n).sqrt();
+                let c = [0, 1, 2].map(|a| (h[0][a] + h[1][a] + h[2][a]) / 3.0);
+                let qc = serde_json::json!({ "annulus": { "centre": c, "normal": n.map(|v| v / l), "diameter_mm": 23.0 + k as f64 } });
+                std::fs::write(dir.join("qc/qc.json"), qc.to_string()).expect("qc");
+                let done = |s: &str| crate::StageInput {
+                    stage: s.into(),
+                    state: StageState::Done { dir: dir.join(s) },
+                    duration_s: None,
+                };
+                StudyInput {
+                    id,
+                    ct: root.join("ct"),
+                    truth: None,
+                    patient: Some("P".into()),
+                    phase: Some(50.0 * k as f64),
+                    stages: vec![done("heart"), done("qc")],
+                }
+            })
+            .collect();
+        CohortInput {
+            cohort: "cycle".into(),
+            generated: "2026-01-01T00:00:00Z".into(),
+            run: None,
+            work_dir: root.to_path_buf(),
+            stages: vec!["heart".into(), "qc".into()],
+            notes: vec![],
+            studies,
+        }
+    }
+
+    #[test]
+    fn a_patient_s_phases_make_a_series_with_displacement_or_are_refused_with_the_reason() {
+        let d = tempfile::tempdir().expect("tmp");
+        let t = tavr_template::procedural::build(tavr_template::Resolution::Coarse);
+        let mut moved = t.mesh.clone();
+        moved.map_nodes(|p| [p[0] + 0.5, p[1], p[2]]);
+        let input = cohort(
+            &d.path().join("same"),
+            &[t.mesh.clone(), moved],
+            t.landmarks.hinges,
+        );
+        let out = d.path().join("run/report.html");
+        let r =
+            crate::write_report(&input, &out, &crate::ReportOptions::default()).expect("report");
+        let (patient, pvd, problems) = &r.cycles[0];
+        assert_eq!(patient, "P");
+        assert!(problems.is_empty(), "{problems:?}");
+        let pvd = pvd.as_ref().expect("a series");
+        let text = std::fs::read_to_string(pvd).expect("pvd");
+        assert!(
+            text.contains(r#"timestep="50" group="" part="0" file="P-p50.vtu""#),
+            "{text}"
+        );
+        let vtu = std::fs::read_to_string(pvd.with_file_name("P-p50.vtu")).expect("vtu");
+        assert!(vtu.contains(r#"Name="displacement" NumberOfComponents="3""#));
+        let html = std::fs::read_to_string(&out).expect("page");
+        assert!(
+            html.contains(r#"href="report_files/cycle/P/P.pvd""#),
+            "the page links it"
+        );
+        assert!(html.contains(r#"src="report_files/cycle/P/annulus.svg""#));
+        // Every node moved 0.5 mm: the table's mean and max displacement.
+        assert!(html.contains("<td>0.50</td><td>0.50</td>"), "{html}");
+
+        // A phase with other connectivity (one element dropped): refused, saying which.
+        let mut other = t.mesh.clone();
+        other.elements.pop();
+        other.element_ids.pop();
+        other.element_component.pop();
+        let input = cohort(
+            &d.path().join("other"),
+            &[t.mesh.clone(), other],
+            t.landmarks.hinges,
+        );
+        let r =
+            crate::write_report(&input, &out, &crate::ReportOptions::default()).expect("report");
+        let (_, pvd, problems) = &r.cycles[0];
+        assert!(pvd.is_none());
+        assert!(
+            problems.iter().any(|p| p.contains("P-p50's heart mesh")
+                && p.contains("does not have the connectivity of P-p0's")),
+            "{problems:?}"
+        );
+        assert!(!d.path().join("run/report_files/cycle/P/P.pvd").exists());
+        // Embedded: the plot is in the page, no series is written.
+        let one = d.path().join("one.html");
+        let opts = crate::ReportOptions {
+            embed: true,
+            ..Default::default()
+        };
+        let r = crate::write_report(&input, &one, &opts).expect("report");
+        assert!(r.cycles[0].1.is_none() && r.files_dir.is_none());
+        assert!(r.cycles[0].2.iter().any(|p| p.contains("--embed")));
+    }
+
     #[test]
     fn pvd_lists_every_phase_with_its_timestep() {
         let t = pvd_text(&[(0.0, "P-p0.vtu".into()), (33.3, "P-p33.3.vtu".into())]);
