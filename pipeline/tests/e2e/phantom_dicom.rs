@@ -329,7 +329,7 @@ fn phantom_phases_write_one_series_per_phase() {
     // Every phase's truth, and the cohort's study names the truth of the phase it reads.
     for p in ["p0", "p25", "p50", "p75"] {
         let t = out.join(STUDY).join("truth/phases").join(p);
-        for f in ["mesh.vtu", "landmarks.json", "phase.json"] {
+        for f in ["mesh.vtu", "landmarks.json", "ca_mask.nii.gz", "phase.json"] {
             assert!(t.join(f).is_file(), "{p}/{f}");
         }
     }

@@ -263,8 +263,8 @@ pub fn phase_truth_dir(percent: f64) -> String {
 /// Writes the phases of a beating study whose phase 0 (`s0`) [`crate::write_study_as`] has
 /// written with `tags[0]`: series `k` of `tags` (its `phase_percent`) into `dir/dicom/`
 /// for every `k` ≥ 1, and every phase's truth (phase 0's too) into [`phase_truth_dir`]:
-/// `mesh.vtu` (the template's connectivity), `landmarks.json` and `phase.json`
-/// ([`BeatPhase`]). The phases are made one after another (each render uses every core).
+/// `mesh.vtu` (the template's connectivity), `landmarks.json`, `ca_mask.nii.gz` (the
+/// calcium, moved with its leaflet) and `phase.json` ([`BeatPhase`]). The phases are made one after another (each render uses every core).
 pub fn write_phases(
     dir: &Path,
     s0: &Study,
@@ -283,6 +283,9 @@ pub fn write_phases(
         let vtu = truth.join("mesh.vtu");
         tavr_mesh::vtu::write_vtu(&s.patient.mesh, &vtu, &[])
             .map_err(|e| werr(&vtu)(Box::new(e)))?;
+        let mask = truth.join("ca_mask.nii.gz");
+        tavr_volume::write_nifti_i16(&mask, s.params.dims, &s.ca_mask, &s.params.affine)
+            .map_err(|e| werr(&mask)(Box::new(e)))?;
         for (name, value) in [
             (
                 "landmarks.json",
