@@ -608,6 +608,8 @@ mod tests {
             id: "s3".into(),
             ct: r.join("ct.nii.gz"),
             truth: None,
+            patient: None,
+            phase: None,
             stages: vec![done("deck", r), done("deck/d3-p1", r)],
         };
         let f = collect(&s, &ChamferOptions::default());
