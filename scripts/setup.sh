@@ -7,8 +7,8 @@ set -euo pipefail
 # .ci/check-deps; the golden-value check scripts, optional at test time); Chromium opens the QC
 # report headless in the end-to-end test; pydicom and numpy for Debian's python3, the
 # reference of the DICOM read benchmark (stages/volume/benches/dicom_read.rs); VTK's Python
-# bindings open the report's ParaView time series (.pvd) in the cardiac-cycle test
-# (pipeline/tests/e2e/beat.rs).
+# bindings read the datasets of the report's ParaView time series (.pvd) in the cardiac-cycle
+# test (pipeline/tests/e2e/beat.rs).
 PACKAGES=(build-essential pkg-config libtet1.5-dev calculix-ccx slurmctld slurmd slurm-client munge chromium python3 python3-numpy python3-pydicom python3-vtk9)
 
 missing=()

@@ -1,9 +1,15 @@
 //! A 10-phase DICOM phantom patient (issue 26, 4D output): `pipeline phantom --format dicom
 //! --phases 10` → `pipeline cohort import --phases all` → `pipeline run --only qc` (load, crop,
 //! heart with the shipped model on the coarse bundle, qc) and its report: 10 heart meshes with
-//! identical connectivity, a ParaView series that VTK's own `vtkXMLCollectionReader` opens
-//! (Debian's python3-vtk9; `check_pvd.py` beside this file), and the annulus diameter over the
-//! cycle within 1 mm of the phantom's truth.
+//! identical connectivity, a ParaView series read by `check_pvd.py` beside this file, and the
+//! annulus diameter over the cycle within 1 mm of the phantom's truth.
+//!
+//! `vtkXMLCollectionReader`, the `.pvd` reader, is ParaView's (VTKExtensions), not VTK's: VTK
+//! 9.1's Python bindings (Debian's python3-vtk9, which scripts/setup.sh installs) have none, so
+//! the script reads the collection's XML and each dataset with VTK's
+//! `vtkXMLUnstructuredGridReader`, and uses ParaView's own `vtkPVDReader` where ParaView's
+//! Python modules are installed instead (Debian's python3-paraview, which replaces
+//! python3-vtk9). Both were run on this test's output when it was written.
 
 use std::path::Path;
 
@@ -15,8 +21,8 @@ const SEED: &str = "2";
 const STUDY: &str = "phantom-000";
 const PHASES: usize = 10;
 
-/// `/usr/bin/python3 check_pvd.py PVD` as JSON, or `None` where Debian's python3-vtk9 is not
-/// installed (scripts/setup.sh installs it; CI then runs the check).
+/// `/usr/bin/python3 check_pvd.py PVD` as JSON, or `None` where neither VTK's nor ParaView's
+/// Python modules are installed outside CI (scripts/setup.sh installs python3-vtk9).
 fn vtk_read(pvd: &Path) -> Option<serde_json::Value> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/e2e/check_pvd.py");
     let out = std::process::Command::new("/usr/bin/python3")
