@@ -518,6 +518,8 @@ mod tests {
             id: "s1".into(),
             ct: r.join("ct.nii.gz"),
             truth: None,
+            patient: None,
+            phase: None,
             stages: vec![
                 done("qc", r),
                 StageInput {
@@ -606,6 +608,8 @@ mod tests {
             id: "s3".into(),
             ct: r.join("ct.nii.gz"),
             truth: None,
+            patient: None,
+            phase: None,
             stages: vec![done("deck", r), done("deck/d3-p1", r)],
         };
         let f = collect(&s, &ChamferOptions::default());
@@ -628,6 +632,8 @@ mod tests {
             id: "s2".into(),
             ct: d.path().join("ct.nii.gz"),
             truth: None,
+            patient: None,
+            phase: None,
             stages: vec![
                 done("qc", d.path()),
                 StageInput {
