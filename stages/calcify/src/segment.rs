@@ -359,22 +359,7 @@ pub fn ca_segment(
             sorted.too_large.len()
         )
     });
-    let warnings = sorted
-        .too_large
-        .iter()
-        .map(|i| {
-            let c = i.centroid;
-            format!(
-                "a bright region of {:.1} cm³ at RAS ({:.0}, {:.0}, {:.0}) mm within {} mm of the aortic wall or leaflets was left out: larger than any calcium deposit of the valve ({:.1} cm³ at most), it is contrast in a vessel or chamber the mesh's wall runs through; check the mesh there",
-                i.volume_mm3 / 1000.0,
-                c[0],
-                c[1],
-                c[2],
-                params.band_mm,
-                params.max_island_mm3.unwrap_or(f64::INFINITY) / 1000.0
-            )
-        })
-        .collect();
+    let warnings = too_large_warnings(&sorted.too_large, params);
     let summary = CaSegmentSummary {
         stage_version: CA_SEGMENT_VERSION,
         params: params.clone(),
@@ -395,6 +380,25 @@ pub fn ca_segment(
         seconds: t0.elapsed().as_secs_f64(),
     };
     Ok((mask, summary))
+}
+
+/// One warning per island left out as too large ([`CaSegmentParams::max_island_mm3`]).
+fn too_large_warnings(too_large: &[CaIsland], params: &CaSegmentParams) -> Vec<String> {
+    too_large
+        .iter()
+        .map(|i| {
+            let c = i.centroid;
+            format!(
+                "a bright region of {:.1} cm³ at RAS ({:.0}, {:.0}, {:.0}) mm within {} mm of the aortic wall or leaflets was left out: larger than any calcium deposit of the valve ({:.1} cm³ at most), it is contrast in a vessel or chamber the mesh's wall runs through; check the mesh there",
+                i.volume_mm3 / 1000.0,
+                c[0],
+                c[1],
+                c[2],
+                params.band_mm,
+                params.max_island_mm3.unwrap_or(f64::INFINITY) / 1000.0
+            )
+        })
+        .collect()
 }
 
 /// The band components' nodes and tets, and every tet of the heart (its hex→tet split), as
