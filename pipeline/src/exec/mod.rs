@@ -211,6 +211,20 @@ fn first_pass(
                     }
                     _ => None,
                 });
+        // A job to run, or blocked, whose upstream failed or was skipped: skipped itself.
+        if let Some(up) = upstream_bad {
+            settle(
+                plan,
+                on_event,
+                i,
+                Status::Skipped {
+                    reason: format!("upstream `{up}` did not finish"),
+                },
+                None,
+                outcomes,
+            );
+            continue;
+        }
         match &job.action {
             Action::Fresh => settle(
                 plan,
@@ -230,19 +244,6 @@ fn first_pass(
                 None,
                 outcomes,
             ),
-            Action::Blocked { .. } if upstream_bad.is_some() => {
-                let up = upstream_bad.unwrap_or_default();
-                settle(
-                    plan,
-                    on_event,
-                    i,
-                    Status::Skipped {
-                        reason: format!("upstream `{up}` did not finish"),
-                    },
-                    None,
-                    outcomes,
-                );
-            }
             Action::Blocked { error } => {
                 failed_any = true;
                 let error = StageError::new(StageErrorKind::InvalidInput, error.clone());
@@ -250,19 +251,6 @@ fn first_pass(
                 settle(plan, on_event, i, Status::Failed { error }, None, outcomes);
             }
             Action::Run { .. } => {
-                if let Some(up) = upstream_bad {
-                    settle(
-                        plan,
-                        on_event,
-                        i,
-                        Status::Skipped {
-                            reason: format!("upstream `{up}` did not finish"),
-                        },
-                        None,
-                        outcomes,
-                    );
-                    continue;
-                }
                 for &d in &job.deps {
                     if outcomes[d].is_none() {
                         waiting[i] += 1;

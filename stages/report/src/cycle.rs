@@ -33,7 +33,7 @@ use plotters::prelude::*;
 use tavr_mesh::Mesh;
 use tavr_mesh::vec3::{cross, dot, sub};
 
-use crate::{Assets, CohortInput, ReportError, StageState, StudyInput};
+use crate::{Assets, CohortInput, ReportError, StudyInput};
 
 /// One phase of a patient's cycle.
 #[derive(Debug, Clone)]
@@ -65,16 +65,6 @@ pub struct PatientCycle {
 
 /// Displacement array name in the series' `.vtu` files.
 pub const DISPLACEMENT: &str = "displacement";
-
-fn done_dir<'a>(s: &'a StudyInput, stage: &str) -> Option<&'a Path> {
-    s.stages
-        .iter()
-        .find(|st| st.stage == stage)
-        .and_then(|st| match &st.state {
-            StageState::Done { dir } => Some(dir.as_path()),
-            _ => None,
-        })
-}
 
 /// The annulus circle of a `qc.json`: centre, unit normal, diameter.
 fn qc_annulus(dir: &Path) -> Option<([f64; 3], [f64; 3], f64)> {
@@ -201,8 +191,8 @@ struct Loaded {
 
 fn load(s: &StudyInput, problems: &mut Vec<String>) -> Loaded {
     let percent = s.phase.unwrap_or(0.0);
-    let ann = done_dir(s, "qc").and_then(qc_annulus);
-    let mesh = match done_dir(s, "heart") {
+    let ann = s.done_dir("qc").and_then(qc_annulus);
+    let mesh = match s.done_dir("heart") {
         None => {
             problems.push(format!(
                 "{} ({percent} %): no heart mesh (the heart stage is not done)",
@@ -438,6 +428,7 @@ pub(crate) fn patient_cycles(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::StageState;
 
     #[test]
     fn the_lumen_area_of_the_template_annulus_is_that_of_its_23_mm_ring() {

@@ -146,15 +146,7 @@ pub fn collect(s: &StudyInput, opts: &ChamferOptions) -> StudyFacts {
     let times: Vec<f64> = s.stages.iter().filter_map(|st| st.duration_s).collect();
     facts.total_s = (!times.is_empty()).then(|| times.iter().sum());
     let mut failed_stages = stage_states(&mut facts, s);
-    let done = |stage: &str| {
-        s.stages
-            .iter()
-            .find(|st| st.stage == stage)
-            .and_then(|st| match &st.state {
-                StageState::Done { dir } => Some(dir.clone()),
-                _ => None,
-            })
-    };
+    let done = |stage: &str| s.done_dir(stage).map(Path::to_path_buf);
 
     if let Some(dir) = done("heart") {
         heart_facts(&mut facts, &dir, s, opts);

@@ -72,6 +72,19 @@ pub struct StudyInput {
     pub stages: Vec<StageInput>,
 }
 
+impl StudyInput {
+    /// The output directory of `stage` when it is done.
+    pub fn done_dir(&self, stage: &str) -> Option<&Path> {
+        self.stages
+            .iter()
+            .find(|st| st.stage == stage)
+            .and_then(|st| match &st.state {
+                StageState::Done { dir } => Some(dir.as_path()),
+                _ => None,
+            })
+    }
+}
+
 /// One study × stage.
 #[derive(Debug, Clone)]
 pub struct StageInput {
