@@ -48,6 +48,24 @@ pub struct QcParams {
     /// 80–160 HU; the bounds allow partial volume with the cavity and wall noise, but refuse a
     /// "myocardium" inside the contrast blood pool (≥ 250 HU) or in fat or lung (< 0 HU).
     pub myocardium_median_hu: [f64; 2],
+    /// An aortic wall element lies "in a bright region" when the HU at its centroid exceeds
+    /// the lumen points' median by this factor: brighter than the root's own contrast blood,
+    /// which an aortic wall (soft tissue, ~40–100 HU, raised by partial volume with the lumen
+    /// at most to the lumen's HU) never is, but a neighbouring vessel full of undiluted
+    /// contrast (the superior vena cava carries it at up to ~1,500 HU in the arterial phase)
+    /// or calcium is. 1.3 is 90–150 HU above a 300–500 HU lumen: above the lumen's own
+    /// variation (noise σ 10–60 HU, a slow gradient along the aorta).
+    pub bright_wall_factor: f64,
+    /// Warn when more of the aortic wall's elements (fraction 0–1) lie in a bright region.
+    pub warn_wall_in_bright: f64,
+    /// Fail when more of the aortic wall's elements (fraction 0–1) lie in a bright region:
+    /// the wall runs through a contrast-filled neighbour (issue 24: the superior vena cava,
+    /// 3–11 mm from the true wall, on realistic phantoms). Calcium does not explain that much:
+    /// 5 % of the template's wall is ~1,450 mm³, about the *whole* valve's calcium in severe
+    /// aortic stenosis at mean + 2 SD (603 ± 398 mm³ by micro-CT of 35 excised valves, Qatar
+    /// Foundation Annual Research Forum, Heart Valve proceedings 2012), and most of a valve's
+    /// calcium lies on its leaflets, not the wall.
+    pub max_wall_in_bright: f64,
     /// At least this fraction (0–1) of the sample points must lie inside the scan.
     pub min_inside_scan: f64,
     /// Run the image gates (off only for meshes without a CT, e.g. template checks).
@@ -66,6 +84,9 @@ impl Default for QcParams {
             edge_contrast_hu: 100.0,
             min_wall_on_edge: 0.5,
             myocardium_median_hu: [0.0, 250.0],
+            bright_wall_factor: 1.3,
+            warn_wall_in_bright: 0.02,
+            max_wall_in_bright: 0.05,
             min_inside_scan: 0.9,
             image_gates: true,
         }

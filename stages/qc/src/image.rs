@@ -11,6 +11,7 @@
 //! - **Outside points**: the same hexes, [`OUTSIDE_DISTANCE_MM`] outside the lumen surface,
 //!   i.e. past a wall of up to ~2 mm (adult aortic-root wall thickness is 1.5–2.5 mm) into the
 //!   tissue around the root.
+//! - **Wall points**: the centroid of every aortic wall element.
 //! - **Myocardium points**: the centroid of every LV element.
 //!
 //! An aortic wall "sits on the lumen edge" at a hex when its lumen point is contrast-bright
@@ -18,6 +19,12 @@
 //! wall separates opacified blood from darker tissue there. Around the real root the outside
 //! is not dark everywhere (the left atrium behind it, a contrast-filled RVOT in front, the
 //! coronary ostia), so the gate asks for a fraction of the hexes, not all.
+//!
+//! A wall point "lies in a bright region" when it is brighter than the lumen's median by
+//! `bright_wall_factor`: the wall runs through a vessel or chamber of denser contrast than the
+//! root (the superior vena cava), or through calcium. The edge gate does not see this where
+//! the rest of the wall fits: on realistic phantoms whose wall crossed the superior vena cava
+//! 3–11 mm from the true wall, 69–83 % of the wall still sat on the lumen edge.
 
 use serde::{Deserialize, Serialize};
 use tavr_mesh::{Mesh, hex_thickness};
@@ -42,6 +49,10 @@ pub struct ImageChecks {
     pub outside_median_hu: f64,
     /// Fraction (0–1) of the lumen-layer hexes where the wall sits on the lumen edge.
     pub wall_on_edge_fraction: f64,
+    /// Fraction (0–1) of the aortic wall's elements inside the scan whose centroid lies in a
+    /// region brighter than the lumen (module docs; absent in qc.json before qc version 3).
+    #[serde(default)]
+    pub wall_in_bright_fraction: f64,
     /// LV element centroids inside the scan.
     pub myocardium_samples: usize,
     /// Median HU at the LV element centroids.
@@ -61,6 +72,12 @@ fn median(mut v: Vec<f64>) -> f64 {
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
     }
+}
+
+fn centroid(mesh: &Mesh, e: u32) -> [f64; 3] {
+    let n = mesh.elements[e as usize].nodes();
+    let k = n.len() as f64;
+    [0, 1, 2].map(|a| n.iter().map(|&i| mesh.nodes[i as usize][a]).sum::<f64>() / k)
 }
 
 /// Samples `ct` where `mesh` (world RAS mm) puts the aortic lumen, wall and LV myocardium.
@@ -93,29 +110,39 @@ pub fn measure(mesh: &Mesh, ct: &Volume, params: &QcParams) -> Option<ImageCheck
             on_edge += (i >= params.lumen_min_hu && i - o >= params.edge_contrast_hu) as usize;
         }
     }
+    let mut wall = Vec::new();
+    for e in mesh.component_elements(aorta) {
+        total += 1;
+        if let Some(h) = sampler.at(centroid(mesh, e)) {
+            inside += 1;
+            wall.push(h);
+        }
+    }
     let mut myo = Vec::new();
     if let Some(lv) = mesh.component_index("LV") {
         for e in mesh.component_elements(lv) {
-            let el = &mesh.elements[e as usize];
-            let n = el.nodes();
-            let k = n.len() as f64;
-            let c =
-                [0, 1, 2].map(|a| n.iter().map(|&i| mesh.nodes[i as usize][a]).sum::<f64>() / k);
             total += 1;
-            if let Some(h) = sampler.at(c) {
+            if let Some(h) = sampler.at(centroid(mesh, e)) {
                 inside += 1;
                 myo.push(h);
             }
         }
     }
+    let lumen_median_hu = median(lumen.clone());
+    let bright = params.bright_wall_factor * lumen_median_hu;
     Some(ImageChecks {
         lumen_samples: lumen.len(),
-        lumen_median_hu: median(lumen),
+        lumen_median_hu,
         outside_median_hu: median(outside),
         wall_on_edge_fraction: if pairs > 0 {
             on_edge as f64 / pairs as f64
         } else {
             0.0
+        },
+        wall_in_bright_fraction: if wall.is_empty() || !bright.is_finite() {
+            0.0
+        } else {
+            wall.iter().filter(|&&h| h > bright).count() as f64 / wall.len() as f64
         },
         myocardium_samples: myo.len(),
         myocardium_median_hu: median(myo),
@@ -157,6 +184,24 @@ pub fn gates(m: &ImageChecks, params: &QcParams, v: &mut Verdict) {
             100.0 * params.min_wall_on_edge,
             m.lumen_median_hu,
             m.outside_median_hu
+        ));
+    }
+    let bright = format!(
+        "{:.1} % of the aortic wall's elements lie in a region brighter than the lumen \
+         (> {:.0} HU, {} × its median)",
+        100.0 * m.wall_in_bright_fraction,
+        params.bright_wall_factor * m.lumen_median_hu,
+        params.bright_wall_factor
+    );
+    if m.wall_in_bright_fraction > params.max_wall_in_bright {
+        v.fail(format!(
+            "{bright}: the wall runs through a contrast-filled vessel or chamber beside the root \
+             (at most {:.0} % may, as calcium)",
+            100.0 * params.max_wall_in_bright
+        ));
+    } else if m.wall_in_bright_fraction > params.warn_wall_in_bright {
+        v.warn(format!(
+            "{bright}: calcium, or the wall crossing a neighbouring vessel; check the mesh there"
         ));
     }
     let [lo, hi] = params.myocardium_median_hu;

@@ -15,9 +15,11 @@ use crate::mesh_checks::{self, Annulus, LandmarkPositions, ThicknessChange};
 pub use crate::gate::{QcParams, Verdict};
 
 /// Stage version (bump when the computation changes). 2: plausibility and image gates.
-pub const VERSION: u32 = 2;
-/// `qc.json` format version. 2: `image`, thickness change gate, annulus gate.
-pub const RECORD_FORMAT: u32 = 2;
+/// 3: the aortic wall in a region brighter than the lumen (`image.wall_in_bright_fraction`).
+pub const VERSION: u32 = 3;
+/// `qc.json` format version. 2: `image`, thickness change gate, annulus gate. 3:
+/// `image.wall_in_bright_fraction`.
+pub const RECORD_FORMAT: u32 = 3;
 /// The file the stage writes into its output directory.
 pub const QC_JSON: &str = "qc.json";
 
