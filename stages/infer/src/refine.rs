@@ -46,6 +46,18 @@
 //!    counts only where the scan supports it: ≥ `lumen_min_hu` 1.5 mm inside it and at least
 //!    `edge_contrast_hu` darker 1.5 mm outside (the same two facts the `qc` stage's
 //!    "wall on the lumen edge" gate tests, there on the final mesh).
+//!    **Bright neighbours** (`bright_factor`, 0 turns this off): a region brighter than
+//!    `bright_factor` times the lumen's median HU (1.5 mm inside the lumen-surface nodes) holds
+//!    a neighbour's denser contrast, not the root's blood: the superior vena cava beside the
+//!    ascending aorta carries undiluted contrast at up to ~1,500 HU in the arterial phase. An
+//!    edge whose inner side is that bright is not taken. A node that lies inside such a
+//!    region (at the node and `bright_depth_mm` further out, so a vessel rather than a
+//!    calcium nodule) is where the net ran the wall through the neighbour; the search
+//!    (±`search_mm`) cannot leave it, so it looks inward instead, up to `bright_reach_mm`,
+//!    for the nearest point where the root's blood (contrast, not that bright) lies 1.5 mm
+//!    inside and tissue `edge_contrast_hu` darker 1.5 mm outside. On the 8 held-out
+//!    realistic phantoms this took the aortic wall's Chamfer distance from 1.105 to 0.797 mm
+//!    (phantoms whose wall crossed the vena cava: 0.80/1.54/1.42 → 0.45/0.52/0.50; MODEL.md).
 //! 2. **Field.** The edge displacements `dᵢ = sᵢ·nᵢ` are spread to every node `x` by a
 //!    normalised Gaussian kernel (Nadaraya–Watson regression):
 //!    `u(x) = Σᵢ K(x−xᵢ)·dᵢ / (Σᵢ K(x−xᵢ) + κ)`, `K(r) = exp(−|r|²/2σ²)`, σ = `smooth_mm`.
@@ -119,6 +131,18 @@ pub struct RefineParams {
     /// No step may push an element's scaled Jacobian below this (or below its value before the
     /// step, if that is lower); default 0.1, above `qc`'s 0.05 failure bound.
     pub min_scaled_jacobian: f64,
+    /// A region brighter than this factor times the lumen's median HU is a neighbour's denser
+    /// contrast, not the root's blood (default 1.3, the `qc` stage's `bright_wall_factor` and
+    /// its source; 0 turns the rule off): its edges are not taken for the root's, and a node
+    /// inside it looks inward for the root's edge (module docs, step 1).
+    pub bright_factor: f64,
+    /// How far inward a node inside a bright region looks for the root's edge (mm; default
+    /// 12: on realistic phantoms the wall crossed the superior vena cava 3–11 mm from the
+    /// true wall).
+    pub bright_reach_mm: f64,
+    /// A node counts as inside a bright region only if the scan is bright this far outward
+    /// too (mm; default 3): inside a vessel, not on a calcium nodule of a few mm.
+    pub bright_depth_mm: f64,
 }
 
 impl Default for RefineParams {
@@ -135,6 +159,9 @@ impl Default for RefineParams {
             lumen_min_hu: 150.0,
             edge_contrast_hu: 100.0,
             min_scaled_jacobian: 0.1,
+            bright_factor: 1.3,
+            bright_reach_mm: 12.0,
+            bright_depth_mm: 3.0,
         }
     }
 }
@@ -181,6 +208,24 @@ impl RefineParams {
         if !self.lumen_min_hu.is_finite() {
             return Err("heart.refine.lumen_min_hu must be a number".into());
         }
+        if !(self.bright_factor == 0.0
+            || (self.bright_factor.is_finite() && self.bright_factor >= 1.0))
+        {
+            return Err(format!(
+                "heart.refine.bright_factor must be 0 (off) or a number ≥ 1, got {}",
+                self.bright_factor
+            ));
+        }
+        for (name, v) in [
+            ("bright_reach_mm", self.bright_reach_mm),
+            ("bright_depth_mm", self.bright_depth_mm),
+        ] {
+            if !(v.is_finite() && (0.0..=30.0).contains(&v)) {
+                return Err(format!(
+                    "heart.refine.{name} must be a number from 0 to 30, got {v}"
+                ));
+            }
+        }
         if self.iterations > 20 {
             return Err(format!(
                 "heart.refine.iterations must be at most 20, got {}",
@@ -223,6 +268,10 @@ pub struct RefineRecord {
     pub lumen_nodes: usize,
     /// Per iteration: the fraction of them with an edge the scan supports.
     pub edge_fraction: Vec<f64>,
+    /// Per iteration: how many of those edges a node inside a bright region found by looking
+    /// inward (module docs, step 1; absent in records before heart stage version 4).
+    #[serde(default)]
+    pub inward_edges: Vec<usize>,
     /// Per iteration: the step length applied (1, ½, ¼, …; 0 when dropped).
     pub step: Vec<f64>,
     /// Mean and largest total move of a lumen-surface node (mm).
@@ -265,8 +314,73 @@ fn lumen_nodes(mesh: &Mesh) -> Option<Vec<(u32, [f64; 3])>> {
     (!out.is_empty()).then_some(out)
 }
 
-/// The edge offset along `n` from `x`, or `None` where the scan shows no blood → wall edge.
-fn find_edge(s: &WorldSampler<'_>, x: [f64; 3], n: [f64; 3], p: &RefineParams) -> Option<f64> {
+/// The HU above which a region is brighter than the root's blood: `bright_factor` times the
+/// median over lumen-surface nodes of the HU 1.5 mm inside them, where that is contrast blood
+/// (≥ `lumen_min_hu`); infinite when the rule is off or no node has blood inside.
+fn bright_hu(
+    s: &WorldSampler<'_>,
+    mesh: &Mesh,
+    lumen: &[(u32, [f64; 3])],
+    p: &RefineParams,
+) -> f64 {
+    if p.bright_factor <= 0.0 {
+        return f64::INFINITY;
+    }
+    let mut v: Vec<f64> = lumen
+        .iter()
+        .filter_map(|&(i, n)| s.at(add(mesh.nodes[i as usize], n, -SIDE_MM)))
+        .filter(|&h| h >= p.lumen_min_hu)
+        .collect();
+    v.sort_unstable_by(f64::total_cmp);
+    v.get(v.len() / 2)
+        .map_or(f64::INFINITY, |m| p.bright_factor * m)
+}
+
+/// Whether the lumen-surface node `x` (normal `n`) lies inside a region brighter than
+/// `bright` HU, at `x` and `bright_depth_mm` further out (module docs, step 1).
+fn in_bright_region(
+    s: &WorldSampler<'_>,
+    x: [f64; 3],
+    n: [f64; 3],
+    p: &RefineParams,
+    bright: f64,
+) -> bool {
+    let at = |d: f64| s.at(add(x, n, d)).is_some_and(|h| h > bright);
+    p.bright_reach_mm > 0.0 && at(0.0) && at(p.bright_depth_mm)
+}
+
+/// For a node inside a bright region: the nearest offset inward (≤ 0, up to `bright_reach_mm`)
+/// where the root's blood (contrast, but not brighter than `bright`) meets darker tissue
+/// outward, or `None`.
+fn inward_edge(
+    s: &WorldSampler<'_>,
+    x: [f64; 3],
+    n: [f64; 3],
+    p: &RefineParams,
+    bright: f64,
+) -> Option<f64> {
+    let steps = (p.bright_reach_mm / PROFILE_STEP_MM).round() as i64;
+    (0..=steps)
+        .map(|k| -(k as f64) * PROFILE_STEP_MM)
+        .find(
+            |&t| match (s.at(add(x, n, t - SIDE_MM)), s.at(add(x, n, t + SIDE_MM))) {
+                (Some(i), Some(o)) => {
+                    i >= p.lumen_min_hu && i <= bright && i - o >= p.edge_contrast_hu
+                }
+                _ => false,
+            },
+        )
+}
+
+/// The edge offset along `n` from `x`, or `None` where the scan shows no blood → wall edge
+/// (an edge whose inner side is brighter than `bright` HU is a neighbour's, not the root's).
+fn find_edge(
+    s: &WorldSampler<'_>,
+    x: [f64; 3],
+    n: [f64; 3],
+    p: &RefineParams,
+    bright: f64,
+) -> Option<f64> {
     let steps = (p.search_mm / PROFILE_STEP_MM).round() as i64;
     let sigma = p.search_mm / 2.0;
     let mut best: Option<(f64, f64)> = None;
@@ -290,7 +404,7 @@ fn find_edge(s: &WorldSampler<'_>, x: [f64; 3], n: [f64; 3], p: &RefineParams) -
     let (_, t) = best?;
     let inner = s.at(add(x, n, t - SIDE_MM))?;
     let outer = s.at(add(x, n, t + SIDE_MM))?;
-    (inner >= p.lumen_min_hu && inner - outer >= p.edge_contrast_hu).then_some(t)
+    (inner >= p.lumen_min_hu && inner - outer >= p.edge_contrast_hu && inner <= bright).then_some(t)
 }
 
 /// The pre-alignment (module docs): the best similarity `x ↦ c + s·(x − c) + t` (`c` the lumen
@@ -611,6 +725,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         lv_fit: None,
         lumen_nodes: 0,
         edge_fraction: Vec::new(),
+        inward_edges: Vec::new(),
         step: Vec::new(),
         lumen_mean_move_mm: 0.0,
         lumen_max_move_mm: 0.0,
@@ -645,13 +760,22 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
         rec.lumen_nodes = lumen.len();
         use rayon::prelude::*;
-        let edges: Vec<([f64; 3], [f64; 3])> = lumen
+        let bright = bright_hu(&sampler, mesh, &lumen, p);
+        // (position, edge displacement, found by the inward search)
+        let edges: Vec<([f64; 3], [f64; 3], bool)> = lumen
             .par_iter()
             .filter_map(|&(i, n)| {
                 let x = mesh.nodes[i as usize];
-                find_edge(&sampler, x, n, p).map(|t| (x, [t * n[0], t * n[1], t * n[2]]))
+                let inward = in_bright_region(&sampler, x, n, p, bright);
+                let t = if inward {
+                    inward_edge(&sampler, x, n, p, bright)
+                } else {
+                    find_edge(&sampler, x, n, p, bright)
+                };
+                t.map(|t| (x, [t * n[0], t * n[1], t * n[2]], inward))
             })
             .collect();
+        rec.inward_edges.push(edges.iter().filter(|e| e.2).count());
         rec.edge_fraction
             .push(edges.len() as f64 / lumen.len() as f64);
         if edges.is_empty() {
@@ -667,7 +791,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             .par_iter()
             .map(|&x| {
                 let (mut w, mut u) = (0.0, [0.0; 3]);
-                for &(xi, di) in &edges {
+                for &(xi, di, _) in &edges {
                     let r2 = dist2(x, xi);
                     if r2 > cutoff2 {
                         continue;
@@ -805,6 +929,80 @@ mod tests {
         let mut m = tube(13.0);
         let rec = refine(&mut m, &ct, &RefineParams::default()).expect("refine");
         assert!(rec.lumen_max_move_mm < 0.25, "{rec:?}");
+    }
+
+    #[test]
+    fn a_wall_run_through_a_brighter_vessel_comes_back_to_the_root() {
+        // A 13 mm lumen at 400 HU, and beside it a vessel of undiluted contrast (1,200 HU,
+        // beyond x = 16.5 mm: 3.5 mm of tissue between). The net ran a stretch of the wall
+        // 6 mm out, into the vessel (a radial bump about +x, σ 0.8 rad).
+        let mut ct = scan(13.0);
+        let dims = ct.dims;
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let p = ct.voxel_to_world([i as f64, j as f64, k as f64]);
+                    if p[0] >= 16.5 {
+                        let n = ct.index(i, j, k);
+                        ct.data[n] = 1200.0;
+                    }
+                }
+            }
+        }
+        let bumped = || {
+            let mut m = tube(13.0);
+            for x in &mut m.nodes {
+                let a = x[1].atan2(x[0]);
+                let r = x[0].hypot(x[1]);
+                let s = (r + 6.0 * (-a * a / (2.0 * 0.8 * 0.8)).exp()) / r;
+                x[0] *= s;
+                x[1] *= s;
+            }
+            m
+        };
+        // The lumen node straight out on +x (the bump's top), and its radius.
+        let top = |m: &Mesh| {
+            lumen_nodes(m)
+                .expect("lumen nodes")
+                .iter()
+                .map(|&(i, _)| m.nodes[i as usize])
+                .filter(|x| x[1].abs() < 0.5 && x[0] > 0.0)
+                .map(|x| x[0])
+                .fold(0.0, f64::max)
+        };
+        // One iteration: the flanks' edges alone pull the top back by 2 mm (19 → 17); the
+        // nodes inside the vessel, looking inward, take it twice as far.
+        let once = |bright_factor| {
+            let mut m = bumped();
+            let p = RefineParams {
+                bright_factor,
+                align_mm: 0.0,
+                iterations: 1,
+                ..RefineParams::default()
+            };
+            let rec = refine(&mut m, &ct, &p).expect("refine");
+            (top(&m), rec)
+        };
+        let (without, _) = once(0.0);
+        let (with, rec) = once(1.3);
+        assert!(rec.inward_edges[0] > 0, "{rec:?}");
+        assert!(
+            with < without - 1.5,
+            "top at {with} mm with the rule, {without} without"
+        );
+        // The default three iterations put it on the root's edge.
+        let mut m = bumped();
+        let p = RefineParams {
+            align_mm: 0.0,
+            ..RefineParams::default()
+        };
+        let rec = refine(&mut m, &ct, &p).expect("refine");
+        assert!(
+            (top(&m) - 13.0).abs() < 0.5,
+            "top at {} mm, root at 13 ({rec:?})",
+            top(&m)
+        );
+        assert!(scaled_jacobians(&m).iter().all(|&sj| sj > 0.0));
     }
 
     #[test]
@@ -1005,6 +1203,20 @@ mod tests {
             p.validate()
                 .expect_err("refused")
                 .contains("heart.refine.smooth_mm")
+        );
+        let p = RefineParams {
+            bright_factor: 0.5,
+            ..RefineParams::default()
+        };
+        assert!(p.validate().expect_err("refused").contains("bright_factor"));
+        let p = RefineParams {
+            bright_reach_mm: -1.0,
+            ..RefineParams::default()
+        };
+        assert!(
+            p.validate()
+                .expect_err("refused")
+                .contains("bright_reach_mm")
         );
     }
 }
