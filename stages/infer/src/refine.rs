@@ -336,75 +336,83 @@ fn bright_hu(
         .map_or(f64::INFINITY, |m| p.bright_factor * m)
 }
 
-/// Whether the lumen-surface node `x` (normal `n`) lies inside a region brighter than
-/// `bright` HU, at `x` and `bright_depth_mm` further out (module docs, step 1).
-fn in_bright_region(
-    s: &WorldSampler<'_>,
-    x: [f64; 3],
-    n: [f64; 3],
-    p: &RefineParams,
+/// The edge searches of one iteration: the scan, the parameters and the HU above which a
+/// region is a brighter neighbour's ([`bright_hu`]).
+struct Probe<'a> {
+    s: &'a WorldSampler<'a>,
+    p: &'a RefineParams,
     bright: f64,
-) -> bool {
-    let at = |d: f64| s.at(add(x, n, d)).is_some_and(|h| h > bright);
-    p.bright_reach_mm > 0.0 && at(0.0) && at(p.bright_depth_mm)
 }
 
-/// For a node inside a bright region: the nearest offset inward (≤ 0, up to `bright_reach_mm`)
-/// where the root's blood (contrast, but not brighter than `bright`) meets darker tissue
-/// outward, or `None`.
-fn inward_edge(
-    s: &WorldSampler<'_>,
-    x: [f64; 3],
-    n: [f64; 3],
-    p: &RefineParams,
-    bright: f64,
-) -> Option<f64> {
-    let steps = (p.bright_reach_mm / PROFILE_STEP_MM).round() as i64;
-    (0..=steps)
-        .map(|k| -(k as f64) * PROFILE_STEP_MM)
-        .find(
-            |&t| match (s.at(add(x, n, t - SIDE_MM)), s.at(add(x, n, t + SIDE_MM))) {
-                (Some(i), Some(o)) => {
-                    i >= p.lumen_min_hu && i <= bright && i - o >= p.edge_contrast_hu
-                }
-                _ => false,
-            },
-        )
-}
+impl Probe<'_> {
+    /// The HU `d` mm along `n` from `x`.
+    fn at(&self, x: [f64; 3], n: [f64; 3], d: f64) -> Option<f64> {
+        self.s.at(add(x, n, d))
+    }
 
-/// The edge offset along `n` from `x`, or `None` where the scan shows no blood → wall edge
-/// (an edge whose inner side is brighter than `bright` HU is a neighbour's, not the root's).
-fn find_edge(
-    s: &WorldSampler<'_>,
-    x: [f64; 3],
-    n: [f64; 3],
-    p: &RefineParams,
-    bright: f64,
-) -> Option<f64> {
-    let steps = (p.search_mm / PROFILE_STEP_MM).round() as i64;
-    let sigma = p.search_mm / 2.0;
-    let mut best: Option<(f64, f64)> = None;
-    for k in -steps..=steps {
-        let t = k as f64 * PROFILE_STEP_MM;
-        let (Some(a), Some(b)) = (
-            s.at(add(x, n, t - PROFILE_STEP_MM)),
-            s.at(add(x, n, t + PROFILE_STEP_MM)),
-        ) else {
-            continue;
-        };
-        let drop = (a - b) / (2.0 * PROFILE_STEP_MM);
-        if drop <= 0.0 {
-            continue;
-        }
-        let score = drop * (-(t * t) / (2.0 * sigma * sigma)).exp();
-        if best.is_none_or(|(bs, _)| score > bs) {
-            best = Some((score, t));
+    /// Whether `inner` → `outer` (HU 1.5 mm either side) is the root's blood → wall edge:
+    /// contrast blood, not brighter than a neighbour's, over tissue `edge_contrast_hu` darker.
+    fn root_edge(&self, inner: f64, outer: f64) -> bool {
+        inner >= self.p.lumen_min_hu
+            && inner <= self.bright
+            && inner - outer >= self.p.edge_contrast_hu
+    }
+
+    /// The edge offset along `n` for the lumen-surface node `x`, and whether it was looked for
+    /// inward from inside a bright region (module docs, step 1); `None` where the scan shows
+    /// no edge of the root.
+    fn edge(&self, x: [f64; 3], n: [f64; 3]) -> Option<(f64, bool)> {
+        let bright_at = |d: f64| self.at(x, n, d).is_some_and(|h| h > self.bright);
+        if self.p.bright_reach_mm > 0.0 && bright_at(0.0) && bright_at(self.p.bright_depth_mm) {
+            self.inward_edge(x, n).map(|t| (t, true))
+        } else {
+            self.steepest_edge(x, n).map(|t| (t, false))
         }
     }
-    let (_, t) = best?;
-    let inner = s.at(add(x, n, t - SIDE_MM))?;
-    let outer = s.at(add(x, n, t + SIDE_MM))?;
-    (inner >= p.lumen_min_hu && inner - outer >= p.edge_contrast_hu && inner <= bright).then_some(t)
+
+    /// For a node inside a bright region: the nearest offset inward (≤ 0, up to
+    /// `bright_reach_mm`) at which the root's edge lies.
+    fn inward_edge(&self, x: [f64; 3], n: [f64; 3]) -> Option<f64> {
+        let steps = (self.p.bright_reach_mm / PROFILE_STEP_MM).round() as i64;
+        (0..=steps)
+            .map(|k| -(k as f64) * PROFILE_STEP_MM)
+            .find(
+                |&t| match (self.at(x, n, t - SIDE_MM), self.at(x, n, t + SIDE_MM)) {
+                    (Some(i), Some(o)) => self.root_edge(i, o),
+                    _ => false,
+                },
+            )
+    }
+
+    /// The offset within ±`search_mm` where the profile falls fastest, weighted towards the
+    /// node (module docs, step 1), if it is the root's edge.
+    fn steepest_edge(&self, x: [f64; 3], n: [f64; 3]) -> Option<f64> {
+        let search = self.p.search_mm;
+        let steps = (search / PROFILE_STEP_MM).round() as i64;
+        let sigma = search / 2.0;
+        let mut best: Option<(f64, f64)> = None;
+        for k in -steps..=steps {
+            let t = k as f64 * PROFILE_STEP_MM;
+            let (Some(a), Some(b)) = (
+                self.at(x, n, t - PROFILE_STEP_MM),
+                self.at(x, n, t + PROFILE_STEP_MM),
+            ) else {
+                continue;
+            };
+            let drop = (a - b) / (2.0 * PROFILE_STEP_MM);
+            if drop <= 0.0 {
+                continue;
+            }
+            let score = drop * (-(t * t) / (2.0 * sigma * sigma)).exp();
+            if best.is_none_or(|(bs, _)| score > bs) {
+                best = Some((score, t));
+            }
+        }
+        let (_, t) = best?;
+        let inner = self.at(x, n, t - SIDE_MM)?;
+        let outer = self.at(x, n, t + SIDE_MM)?;
+        self.root_edge(inner, outer).then_some(t)
+    }
 }
 
 /// The pre-alignment (module docs): the best similarity `x ↦ c + s·(x − c) + t` (`c` the lumen
@@ -760,19 +768,18 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
         rec.lumen_nodes = lumen.len();
         use rayon::prelude::*;
-        let bright = bright_hu(&sampler, mesh, &lumen, p);
+        let probe = Probe {
+            s: &sampler,
+            p,
+            bright: bright_hu(&sampler, mesh, &lumen, p),
+        };
         // (position, edge displacement, found by the inward search)
         let edges: Vec<([f64; 3], [f64; 3], bool)> = lumen
             .par_iter()
             .filter_map(|&(i, n)| {
                 let x = mesh.nodes[i as usize];
-                let inward = in_bright_region(&sampler, x, n, p, bright);
-                let t = if inward {
-                    inward_edge(&sampler, x, n, p, bright)
-                } else {
-                    find_edge(&sampler, x, n, p, bright)
-                };
-                t.map(|t| (x, [t * n[0], t * n[1], t * n[2]], inward))
+                let (t, inward) = probe.edge(x, n)?;
+                Some((x, [t * n[0], t * n[1], t * n[2]], inward))
             })
             .collect();
         rec.inward_edges.push(edges.iter().filter(|e| e.2).count());
