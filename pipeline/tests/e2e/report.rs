@@ -86,7 +86,7 @@ fn report_flags_failed_studies_and_renders_in_chromium() {
     // the count must agree with the rows.
     let page = out.join("work/runs/latest/report.html");
     let html = std::fs::read_to_string(&page).expect("report.html");
-    let amber = usize::from(section(&html, "phantom-000").contains("⚠"));
+    let amber = usize::from(section(&html, "phantom-000").contains(r#"<li class="warning">"#));
     let n = 2 + amber;
     assert!(
         stdout.contains(&format!("3 studies, {n} flagged")),
