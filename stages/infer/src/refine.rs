@@ -49,7 +49,8 @@
 //!    **Bright neighbours** (`bright_factor`, 0 turns this off): a region brighter than
 //!    `bright_factor` times the lumen's median HU (1.5 mm inside the lumen-surface nodes) holds
 //!    a neighbour's denser contrast, not the root's blood: the superior vena cava beside the
-//!    ascending aorta carries undiluted contrast at up to ~1,500 HU in the arterial phase. An
+//!    ascending aorta carries the arm vein's undiluted contrast (median 1,334 HU beside a
+//!    466 HU root on the public real CTA of issue 24; the `qc` stage's bright-wall gate). An
 //!    edge whose inner side is that bright is not taken. A node that lies inside such a
 //!    region (at the node and `bright_depth_mm` further out, so a vessel rather than a
 //!    calcium nodule) is where the net ran the wall through the neighbour; the search
