@@ -193,13 +193,16 @@ pub fn gates(m: &ImageChecks, params: &QcParams, v: &mut Verdict) {
         params.bright_wall_factor * m.lumen_median_hu,
         params.bright_wall_factor
     );
-    if m.wall_in_bright_fraction > params.max_wall_in_bright {
+    // Only against a contrast-filled lumen (the lumen gate above refuses the rest): "brighter
+    // than unenhanced blood" says nothing about a neighbour.
+    let contrast = m.lumen_median_hu >= params.lumen_min_hu;
+    if contrast && m.wall_in_bright_fraction > params.max_wall_in_bright {
         v.fail(format!(
             "{bright}: the wall runs through a contrast-filled vessel or chamber beside the root \
              (at most {:.0} % may, as calcium)",
             100.0 * params.max_wall_in_bright
         ));
-    } else if m.wall_in_bright_fraction > params.warn_wall_in_bright {
+    } else if contrast && m.wall_in_bright_fraction > params.warn_wall_in_bright {
         v.warn(format!(
             "{bright}: calcium, or the wall crossing a neighbouring vessel; check the mesh there"
         ));

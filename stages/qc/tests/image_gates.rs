@@ -85,6 +85,16 @@ fn an_unenhanced_scan_fails_the_lumen_gate() {
         "{:?}",
         r.failures
     );
+    // Brighter than unenhanced blood is no neighbour's contrast: no bright-wall flag.
+    assert!(
+        !r.failures
+            .iter()
+            .chain(&r.warnings)
+            .any(|f| f.contains("brighter than the lumen")),
+        "{:?} {:?}",
+        r.failures,
+        r.warnings
+    );
 }
 
 #[test]
