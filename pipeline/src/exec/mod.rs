@@ -155,6 +155,25 @@ pub fn execute(
 }
 
 /// Settles job `i`: records its outcome and reports it.
+/// Settles job `i` as skipped because its upstream stage `up` did not finish.
+fn skip_after(
+    plan: &Plan,
+    on_event: &mut dyn FnMut(ExecEvent<'_>),
+    i: usize,
+    up: &str,
+    outcomes: &mut [Option<Outcome>],
+) {
+    let reason = format!("upstream `{up}` did not finish");
+    settle(
+        plan,
+        on_event,
+        i,
+        Status::Skipped { reason },
+        None,
+        outcomes,
+    );
+}
+
 fn settle(
     plan: &Plan,
     on_event: &mut dyn FnMut(ExecEvent<'_>),
@@ -213,16 +232,7 @@ fn first_pass(
                 });
         // A job to run, or blocked, whose upstream failed or was skipped: skipped itself.
         if let Some(up) = upstream_bad {
-            settle(
-                plan,
-                on_event,
-                i,
-                Status::Skipped {
-                    reason: format!("upstream `{up}` did not finish"),
-                },
-                None,
-                outcomes,
-            );
+            skip_after(plan, on_event, i, up, outcomes);
             continue;
         }
         match &job.action {
@@ -292,16 +302,7 @@ fn skip_downstream(
                 .find(|&&d| doomed[d])
                 .map(|&d| plan.jobs[d].stage)
                 .unwrap_or("?");
-            settle(
-                plan,
-                on_event,
-                j,
-                Status::Skipped {
-                    reason: format!("upstream `{up}` did not finish"),
-                },
-                None,
-                outcomes,
-            );
+            skip_after(plan, on_event, j, up, outcomes);
         }
     }
 }

@@ -128,10 +128,11 @@ pub fn measure(mesh: &Mesh, ct: &Volume, params: &QcParams) -> Option<ImageCheck
             }
         }
     }
-    let lumen_median_hu = median(lumen.clone());
+    let lumen_samples = lumen.len();
+    let lumen_median_hu = median(lumen);
     let bright = params.bright_wall_factor * lumen_median_hu;
     Some(ImageChecks {
-        lumen_samples: lumen.len(),
+        lumen_samples,
         lumen_median_hu,
         outside_median_hu: median(outside),
         wall_on_edge_fraction: if pairs > 0 {

@@ -14,6 +14,8 @@ use dicom_transfer_syntax_registry::entries;
 use sha2::Digest as _;
 use tavr_volume::{ReadError, ReadOptions, Volume, read_header, read_volume};
 
+mod common;
+
 fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/dicom-jpeg2000")
 }
@@ -52,29 +54,7 @@ fn jpeg2000_sample_matches_pydicom_and_dcm2niix() {
         serde_json::from_slice(&std::fs::read(fixture().join("golden.json")).expect("golden"))
             .expect("json");
     let v = jpeg2000();
-    let dims: Vec<usize> = g["dims"]
-        .as_array()
-        .expect("dims")
-        .iter()
-        .map(|d| d.as_u64().expect("dim") as usize)
-        .collect();
-    assert_eq!(v.dims.to_vec(), dims);
-    let mut worst = 0f64;
-    for r in 0..4 {
-        for c in 0..4 {
-            let want = g["affine_ras"][r][c].as_f64().expect("affine");
-            worst = worst.max((v.affine.0[r][c] - want).abs());
-        }
-    }
-    assert!(
-        worst <= 1e-4,
-        "affine differs from the golden by {worst} mm"
-    );
-    // Every voxel is an integer HU: compare as the golden's int16 array.
-    let ints: Vec<i16> = v.data.iter().map(|&x| x as i16).collect();
-    assert!(v.data.iter().zip(&ints).all(|(&f, &i)| f == f32::from(i)));
-    let sum: i64 = ints.iter().map(|&x| i64::from(x)).sum();
-    assert_eq!(sum, g["sum"].as_i64().expect("sum"));
+    let ints = common::assert_matches_golden(v, &g, 1e-4);
     let mut sha = sha2::Sha256::new();
     for x in &ints {
         sha.update(x.to_le_bytes());

@@ -11,6 +11,8 @@ use dicom_object::{InMemDicomObject, open_file};
 use tavr_volume::dicom::{list_series, survey::survey};
 use tavr_volume::{ReadError, ReadOptions, Volume, read_volume};
 
+mod common;
+
 fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/dicom-enhanced")
 }
@@ -31,25 +33,7 @@ fn enhanced_ct_matches_the_golden_and_its_classic_series() {
         serde_json::from_slice(&std::fs::read(fixture().join("golden.json")).expect("golden"))
             .expect("json");
     let v = read(&fixture().join("enhanced"), ReadOptions::default()).expect("enhanced reads");
-    let dims: Vec<usize> = g["dims"]
-        .as_array()
-        .expect("dims")
-        .iter()
-        .map(|d| d.as_u64().expect("dim") as usize)
-        .collect();
-    assert_eq!(v.dims.to_vec(), dims);
-    let mut worst = 0f64;
-    for r in 0..4 {
-        for c in 0..4 {
-            worst =
-                worst.max((v.affine.0[r][c] - g["affine_ras"][r][c].as_f64().expect("a")).abs());
-        }
-    }
-    assert!(worst <= 1e-9, "affine differs from the golden by {worst}");
-    let ints: Vec<i16> = v.data.iter().map(|&x| x as i16).collect();
-    assert!(v.data.iter().zip(&ints).all(|(&f, &i)| f == f32::from(i)));
-    let sum: i64 = ints.iter().map(|&x| i64::from(x)).sum();
-    assert_eq!(sum, g["sum"].as_i64().expect("sum"));
+    common::assert_matches_golden(&v, &g, 1e-9);
     for p in g["voxels"].as_array().expect("voxels") {
         let ijk: Vec<usize> = (0..3).map(|a| p[a].as_u64().expect("i") as usize).collect();
         assert_eq!(
