@@ -34,7 +34,23 @@
 //! falling to 0 at [`MYO_RAMP_HU`] outside). Applied, like the pre-alignment, only on a gain of
 //! [`ALIGN_MIN_GAIN`] and when no element falls under the quality floor.
 //!
-//! Then each iteration:
+//! Then `iterations` passes for the aortic wall (steps 1–3 below), and after them as many for
+//! the **LV** (`lv_edges`): each node of the LV's own endocardium (the base surface of `LV`,
+//! normal out of the cavity) looks, by the same steepest-descent search, for the cavity's
+//! blood → myocardium edge (the aortic lumen's conditions: contrast blood 1.5 mm inside, at
+//! least `edge_contrast_hu` darker 1.5 mm outside), and each node of its epicardium (the top
+//! surface, normal out of the heart) for the myocardium → epicardial fat edge (myocardial HU,
+//! `myocardium_hu`, inside; `edge_contrast_hu` darker outside: fat is about −120 to −80 HU,
+//! Kalender, *Computed Tomography*, 3rd ed., 2011). Their field (step 2) moves the LV's own
+//! nodes only, by a weight `1 − exp(−d²/2σ²)` (`d` the distance to the nearest node of another
+//! component, σ = `smooth_mm`), so that the root the passes before placed stays where it is;
+//! its step is checked like the wall's (step 3). The LV is done last and apart because its
+//! field, spread over the LVOT, would otherwise move the root's wall off its edge (on the
+//! public real CTA of issue 24 one field for both took the wall on the lumen edge from 83 to
+//! 74 %). On the held-out phantoms this took the LV's Chamfer distance from 1.25 to 0.78 mm
+//! (old generator, 20) and from 1.86 to 1.36 mm (realistic generator, 8; MODEL.md).
+//!
+//! Each pass of the aortic wall:
 //! 1. **Edges.** Each node of the aortic wall's lumen surface (the base surface of `AORTA`,
 //!    nodes 1–4 of its base hexes) has a normal `n`, the mean thickness direction of its
 //!    hexes (out of the lumen). The CT is sampled along `x + s·n`, `s ∈ [−search, +search]`,
@@ -119,6 +135,9 @@ pub struct RefineParams {
     /// HU range of LV myocardium the LV fit aims its element centroids at (default 0–250, the
     /// `qc` stage's myocardium bounds and their source).
     pub myocardium_hu: [f64; 2],
+    /// Pull the LV's endocardium and epicardium onto the scan's edges too, in each iteration
+    /// (default on; module docs, step 1).
+    pub lv_edges: bool,
     /// Passes of edge search + field (default 3).
     pub iterations: u32,
     /// How far along each normal an edge is looked for, either way (mm; default 3).
@@ -154,6 +173,7 @@ impl Default for RefineParams {
             align_scale: 0.3,
             align_lv: true,
             myocardium_hu: [0.0, 250.0],
+            lv_edges: true,
             iterations: 3,
             search_mm: 3.0,
             smooth_mm: 5.0,
@@ -269,6 +289,17 @@ pub struct RefineRecord {
     pub lumen_nodes: usize,
     /// Per iteration: the fraction of them with an edge the scan supports.
     pub edge_fraction: Vec<f64>,
+    /// Nodes of the LV's endocardium and epicardium searched for edges (0 with `lv_edges`
+    /// off or no LV; absent in records before heart stage version 5).
+    #[serde(default)]
+    pub lv_nodes: usize,
+    /// Per iteration: the fraction of them with an edge the scan supports.
+    #[serde(default)]
+    pub lv_edge_fraction: Vec<f64>,
+    /// Per iteration: the step length applied to the LV edges' field (1, ½, …; 0 when
+    /// dropped).
+    #[serde(default)]
+    pub lv_step: Vec<f64>,
     /// Per iteration: how many of those edges a node inside a bright region found by looking
     /// inward (module docs, step 1; absent in records before heart stage version 4).
     #[serde(default)]
@@ -294,25 +325,64 @@ pub enum Skip {
 /// Lumen-surface nodes of the aortic wall with their unit normals (out of the lumen).
 fn lumen_nodes(mesh: &Mesh) -> Option<Vec<(u32, [f64; 3])>> {
     let aorta = mesh.component_index("AORTA")?;
+    let out = layer_nodes(mesh, &mesh.base_hexes(aorta), 0);
+    (!out.is_empty()).then_some(out)
+}
+
+/// The nodes `first..first + 4` of the hexes `hexes` (their bottom or top face) with unit
+/// normals: the mean thickness direction (nodes 1–4 → 5–8) of the hexes they belong to.
+fn layer_nodes(mesh: &Mesh, hexes: &[u32], first: usize) -> Vec<(u32, [f64; 3])> {
     let mut acc: std::collections::BTreeMap<u32, [f64; 3]> = Default::default();
-    for e in mesh.base_hexes(aorta) {
+    for &e in hexes {
         let el = &mesh.elements[e as usize];
         let Some(t) = tavr_mesh::hex_thickness(&el.coords(&mesh.nodes)) else {
             continue;
         };
-        for &n in &el.nodes()[..4] {
+        for &n in &el.nodes()[first..first + 4] {
             let a = acc.entry(n).or_insert([0.0; 3]);
             *a = add(*a, t, 1.0);
         }
     }
-    let out: Vec<_> = acc
-        .into_iter()
+    acc.into_iter()
         .filter_map(|(n, v)| {
             let l = dist2(v, [0.0; 3]).sqrt();
             (l > 1e-9).then(|| (n, [v[0] / l, v[1] / l, v[2] / l]))
         })
-        .collect();
-    (!out.is_empty()).then_some(out)
+        .collect()
+}
+
+/// Which face of the LV wall a node lies on (module docs, step 1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum LvFace {
+    /// The cavity side: contrast blood inside, myocardium outside.
+    Endocardium,
+    /// The outer side: myocardium inside, epicardial fat outside.
+    Epicardium,
+}
+
+/// The LV's own endocardial and epicardial nodes (not those it shares with the aortic root,
+/// which the lumen search moves), each with its normal out of the cavity / out of the heart.
+fn lv_surface_nodes(mesh: &Mesh) -> Vec<(u32, [f64; 3], LvFace)> {
+    let Some(lv) = mesh.component_index("LV") else {
+        return Vec::new();
+    };
+    let mut shared = vec![false; mesh.nodes.len()];
+    for (e, el) in mesh.elements.iter().enumerate() {
+        if mesh.element_component[e] != lv {
+            for &n in el.nodes() {
+                shared[n as usize] = true;
+            }
+        }
+    }
+    let endo = layer_nodes(mesh, &mesh.base_hexes(lv), 0)
+        .into_iter()
+        .map(|(i, n)| (i, n, LvFace::Endocardium));
+    let epi = layer_nodes(mesh, &mesh.top_hexes(lv), 4)
+        .into_iter()
+        .map(|(i, n)| (i, n, LvFace::Epicardium));
+    endo.chain(epi)
+        .filter(|&(i, _, _)| !shared[i as usize])
+        .collect()
 }
 
 /// The HU above which a region is brighter than the root's blood: `bright_factor` times the
@@ -367,7 +437,24 @@ impl Probe<'_> {
         if self.p.bright_reach_mm > 0.0 && bright_at(0.0) && bright_at(self.p.bright_depth_mm) {
             self.inward_edge(x, n).map(|t| (t, true))
         } else {
-            self.steepest_edge(x, n).map(|t| (t, false))
+            self.steepest_edge(x, n, |i, o| self.root_edge(i, o))
+                .map(|t| (t, false))
+        }
+    }
+
+    /// Whether `inner` → `outer` is the LV's myocardium → epicardial fat edge: myocardial HU
+    /// (`myocardium_hu`) over tissue `edge_contrast_hu` darker.
+    fn epicardial_edge(&self, inner: f64, outer: f64) -> bool {
+        let [lo, hi] = self.p.myocardium_hu;
+        (lo..=hi).contains(&inner) && inner - outer >= self.p.edge_contrast_hu
+    }
+
+    /// The edge offset along `n` for an LV surface node (module docs, step 1): the cavity's
+    /// blood → myocardium edge on the endocardium, myocardium → fat on the epicardium.
+    fn lv_edge(&self, x: [f64; 3], n: [f64; 3], face: LvFace) -> Option<f64> {
+        match face {
+            LvFace::Endocardium => self.steepest_edge(x, n, |i, o| self.root_edge(i, o)),
+            LvFace::Epicardium => self.steepest_edge(x, n, |i, o| self.epicardial_edge(i, o)),
         }
     }
 
@@ -386,8 +473,14 @@ impl Probe<'_> {
     }
 
     /// The offset within ±`search_mm` where the profile falls fastest, weighted towards the
-    /// node (module docs, step 1), if it is the root's edge.
-    fn steepest_edge(&self, x: [f64; 3], n: [f64; 3]) -> Option<f64> {
+    /// node (module docs, step 1), if the HU either side of it (`inner`, `outer`) is the edge
+    /// `accept` looks for.
+    fn steepest_edge(
+        &self,
+        x: [f64; 3],
+        n: [f64; 3],
+        accept: impl Fn(f64, f64) -> bool,
+    ) -> Option<f64> {
         let search = self.p.search_mm;
         let steps = (search / PROFILE_STEP_MM).round() as i64;
         let sigma = search / 2.0;
@@ -412,7 +505,7 @@ impl Probe<'_> {
         let (_, t) = best?;
         let inner = self.at(x, n, t - SIDE_MM)?;
         let outer = self.at(x, n, t + SIDE_MM)?;
-        self.root_edge(inner, outer).then_some(t)
+        accept(inner, outer).then_some(t)
     }
 }
 
@@ -721,6 +814,69 @@ pub(crate) fn element_scaled_jacobian(mesh: &Mesh, e: u32) -> f64 {
     if sj.is_nan() { -1.0 } else { sj }
 }
 
+/// The smooth displacement field of step 2 (module docs): the edge displacements `d` found at
+/// the points `x` spread to every node by a normalised Gaussian kernel of width `sigma`.
+fn edge_field(nodes: &[[f64; 3]], edges: &[([f64; 3], [f64; 3])], sigma: f64) -> Vec<[f64; 3]> {
+    use rayon::prelude::*;
+    let two_s2 = 2.0 * sigma * sigma;
+    let cutoff2 = (3.0 * sigma).powi(2);
+    // κ: a tenth of the kernel mass one edge point's neighbourhood carries on a surface
+    // sampled every ~2 mm, so a lone edge moves its surroundings by at most ~90 % of its
+    // own offset and a region with no edge within ~2σ is not moved.
+    let kappa = 0.1;
+    nodes
+        .par_iter()
+        .map(|&x| {
+            let (mut w, mut u) = (0.0, [0.0; 3]);
+            for &(xi, di) in edges {
+                let r2 = dist2(x, xi);
+                if r2 > cutoff2 {
+                    continue;
+                }
+                let k = (-r2 / two_s2).exp();
+                w += k;
+                u = add(u, di, k);
+            }
+            let d = w + kappa;
+            [u[0] / d, u[1] / d, u[2] / d]
+        })
+        .collect()
+}
+
+/// Steps 2 and 3 (module docs): moves `mesh` by the field of `edges` (times `weight` per node,
+/// if given) at full length or halved up to 4 times until no element falls under its floor;
+/// returns the step applied, 0 (and the mesh unmoved) when none qualifies or there is no edge.
+fn step_checked(
+    mesh: &mut Mesh,
+    edges: &[([f64; 3], [f64; 3])],
+    weight: Option<&[f64]>,
+    sigma: f64,
+    floor: &[f64],
+) -> f64 {
+    if edges.is_empty() {
+        return 0.0;
+    }
+    let field = edge_field(&mesh.nodes, edges, sigma);
+    let before = mesh.nodes.clone();
+    let mut step = 1.0;
+    for _ in 0..5 {
+        for (i, (x, (b, u))) in mesh
+            .nodes
+            .iter_mut()
+            .zip(before.iter().zip(&field))
+            .enumerate()
+        {
+            *x = add(*b, *u, step * weight.map_or(1.0, |w| w[i]));
+        }
+        if above_floor(mesh, floor) {
+            return step;
+        }
+        step *= 0.5;
+    }
+    mesh.nodes = before;
+    0.0
+}
+
 /// Refines `mesh` in place (module docs).
 pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRecord, Skip> {
     let sampler = WorldSampler::new(ct).ok_or(Skip::SingularAffine)?;
@@ -734,6 +890,9 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         lv_fit: None,
         lumen_nodes: 0,
         edge_fraction: Vec::new(),
+        lv_nodes: 0,
+        lv_edge_fraction: Vec::new(),
+        lv_step: Vec::new(),
         inward_edges: Vec::new(),
         step: Vec::new(),
         lumen_mean_move_mm: 0.0,
@@ -763,12 +922,28 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             }
         }
     }
-    let two_s2 = 2.0 * p.smooth_mm * p.smooth_mm;
-    let cutoff2 = (3.0 * p.smooth_mm).powi(2);
+    // The LV's nodes take the LV edges' field by a weight that is 0 where they meet the root
+    // (whose wall the lumen edges place) and rises to 1 over ~`smooth_mm`.
+    let lv_weight: Vec<f64> = if p.lv_edges && p.iterations > 0 {
+        let roles = lv_roles(mesh);
+        let two_s2 = 2.0 * p.smooth_mm * p.smooth_mm;
+        (0..mesh.nodes.len())
+            .map(|i| {
+                if roles.lv_only[i] {
+                    let d = roles.dist_to_other[i];
+                    1.0 - (-d * d / two_s2).exp()
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    use rayon::prelude::*;
     for _ in 0..p.iterations {
         let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
         rec.lumen_nodes = lumen.len();
-        use rayon::prelude::*;
         let probe = Probe {
             s: &sampler,
             p,
@@ -786,51 +961,39 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         rec.inward_edges.push(edges.iter().filter(|e| e.2).count());
         rec.edge_fraction
             .push(edges.len() as f64 / lumen.len() as f64);
-        if edges.is_empty() {
-            rec.step.push(0.0);
+        let points: Vec<_> = edges.iter().map(|&(x, d, _)| (x, d)).collect();
+        let step = step_checked(mesh, &points, None, p.smooth_mm, &floor);
+        rec.step.push(step);
+        if step == 0.0 {
             break;
         }
-        // κ: a tenth of the kernel mass one edge point's neighbourhood carries on a surface
-        // sampled every ~2 mm, so a lone edge moves its surroundings by at most ~90 % of its
-        // own offset and a region with no edge within ~2σ is not moved.
-        let kappa = 0.1;
-        let field: Vec<[f64; 3]> = mesh
-            .nodes
-            .par_iter()
-            .map(|&x| {
-                let (mut w, mut u) = (0.0, [0.0; 3]);
-                for &(xi, di, _) in &edges {
-                    let r2 = dist2(x, xi);
-                    if r2 > cutoff2 {
-                        continue;
-                    }
-                    let k = (-r2 / two_s2).exp();
-                    w += k;
-                    u = add(u, di, k);
-                }
-                let d = w + kappa;
-                [u[0] / d, u[1] / d, u[2] / d]
-            })
-            .collect();
-        let before = mesh.nodes.clone();
-        let mut step = 1.0;
-        let mut accepted = false;
-        for _ in 0..5 {
-            for (x, (b, u)) in mesh.nodes.iter_mut().zip(before.iter().zip(&field)) {
-                *x = add(*b, *u, step);
-            }
-            if above_floor(mesh, &floor) {
-                accepted = true;
+    }
+    if !lv_weight.is_empty() {
+        let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
+        let probe = Probe {
+            s: &sampler,
+            p,
+            bright: bright_hu(&sampler, mesh, &lumen, p),
+        };
+        for _ in 0..p.iterations {
+            let lv = lv_surface_nodes(mesh);
+            let points: Vec<([f64; 3], [f64; 3])> = lv
+                .par_iter()
+                .filter_map(|&(i, n, face)| {
+                    let x = mesh.nodes[i as usize];
+                    let t = probe.lv_edge(x, n, face)?;
+                    Some((x, [t * n[0], t * n[1], t * n[2]]))
+                })
+                .collect();
+            rec.lv_nodes = lv.len();
+            rec.lv_edge_fraction
+                .push(points.len() as f64 / lv.len().max(1) as f64);
+            let step = step_checked(mesh, &points, Some(&lv_weight), p.smooth_mm, &floor);
+            rec.lv_step.push(step);
+            if step == 0.0 {
                 break;
             }
-            step *= 0.5;
         }
-        if !accepted {
-            mesh.nodes = before;
-            rec.step.push(0.0);
-            break;
-        }
-        rec.step.push(step);
     }
     let moves: Vec<f64> = mesh
         .nodes
@@ -856,39 +1019,58 @@ mod tests {
     /// A vertical aortic-wall tube of layered hexes: inner radius `r`, 2 mm thick, 40 mm long,
     /// thickness direction (nodes 1–4 → 5–8) pointing out of the lumen.
     fn tube(r: f64) -> Mesh {
-        let (nt, nz) = (48usize, 20usize);
         let mut m = Mesh::new();
-        let c = m.add_component("AORTA", ComponentKind::Thin);
-        let mut id = vec![0u32; nt * (nz + 1) * 2];
+        shell(&mut m, "AORTA", ComponentKind::Thin, [r, r + 2.0], 1, -20.0);
+        m
+    }
+
+    /// Adds component `name`: a vertical cylindrical shell of `layers` hex layers from radius
+    /// `r[0]` to `r[1]`, 40 mm long from height `z0`, thickness direction (nodes 1–4 → 5–8)
+    /// pointing outward.
+    fn shell(m: &mut Mesh, name: &str, kind: ComponentKind, r: [f64; 2], layers: usize, z0: f64) {
+        let (nt, nz) = (48usize, 20usize);
+        let c = m.add_component(name, kind);
+        let mut id = vec![0u32; nt * (nz + 1) * (layers + 1)];
         let at = |t: usize, z: usize, l: usize| (l * (nz + 1) + z) * nt + t % nt;
-        for l in 0..2 {
+        for l in 0..=layers {
             for z in 0..=nz {
                 for t in 0..nt {
                     let a = t as f64 / nt as f64 * std::f64::consts::TAU;
-                    let rr = r + 2.0 * l as f64;
-                    id[at(t, z, l)] =
-                        m.add_node([rr * a.cos(), rr * a.sin(), 2.0 * z as f64 - 20.0]);
+                    let rr = r[0] + (r[1] - r[0]) * l as f64 / layers as f64;
+                    id[at(t, z, l)] = m.add_node([rr * a.cos(), rr * a.sin(), z0 + 2.0 * z as f64]);
                 }
             }
         }
-        for z in 0..nz {
-            for t in 0..nt {
-                let q = |l| {
-                    [
-                        id[at(t, z, l)],
-                        id[at(t + 1, z, l)],
-                        id[at(t + 1, z + 1, l)],
-                        id[at(t, z + 1, l)],
-                    ]
-                };
-                let (b, u) = (q(0), q(1));
-                m.add_element(
-                    c,
-                    Element::hex([b[0], b[1], b[2], b[3], u[0], u[1], u[2], u[3]]),
-                );
+        for l in 0..layers {
+            for z in 0..nz {
+                for t in 0..nt {
+                    let q = |l| {
+                        [
+                            id[at(t, z, l)],
+                            id[at(t + 1, z, l)],
+                            id[at(t + 1, z + 1, l)],
+                            id[at(t, z + 1, l)],
+                        ]
+                    };
+                    let (b, u) = (q(l), q(l + 1));
+                    m.add_element(
+                        c,
+                        Element::hex([b[0], b[1], b[2], b[3], u[0], u[1], u[2], u[3]]),
+                    );
+                }
             }
         }
-        m
+    }
+
+    /// Mean distance from the z axis of the nodes `ids`.
+    fn mean_radius(m: &Mesh, ids: impl Iterator<Item = u32>) -> f64 {
+        let r: Vec<f64> = ids
+            .map(|i| {
+                let x = m.nodes[i as usize];
+                (x[0] * x[0] + x[1] * x[1]).sqrt()
+            })
+            .collect();
+        r.iter().sum::<f64>() / r.len() as f64
     }
 
     /// A 400 HU lumen of radius `lumen` in 40 HU tissue, 0.5 mm voxels, edge blurred over
@@ -1184,6 +1366,71 @@ mod tests {
                 assert_eq!(x, y);
             }
         }
+    }
+
+    #[test]
+    fn the_lv_walls_move_onto_the_cavity_and_fat_edges() {
+        // Radial bands, 0.5 mm voxels blurred over ~1 mm: contrast blood to r = 16 mm, LV
+        // myocardium (120 HU) to 26 mm, epicardial fat (−100 HU) to 31 mm, tissue beyond. The
+        // net's LV is too thick (r 14–28 mm: endocardium 2 mm in the cavity, epicardium 2 mm in
+        // the fat); it lies 20 mm below an aortic tube in blood, which has no edge to go to.
+        let mut mesh = tube(11.0);
+        shell(&mut mesh, "LV", ComponentKind::Bulk, [14.0, 28.0], 3, -80.0);
+        let band = |r: f64| {
+            let step = |edge: f64, d: f64| d * 0.5 * (1.0 - ((r - edge) / 0.5).tanh());
+            40.0 + step(31.0, -140.0) + step(26.0, 220.0) + step(16.0, 280.0)
+        };
+        let (n, h) = ([140usize, 140, 220], 0.5);
+        let o = [-34.75, -34.75, -85.0];
+        let mut data = Vec::with_capacity(n[0] * n[1] * n[2]);
+        for _k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let (x, y) = (o[0] + h * i as f64, o[1] + h * j as f64);
+                    data.push(band((x * x + y * y).sqrt()) as f32);
+                }
+            }
+        }
+        let ct = Volume::new(n, data, Affine::scale_translate([h; 3], o)).expect("scan");
+        let lv = mesh.component_index("LV").expect("LV");
+        let endo = |m: &Mesh| {
+            mean_radius(
+                m,
+                layer_nodes(m, &m.base_hexes(lv), 0)
+                    .into_iter()
+                    .map(|x| x.0),
+            )
+        };
+        let epi = |m: &Mesh| {
+            mean_radius(
+                m,
+                layer_nodes(m, &m.top_hexes(lv), 4).into_iter().map(|x| x.0),
+            )
+        };
+        let p = RefineParams {
+            align_mm: 0.0,
+            ..RefineParams::default()
+        };
+        let mut off = mesh.clone();
+        let rec = refine(
+            &mut off,
+            &ct,
+            &RefineParams {
+                lv_edges: false,
+                ..p.clone()
+            },
+        )
+        .expect("refine");
+        assert_eq!(off.nodes, mesh.nodes, "{rec:?}");
+        let rec = refine(&mut mesh, &ct, &p).expect("refine");
+        assert_eq!(rec.step, vec![0.0], "the aortic tube has no edge: {rec:?}");
+        assert!(rec.lv_edge_fraction[0] > 0.95, "{rec:?}");
+        let (e, o) = (endo(&mesh), epi(&mesh));
+        assert!((e - 16.0).abs() < 0.5, "endocardium at r {e} ({rec:?})");
+        assert!((o - 26.0).abs() < 0.5, "epicardium at r {o} ({rec:?})");
+        assert!(scaled_jacobians(&mesh).iter().all(|&sj| sj >= 0.1));
+        // The aortic tube is not pulled along.
+        assert!((mean_inner_radius(&mesh) - 11.0).abs() < 1e-9);
     }
 
     #[test]

@@ -32,8 +32,9 @@ use crate::refine::{RefineParams, RefineRecord};
 use crate::thickness::ComponentThickness;
 
 /// Bump when the stage's outputs change for the same inputs (enters cache keys). 4: the
-/// refinement's bright-neighbour rule (`refine::RefineParams::bright_factor`).
-pub const HEART_STAGE_VERSION: u32 = 4;
+/// refinement's bright-neighbour rule (`refine::RefineParams::bright_factor`); 5: its LV
+/// edges (`refine::RefineParams::lv_edges`).
+pub const HEART_STAGE_VERSION: u32 = 5;
 /// `heart.json` format version.
 pub const HEART_RECORD_FORMAT: u32 = 1;
 

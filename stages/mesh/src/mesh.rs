@@ -198,6 +198,18 @@ impl Mesh {
     /// Hexes of component `comp` whose bottom face (nodes 1–4, Abaqus S1) lies on the
     /// component's boundary: the hexes that carry the base surface, in element order.
     pub fn base_hexes(&self, comp: u16) -> Vec<u32> {
+        self.boundary_layer_hexes(comp, 0)
+    }
+
+    /// Hexes of component `comp` whose top face (nodes 5–8, Abaqus S2) lies on the component's
+    /// boundary: the outermost layer (an LV's epicardium), in element order.
+    pub fn top_hexes(&self, comp: u16) -> Vec<u32> {
+        self.boundary_layer_hexes(comp, 4)
+    }
+
+    /// Hexes of `comp` whose face of nodes `first..first + 4` is used by no other of its
+    /// elements.
+    fn boundary_layer_hexes(&self, comp: u16, first: usize) -> Vec<u32> {
         let mut used: HashMap<[u32; 4], u32> = HashMap::new();
         for e in self.component_elements(comp) {
             for f in self.elements[e as usize].face_nodes() {
@@ -210,7 +222,7 @@ impl Mesh {
                 if el.kind != ElementKind::Hex8 {
                     return false;
                 }
-                let n = el.nodes();
+                let n = &el.nodes()[first..first + 4];
                 let mut key = [n[0], n[1], n[2], n[3]];
                 key.sort_unstable();
                 used.get(&key) == Some(&1)
