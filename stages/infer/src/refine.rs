@@ -84,8 +84,13 @@
 //! 3. **Quality.** The step is applied at full length, or halved (up to 4 times) until no
 //!    element's scaled Jacobian falls below `min(min_scaled_jacobian, its value before)`: no
 //!    element inverts, and none is pushed under the bound (0.1 by default, above the 0.05 at
-//!    which `qc` fails a mesh); if no step qualifies, the iteration is dropped and refinement
-//!    stops.
+//!    which `qc` fails a mesh). If no halving qualifies (an element already under the bound
+//!    may not fall at all, so a single one can block every step), the full step is damped
+//!    about the elements it pushes under their floor: each node's move is multiplied by
+//!    `1 − exp(−d²/2σ²)`, `d` its distance to the nearest such element's centroid, σ =
+//!    `smooth_mm`, and up to [`MASK_ROUNDS`] times the elements the damped step still pushes
+//!    under are added; the rest of the mesh moves as the scan says. If that fails too, the
+//!    iteration is dropped and refinement stops.
 //!
 //! Written here rather than taken from a library: it is a 1-D edge search and a kernel sum on
 //! ~2,000 surface nodes, and it must respect the template's layered-hex structure.
@@ -300,12 +305,19 @@ pub struct RefineRecord {
     /// dropped).
     #[serde(default)]
     pub lv_step: Vec<f64>,
+    /// Per LV pass: as `masked_elements`.
+    #[serde(default)]
+    pub lv_masked_elements: Vec<usize>,
     /// Per iteration: how many of those edges a node inside a bright region found by looking
     /// inward (module docs, step 1; absent in records before heart stage version 4).
     #[serde(default)]
     pub inward_edges: Vec<usize>,
     /// Per iteration: the step length applied (1, ½, ¼, …; 0 when dropped).
     pub step: Vec<f64>,
+    /// Per iteration: the elements about which a full step was damped because no halving kept
+    /// every element above its floor (module docs, step 3; 0 when not damped).
+    #[serde(default)]
+    pub masked_elements: Vec<usize>,
     /// Mean and largest total move of a lumen-surface node (mm).
     pub lumen_mean_move_mm: f64,
     pub lumen_max_move_mm: f64,
@@ -843,21 +855,38 @@ fn edge_field(nodes: &[[f64; 3]], edges: &[([f64; 3], [f64; 3])], sigma: f64) ->
         .collect()
 }
 
+/// What one pass's step did: its length (1, ½, …; 0 when dropped) and how many elements the
+/// field was damped around ([`step_checked`]).
+struct Stepped {
+    step: f64,
+    masked: usize,
+}
+
+/// Rounds of the damped step (module docs, step 3): each damps the field about the elements the
+/// last one pushed under their floor as well.
+const MASK_ROUNDS: usize = 4;
+
 /// Steps 2 and 3 (module docs): moves `mesh` by the field of `edges` (times `weight` per node,
 /// if given) at full length or halved up to 4 times until no element falls under its floor;
-/// returns the step applied, 0 (and the mesh unmoved) when none qualifies or there is no edge.
+/// if none of those qualifies, at full length with the field damped about the elements that
+/// fall under it. The mesh is left unmoved (step 0) when nothing qualifies or there is no edge.
 fn step_checked(
     mesh: &mut Mesh,
     edges: &[([f64; 3], [f64; 3])],
     weight: Option<&[f64]>,
     sigma: f64,
     floor: &[f64],
-) -> f64 {
+) -> Stepped {
+    let dropped = Stepped {
+        step: 0.0,
+        masked: 0,
+    };
     if edges.is_empty() {
-        return 0.0;
+        return dropped;
     }
     let field = edge_field(&mesh.nodes, edges, sigma);
     let before = mesh.nodes.clone();
+    let w = |i: usize| weight.map_or(1.0, |w| w[i]);
     let mut step = 1.0;
     for _ in 0..5 {
         for (i, (x, (b, u))) in mesh
@@ -866,15 +895,70 @@ fn step_checked(
             .zip(before.iter().zip(&field))
             .enumerate()
         {
-            *x = add(*b, *u, step * weight.map_or(1.0, |w| w[i]));
+            *x = add(*b, *u, step * w(i));
         }
         if above_floor(mesh, floor) {
-            return step;
+            return Stepped { step, masked: 0 };
         }
         step *= 0.5;
     }
+    // The damped step: every node's move times `1 − exp(−d²/2σ²)`, `d` its distance (before
+    // the step) to the nearest node of an element the full step pushed under its floor, so
+    // those elements do not move and their surroundings move more the further they lie.
+    for (i, (x, (b, u))) in mesh
+        .nodes
+        .iter_mut()
+        .zip(before.iter().zip(&field))
+        .enumerate()
+    {
+        *x = add(*b, *u, w(i));
+    }
+    let mut bad = under_floor(mesh, floor);
+    let two_s2 = 2.0 * sigma * sigma;
+    for _ in 0..MASK_ROUNDS {
+        let mut centres: Vec<[f64; 3]> = bad
+            .iter()
+            .flat_map(|&e| mesh.elements[e].nodes())
+            .map(|&n| before[n as usize])
+            .collect();
+        centres.sort_unstable_by(|a, b| a.partial_cmp(b).expect("finite coordinates"));
+        centres.dedup();
+        for (i, (x, (b, u))) in mesh
+            .nodes
+            .iter_mut()
+            .zip(before.iter().zip(&field))
+            .enumerate()
+        {
+            let d2 = centres
+                .iter()
+                .map(|&c| dist2(*b, c))
+                .fold(f64::INFINITY, f64::min);
+            *x = add(*b, *u, w(i) * (1.0 - (-d2 / two_s2).exp()));
+        }
+        let now = under_floor(mesh, floor);
+        if now.is_empty() {
+            return Stepped {
+                step: 1.0,
+                masked: bad.len(),
+            };
+        }
+        bad.extend(now);
+        bad.sort_unstable();
+        bad.dedup();
+    }
     mesh.nodes = before;
-    0.0
+    dropped
+}
+
+/// Elements whose scaled Jacobian is under their floor (up to [`SJ_TOL`]).
+fn under_floor(mesh: &Mesh, floor: &[f64]) -> Vec<usize> {
+    scaled_jacobians(mesh)
+        .iter()
+        .zip(floor)
+        .enumerate()
+        .filter(|(_, (sj, f))| **sj < **f - SJ_TOL)
+        .map(|(e, _)| e)
+        .collect()
 }
 
 /// Refines `mesh` in place (module docs).
@@ -893,8 +977,10 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         lv_nodes: 0,
         lv_edge_fraction: Vec::new(),
         lv_step: Vec::new(),
+        lv_masked_elements: Vec::new(),
         inward_edges: Vec::new(),
         step: Vec::new(),
+        masked_elements: Vec::new(),
         lumen_mean_move_mm: 0.0,
         lumen_max_move_mm: 0.0,
         max_move_mm: 0.0,
@@ -962,8 +1048,9 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         rec.edge_fraction
             .push(edges.len() as f64 / lumen.len() as f64);
         let points: Vec<_> = edges.iter().map(|&(x, d, _)| (x, d)).collect();
-        let step = step_checked(mesh, &points, None, p.smooth_mm, &floor);
+        let Stepped { step, masked } = step_checked(mesh, &points, None, p.smooth_mm, &floor);
         rec.step.push(step);
+        rec.masked_elements.push(masked);
         if step == 0.0 {
             break;
         }
@@ -988,8 +1075,10 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             rec.lv_nodes = lv.len();
             rec.lv_edge_fraction
                 .push(points.len() as f64 / lv.len().max(1) as f64);
-            let step = step_checked(mesh, &points, Some(&lv_weight), p.smooth_mm, &floor);
+            let Stepped { step, masked } =
+                step_checked(mesh, &points, Some(&lv_weight), p.smooth_mm, &floor);
             rec.lv_step.push(step);
+            rec.lv_masked_elements.push(masked);
             if step == 0.0 {
                 break;
             }
@@ -1431,6 +1520,60 @@ mod tests {
         assert!(scaled_jacobians(&mesh).iter().all(|&sj| sj >= 0.1));
         // The aortic tube is not pulled along.
         assert!((mean_inner_radius(&mesh) - 11.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_step_one_element_blocks_is_damped_about_it_not_dropped() {
+        // A row of 20 unit cubes along x; one edge at its middle pulls +y, which shears every
+        // cube a little. Cube 0 may not lose any quality (its floor is its scaled Jacobian, 1,
+        // as for an element already under the bound), so every halving fails; the damped step
+        // leaves cube 0's nodes where they are and moves the rest, more the further they lie.
+        let mut m = Mesh::new();
+        let c = m.add_component("AORTA", ComponentKind::Thin);
+        let ring = |m: &mut Mesh, x: f64| {
+            [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]].map(|[y, z]| m.add_node([x, y, z]))
+        };
+        let mut left = ring(&mut m, 0.0);
+        for i in 1..=20 {
+            let right = ring(&mut m, i as f64);
+            m.add_element(
+                c,
+                Element::hex([
+                    left[0], left[1], left[2], left[3], right[0], right[1], right[2], right[3],
+                ]),
+            );
+            left = right;
+        }
+        assert!(
+            scaled_jacobians(&m)
+                .iter()
+                .all(|&sj| (sj - 1.0).abs() < 1e-9)
+        );
+        let mut floor = vec![0.1; m.elements.len()];
+        floor[0] = 1.0;
+        let edges = [([10.0, 0.5, 0.5], [0.0, 1.0, 0.0])];
+        let start = m.nodes.clone();
+        let field = edge_field(&m.nodes, &edges, 5.0);
+        let out = step_checked(&mut m, &edges, None, 5.0, &floor);
+        assert_eq!((out.step, out.masked), (1.0, 1));
+        for &n in m.elements[0].nodes() {
+            assert_eq!(m.nodes[n as usize], start[n as usize]);
+        }
+        // The damping is `1 − exp(−d²/2σ²)` of the distance to cube 0's nodes: 0.8 at the
+        // middle (9 mm), 1 at the far end (19 mm).
+        for i in 0..m.nodes.len() {
+            let (moved, u) = (m.nodes[i][1] - start[i][1], field[i][1]);
+            if start[i][0] == 10.0 {
+                assert!(
+                    (moved - 0.80 * u).abs() < 0.01 && u > 0.8,
+                    "moved {moved} of {u}"
+                );
+            }
+            if start[i][0] == 20.0 {
+                assert!((moved - u).abs() < 1e-3 && u > 0.3, "moved {moved} of {u}");
+            }
+        }
+        assert!(above_floor(&m, &floor));
     }
 
     #[test]

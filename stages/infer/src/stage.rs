@@ -588,7 +588,10 @@ fn refine_to_scan(
                 }
                 if let Some(v) = vol.as_ref() {
                     match crate::refine::refine(mesh, v, &params.refine) {
-                        Ok(r) => refine = Some(r),
+                        Ok(r) => {
+                            warnings.extend(masked_warning(&r, params.refine.smooth_mm));
+                            refine = Some(r);
+                        }
                         Err(why) => warnings.push(format!("mesh not refined to the scan: {why:?}")),
                     }
                 }
@@ -596,6 +599,22 @@ fn refine_to_scan(
         }
     }
     Ok(refine)
+}
+
+/// A warning when a refinement step had to be damped about elements it would have pushed under
+/// the quality floor: there the mesh stays where the net put it, which the scan contradicts.
+fn masked_warning(r: &RefineRecord, smooth_mm: f64) -> Option<String> {
+    let most = |v: &[usize]| v.iter().copied().max().unwrap_or(0);
+    let (wall, lv) = (most(&r.masked_elements), most(&r.lv_masked_elements));
+    (wall + lv > 0).then(|| {
+        format!(
+            "the refinement could not move {wall} aortic-wall and {lv} LV elements (and less \
+             than the scan asks within ~{:.0} mm of them) without pushing them under the quality \
+             floor: there the mesh stays nearer where the net put it (heart.json \
+             refine.masked_elements)",
+            2.0 * smooth_mm
+        )
+    })
 }
 
 /// Writes `heart.vtu` (with each element's displacement) into `out_dir`, creating it.
