@@ -916,20 +916,20 @@ fn step_checked(
     let mut bad = under_floor(mesh, floor);
     let two_s2 = 2.0 * sigma * sigma;
     for _ in 0..MASK_ROUNDS {
-        let mut centres: Vec<[f64; 3]> = bad
+        let mut blocked: Vec<[f64; 3]> = bad
             .iter()
             .flat_map(|&e| mesh.elements[e].nodes())
             .map(|&n| before[n as usize])
             .collect();
-        centres.sort_unstable_by(|a, b| a.partial_cmp(b).expect("finite coordinates"));
-        centres.dedup();
+        blocked.sort_unstable_by(|a, b| a.partial_cmp(b).expect("finite coordinates"));
+        blocked.dedup();
         for (i, (x, (b, u))) in mesh
             .nodes
             .iter_mut()
             .zip(before.iter().zip(&field))
             .enumerate()
         {
-            let d2 = centres
+            let d2 = blocked
                 .iter()
                 .map(|&c| dist2(*b, c))
                 .fold(f64::INFINITY, f64::min);
