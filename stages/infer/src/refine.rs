@@ -31,8 +31,8 @@
 //! the nodes it shares with the root (weight `1 − exp(−d²/2σ²)`, `d` the distance to the
 //! nearest non-LV node, σ = [`ALIGN_LV_BLEND_MM`]), so that most of its element centroids lie
 //! at myocardial HU (`myocardium_hu`, the `qc` stage's bounds; the score counts 1 inside them,
-//! falling to 0 at [`MYO_RAMP_HU`] outside). Applied, like the pre-alignment, only on a gain of
-//! [`ALIGN_MIN_GAIN`] and when no element falls under the quality floor.
+//! falling to 0 at [`MYO_RAMP_HU`] outside). Applied, like the pre-alignment, only on a gain
+//! (here [`ALIGN_LV_MIN_GAIN`]) and when no element falls under the quality floor.
 //!
 //! Then `iterations` passes for the aortic wall (steps 1–3 below), and after them as many for
 //! the **LV** (`lv_edges`): each node of the LV's own endocardium (the base surface of `LV`,
@@ -108,8 +108,14 @@ pub const ALIGN_COST_PER_MM: f64 = 0.002;
 pub const ALIGN_COST_PER_LOG_SCALE: f64 = 0.05;
 /// LV fit: how far outside `myocardium_hu` a centroid's score falls from 1 to 0 (HU).
 const MYO_RAMP_HU: f64 = 50.0;
-/// Pre-alignment and LV fit: least rise of the score (0–1) for the move to be applied.
+/// Pre-alignment: least rise of the score (0–1) for the move to be applied.
 pub const ALIGN_MIN_GAIN: f64 = 0.05;
+/// LV fit: the same for the share of LV element centroids at myocardial HU. Lower than the
+/// pre-alignment's: the LV's edge passes follow and correct it locally. With 0.05 the fit was
+/// applied on 1 of the 8 held-out realistic phantoms and 2 of the 20 default ones; with 0.02
+/// on 6 and 10, and the LV's CD after the edge passes went from 1.362 to 1.315 mm (default
+/// phantoms 0.784 → 0.781; MODEL.md).
+pub const ALIGN_LV_MIN_GAIN: f64 = 0.02;
 /// Pre-alignment sample depths inside and outside the lumen surface (mm): those of the `qc`
 /// stage's image gate (its `LUMEN_DEPTH_MM`, `OUTSIDE_DISTANCE_MM`).
 const ALIGN_IN_MM: f64 = 1.5;
@@ -275,8 +281,8 @@ pub struct AlignRecord {
     pub shift_mm: [f64; 3],
     /// Its scale `s` (1 when `align_scale` is 0).
     pub scale: f64,
-    /// Whether it was applied (the score rose by at least [`ALIGN_MIN_GAIN`] and no element
-    /// fell under the quality floor).
+    /// Whether it was applied (the score rose by at least [`ALIGN_MIN_GAIN`], for the LV fit
+    /// [`ALIGN_LV_MIN_GAIN`], and no element fell under the quality floor).
     pub applied: bool,
 }
 
@@ -546,15 +552,17 @@ fn align(s: &WorldSampler<'_>, lumen: &[([f64; 3], [f64; 3])], p: &RefineParams)
             .sum();
         sum / n
     };
-    search_similarity(c, &score, p)
+    search_similarity(c, &score, p, ALIGN_MIN_GAIN)
 }
 
 /// The best similarity `(t, s)` for `score` (module docs: coarse to fine, with the costs per mm
-/// and per |ln s|), as a record about `centre`.
+/// and per |ln s|), as a record about `centre`, to be applied if it raises the score by at
+/// least `min_gain`.
 fn search_similarity(
     centre: [f64; 3],
     score: &(dyn Fn(([f64; 3], f64)) -> f64 + Sync),
     p: &RefineParams,
+    min_gain: f64,
 ) -> AlignRecord {
     use rayon::prelude::*;
     let objective = |(t, k): ([f64; 3], f64), sc: f64| {
@@ -604,7 +612,7 @@ fn search_similarity(
         centre_mm: centre,
         shift_mm,
         scale,
-        applied: score_best - before >= ALIGN_MIN_GAIN,
+        applied: score_best - before >= min_gain,
     }
 }
 
@@ -733,7 +741,7 @@ fn align_lv(
             .sum();
         sum / n
     };
-    Some(search_similarity(c, &score, p))
+    Some(search_similarity(c, &score, p, ALIGN_LV_MIN_GAIN))
 }
 
 /// Applies the LV fit `a`: every LV-only node moves by [`lv_fit_weight`] of the similarity.
