@@ -87,10 +87,11 @@
 //!    which `qc` fails a mesh). If no halving qualifies (an element already under the bound
 //!    may not fall at all, so a single one can block every step), the full step is damped
 //!    about the elements it pushes under their floor: each node's move is multiplied by
-//!    `1 − exp(−d²/2σ²)`, `d` its distance to the nearest such element's centroid, σ =
-//!    `smooth_mm`, and up to [`MASK_ROUNDS`] times the elements the damped step still pushes
-//!    under are added; the rest of the mesh moves as the scan says. If that fails too, the
-//!    iteration is dropped and refinement stops.
+//!    `1 − exp(−d²/2σ²)`, `d` its distance to the nearest node of such an element (which
+//!    therefore stays put), σ = `smooth_mm`, and up to [`MASK_ROUNDS`] times the elements the
+//!    damped step still pushes under are added; the rest of the mesh moves as the scan says.
+//!    If that fails too, the iteration is dropped and refinement stops (`heart.json` records
+//!    the damped elements per pass, and the heart stage warns of them).
 //!
 //! Written here rather than taken from a library: it is a 1-D edge search and a kernel sum on
 //! ~2,000 surface nodes, and it must respect the template's layered-hex structure.
@@ -146,8 +147,8 @@ pub struct RefineParams {
     /// HU range of LV myocardium the LV fit aims its element centroids at (default 0–250, the
     /// `qc` stage's myocardium bounds and their source).
     pub myocardium_hu: [f64; 2],
-    /// Pull the LV's endocardium and epicardium onto the scan's edges too, in each iteration
-    /// (default on; module docs, step 1).
+    /// Pull the LV's endocardium and epicardium onto the scan's edges too, in passes after
+    /// the aortic wall's (default on; module docs).
     pub lv_edges: bool,
     /// Passes of edge search + field (default 3).
     pub iterations: u32,
@@ -304,10 +305,10 @@ pub struct RefineRecord {
     /// off or no LV; absent in records before heart stage version 5).
     #[serde(default)]
     pub lv_nodes: usize,
-    /// Per iteration: the fraction of them with an edge the scan supports.
+    /// Per LV pass: the fraction of them with an edge the scan supports.
     #[serde(default)]
     pub lv_edge_fraction: Vec<f64>,
-    /// Per iteration: the step length applied to the LV edges' field (1, ½, …; 0 when
+    /// Per LV pass: the step length applied to the LV edges' field (1, ½, …; 0 when
     /// dropped).
     #[serde(default)]
     pub lv_step: Vec<f64>,
@@ -369,7 +370,7 @@ fn layer_nodes(mesh: &Mesh, hexes: &[u32], first: usize) -> Vec<(u32, [f64; 3])>
         .collect()
 }
 
-/// Which face of the LV wall a node lies on (module docs, step 1).
+/// Which face of the LV wall a node lies on (module docs, the LV's passes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum LvFace {
     /// The cavity side: contrast blood inside, myocardium outside.
@@ -467,8 +468,8 @@ impl Probe<'_> {
         (lo..=hi).contains(&inner) && inner - outer >= self.p.edge_contrast_hu
     }
 
-    /// The edge offset along `n` for an LV surface node (module docs, step 1): the cavity's
-    /// blood → myocardium edge on the endocardium, myocardium → fat on the epicardium.
+    /// The edge offset along `n` for an LV surface node (module docs, the LV's passes): the
+    /// cavity's blood → myocardium edge on the endocardium, myocardium → fat on the epicardium.
     fn lv_edge(&self, x: [f64; 3], n: [f64; 3], face: LvFace) -> Option<f64> {
         match face {
             LvFace::Endocardium => self.steepest_edge(x, n, |i, o| self.root_edge(i, o)),
