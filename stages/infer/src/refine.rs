@@ -301,6 +301,16 @@ pub struct RefineRecord {
     pub lumen_nodes: usize,
     /// Per iteration: the fraction of them with an edge the scan supports.
     pub edge_fraction: Vec<f64>,
+    /// Per iteration: how many of those edges a node inside a bright region found by looking
+    /// inward (module docs, step 1; absent in records before heart stage version 4).
+    #[serde(default)]
+    pub inward_edges: Vec<usize>,
+    /// Per iteration: the step length applied (1, ½, ¼, …; 0 when dropped).
+    pub step: Vec<f64>,
+    /// Per iteration: the elements about which a full step was damped because no halving kept
+    /// every element above its floor (module docs, step 3; 0 when not damped).
+    #[serde(default)]
+    pub masked_elements: Vec<usize>,
     /// Nodes of the LV's endocardium and epicardium searched for edges (0 with `lv_edges`
     /// off or no LV; absent in records before heart stage version 5).
     #[serde(default)]
@@ -315,16 +325,6 @@ pub struct RefineRecord {
     /// Per LV pass: as `masked_elements`.
     #[serde(default)]
     pub lv_masked_elements: Vec<usize>,
-    /// Per iteration: how many of those edges a node inside a bright region found by looking
-    /// inward (module docs, step 1; absent in records before heart stage version 4).
-    #[serde(default)]
-    pub inward_edges: Vec<usize>,
-    /// Per iteration: the step length applied (1, ½, ¼, …; 0 when dropped).
-    pub step: Vec<f64>,
-    /// Per iteration: the elements about which a full step was damped because no halving kept
-    /// every element above its floor (module docs, step 3; 0 when not damped).
-    #[serde(default)]
-    pub masked_elements: Vec<usize>,
     /// Mean and largest total move of a lumen-surface node (mm).
     pub lumen_mean_move_mm: f64,
     pub lumen_max_move_mm: f64,
@@ -379,29 +379,35 @@ enum LvFace {
     Epicardium,
 }
 
-/// The LV's own endocardial and epicardial nodes (not those it shares with the aortic root,
-/// which the lumen search moves), each with its normal out of the cavity / out of the heart.
-fn lv_surface_nodes(mesh: &Mesh) -> Vec<(u32, [f64; 3], LvFace)> {
-    let Some(lv) = mesh.component_index("LV") else {
-        return Vec::new();
-    };
-    let mut shared = vec![false; mesh.nodes.len()];
-    for (e, el) in mesh.elements.iter().enumerate() {
-        if mesh.element_component[e] != lv {
-            for &n in el.nodes() {
-                shared[n as usize] = true;
-            }
+/// The LV's surfaces: the hexes carrying its endocardium (bottom faces) and epicardium (top
+/// faces). The topology does not change, so they are found once.
+struct LvSurfaces {
+    endo_hexes: Vec<u32>,
+    epi_hexes: Vec<u32>,
+}
+
+impl LvSurfaces {
+    fn of(mesh: &Mesh, lv: u16) -> LvSurfaces {
+        LvSurfaces {
+            endo_hexes: mesh.base_hexes(lv),
+            epi_hexes: mesh.top_hexes(lv),
         }
     }
-    let endo = layer_nodes(mesh, &mesh.base_hexes(lv), 0)
-        .into_iter()
-        .map(|(i, n)| (i, n, LvFace::Endocardium));
-    let epi = layer_nodes(mesh, &mesh.top_hexes(lv), 4)
-        .into_iter()
-        .map(|(i, n)| (i, n, LvFace::Epicardium));
-    endo.chain(epi)
-        .filter(|&(i, _, _)| !shared[i as usize])
-        .collect()
+
+    /// The LV's own endocardial and epicardial nodes (`lv_only`; not those it shares with the
+    /// aortic root, which the lumen search moves), each with its normal where the mesh is now:
+    /// out of the cavity / out of the heart.
+    fn nodes(&self, mesh: &Mesh, lv_only: &[bool]) -> Vec<(u32, [f64; 3], LvFace)> {
+        let endo = layer_nodes(mesh, &self.endo_hexes, 0)
+            .into_iter()
+            .map(|(i, n)| (i, n, LvFace::Endocardium));
+        let epi = layer_nodes(mesh, &self.epi_hexes, 4)
+            .into_iter()
+            .map(|(i, n)| (i, n, LvFace::Epicardium));
+        endo.chain(epi)
+            .filter(|&(i, _, _)| lv_only[i as usize])
+            .collect()
+    }
 }
 
 /// The HU above which a region is brighter than the root's blood: `bright_factor` times the
@@ -685,10 +691,16 @@ fn lv_roles(mesh: &Mesh) -> LvRoles {
     }
 }
 
-/// The weight by which an LV node takes the LV fit: 0 where it meets the aortic root (which
-/// the LV fit must not tear), rising to 1 over ~[`ALIGN_LV_BLEND_MM`].
+/// The weight by which an LV node at distance `d` from the aortic root takes a move meant for
+/// the LV alone: 0 where it meets the root (which that move must not tear), rising to 1 over
+/// ~`sigma`: `1 − exp(−d²/2σ²)`.
+fn root_blend(d: f64, sigma: f64) -> f64 {
+    1.0 - (-d * d / (2.0 * sigma * sigma)).exp()
+}
+
+/// [`root_blend`] for the LV fit (σ = [`ALIGN_LV_BLEND_MM`]).
 fn lv_fit_weight(d: f64) -> f64 {
-    1.0 - (-d * d / (2.0 * ALIGN_LV_BLEND_MM * ALIGN_LV_BLEND_MM)).exp()
+    root_blend(d, ALIGN_LV_BLEND_MM)
 }
 
 /// The LV fit (module docs): the similarity of the LV, blended to nothing at the root, that
@@ -801,10 +813,7 @@ pub(crate) const SJ_TOL: f64 = 1e-9;
 
 /// Whether every element's scaled Jacobian is at or above its floor (up to [`SJ_TOL`]).
 fn above_floor(mesh: &Mesh, floor: &[f64]) -> bool {
-    scaled_jacobians(mesh)
-        .iter()
-        .zip(floor)
-        .all(|(&sj, &f)| sj >= f - SJ_TOL)
+    under_floor(mesh, floor).is_empty()
 }
 
 /// Applies `moved` to `mesh` and keeps it only if no element falls under its floor; returns
@@ -897,7 +906,9 @@ fn step_checked(
     let before = mesh.nodes.clone();
     let w = |i: usize| weight.map_or(1.0, |w| w[i]);
     let mut step = 1.0;
-    for _ in 0..5 {
+    // The elements the full-length step pushes under their floor.
+    let mut bad = Vec::new();
+    for halvings in 0..5 {
         for (i, (x, (b, u))) in mesh
             .nodes
             .iter_mut()
@@ -906,23 +917,18 @@ fn step_checked(
         {
             *x = add(*b, *u, step * w(i));
         }
-        if above_floor(mesh, floor) {
+        let under = under_floor(mesh, floor);
+        if under.is_empty() {
             return Stepped { step, masked: 0 };
+        }
+        if halvings == 0 {
+            bad = under;
         }
         step *= 0.5;
     }
     // The damped step: every node's move times `1 − exp(−d²/2σ²)`, `d` its distance (before
     // the step) to the nearest node of an element the full step pushed under its floor, so
     // those elements do not move and their surroundings move more the further they lie.
-    for (i, (x, (b, u))) in mesh
-        .nodes
-        .iter_mut()
-        .zip(before.iter().zip(&field))
-        .enumerate()
-    {
-        *x = add(*b, *u, w(i));
-    }
-    let mut bad = under_floor(mesh, floor);
     let two_s2 = 2.0 * sigma * sigma;
     for _ in 0..MASK_ROUNDS {
         let mut blocked: Vec<[f64; 3]> = bad
@@ -1017,23 +1023,24 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             }
         }
     }
-    // The LV's nodes take the LV edges' field by a weight that is 0 where they meet the root
-    // (whose wall the lumen edges place) and rises to 1 over ~`smooth_mm`.
-    let lv_weight: Vec<f64> = if p.lv_edges && p.iterations > 0 {
-        let roles = lv_roles(mesh);
-        let two_s2 = 2.0 * p.smooth_mm * p.smooth_mm;
-        (0..mesh.nodes.len())
-            .map(|i| {
-                if roles.lv_only[i] {
-                    let d = roles.dist_to_other[i];
-                    1.0 - (-d * d / two_s2).exp()
-                } else {
-                    0.0
-                }
-            })
-            .collect()
-    } else {
-        Vec::new()
+    // The LV's passes: its surfaces, which nodes are its own, and the weight by which they take
+    // the LV edges' field ([`root_blend`] over ~`smooth_mm` of their distance to the root, whose
+    // wall the lumen passes place; distances as the pre-alignment and LV fit left the mesh).
+    let lv_pass = match mesh.component_index("LV") {
+        Some(lv) if p.lv_edges && p.iterations > 0 => {
+            let roles = lv_roles(mesh);
+            let weight: Vec<f64> = (0..mesh.nodes.len())
+                .map(|i| {
+                    if roles.lv_only[i] {
+                        root_blend(roles.dist_to_other[i], p.smooth_mm)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            Some((LvSurfaces::of(mesh, lv), roles.lv_only, weight))
+        }
+        _ => None,
     };
     use rayon::prelude::*;
     for _ in 0..p.iterations {
@@ -1064,7 +1071,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             break;
         }
     }
-    if !lv_weight.is_empty() {
+    if let Some((surfaces, lv_only, lv_weight)) = &lv_pass {
         let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
         let probe = Probe {
             s: &sampler,
@@ -1072,7 +1079,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             bright: bright_hu(&sampler, mesh, &lumen, p),
         };
         for _ in 0..p.iterations {
-            let lv = lv_surface_nodes(mesh);
+            let lv = surfaces.nodes(mesh, lv_only);
             let points: Vec<([f64; 3], [f64; 3])> = lv
                 .par_iter()
                 .filter_map(|&(i, n, face)| {
@@ -1085,7 +1092,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             rec.lv_edge_fraction
                 .push(points.len() as f64 / lv.len().max(1) as f64);
             let Stepped { step, masked } =
-                step_checked(mesh, &points, Some(&lv_weight), p.smooth_mm, &floor);
+                step_checked(mesh, &points, Some(lv_weight), p.smooth_mm, &floor);
             rec.lv_step.push(step);
             rec.lv_masked_elements.push(masked);
             if step == 0.0 {

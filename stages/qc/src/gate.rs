@@ -54,8 +54,8 @@ pub struct QcParams {
     /// at most to the lumen's HU) never is, but a neighbouring vessel full of undiluted
     /// contrast (the superior vena cava, through which it arrives from an arm vein: median
     /// 1,334 HU over a 71 cm³ region beside the root of the public real CTA of issue 24,
-    /// whose lumen is 466 HU) or calcium is. 1.3 is 90–150 HU above a 300–500 HU lumen: above the lumen's own
-    /// variation (noise σ 10–60 HU, a slow gradient along the aorta).
+    /// whose lumen is 466 HU) or calcium is. 1.3 is 90–150 HU above a 300–500 HU lumen: above
+    /// the lumen's own variation (noise σ 10–60 HU, a slow gradient along the aorta).
     pub bright_wall_factor: f64,
     /// Warn when more of the aortic wall's elements (fraction 0–1) lie in a bright region.
     pub warn_wall_in_bright: f64,
