@@ -57,6 +57,7 @@ pub mod net;
 pub mod refine;
 pub mod stage;
 pub mod thickness;
+mod topology;
 pub mod train_ops;
 
 use std::path::PathBuf;

@@ -50,6 +50,30 @@
 //! 74 %). On the held-out phantoms this took the LV's Chamfer distance from 1.25 to 0.78 mm
 //! (old generator, 20) and from 1.86 to 1.36 mm (realistic generator, 8; MODEL.md).
 //!
+//! Last, `leaflet_passes` passes for the **leaflets** (`leaflet_valleys`). A leaflet (0.6–1 mm)
+//! is thinner than a CTA voxel plus its point-spread function, so it has no edge pair to
+//! find; but in the contrast blood it is a thin *dark sheet* (the "Mercedes sign" of a closed
+//! valve), darker than the blood either side of it by partial volume. Each mid-point of a
+//! leaflet's thickness edges (base node → top node; those of the hinge, which the wall's
+//! passes move, excepted) looks along that edge's direction, within ±`search_mm`, for the
+//! deepest **valley** of the profile: the point most darker than the mean of the HU
+//! `SIDE_MM` either side of it, both of which must be the root's blood (contrast, not a
+//! brighter neighbour's), at least `leaflet_valley_hu` deep (above the 10–60 HU noise of a
+//! cardiac CTA), weighted towards the node as the edges are. The offsets are spread by the
+//! kernel of step 2 (σ = `leaflet_smooth_mm`) to that leaflet's own nodes only (the three
+//! leaflets meet at the coaptation, nearer than a wider kernel reaches), each times
+//! [`root_blend`] over the same σ of its distance to the hinge, so the hinge stays on the
+//! wall. No leaflet pass may push an element under `leaflet_min_scaled_jacobian` (0.2, the
+//! `qc` stage's warning bound; the floor of step 3 otherwise): with the refinement's 0.1 the
+//! leaflets fitted a little closer (realistic held-out CD 0.93 against 0.98 mm) but 5.5 %
+//! of their elements ended under 0.2, where the truth meshes have none. The passes are
+//! many (10) because a leaflet the net left open in a closed valve lies further off than one
+//! search reaches. On the held-out phantoms this took the whole mesh's Chamfer distance from
+//! 0.94 to 0.54 mm (old generator, 20) and from 1.38 to 0.98 mm (realistic generator, 20;
+//! MODEL.md); on the public real CTA, at 1.5 mm voxels, 8 % of the points find a valley and
+//! the first step is dropped (it would push poor elements under the floor), so its leaflets
+//! stay where the passes before put them.
+//!
 //! Each pass of the aortic wall:
 //! 1. **Edges.** Each node of the aortic wall's lumen surface (the base surface of `AORTA`,
 //!    nodes 1–4 of its base hexes) has a normal `n`, the mean thickness direction of its
@@ -150,6 +174,20 @@ pub struct RefineParams {
     /// Pull the LV's endocardium and epicardium onto the scan's edges too, in passes after
     /// the aortic wall's (default on; module docs).
     pub lv_edges: bool,
+    /// Pull each leaflet onto the thin dark sheet it casts in the contrast blood, in passes
+    /// after the LV's (module docs).
+    pub leaflet_valleys: bool,
+    /// Passes of the leaflets' valley search + field (default 10: each moves a leaflet at most
+    /// `search_mm`, and a leaflet the net left open in a closed valve lies further off).
+    pub leaflet_passes: u32,
+    /// No leaflet pass may push an element's scaled Jacobian below this (or below its value
+    /// before the refinement, if that is lower); default 0.2, the `qc` stage's warning bound.
+    pub leaflet_min_scaled_jacobian: f64,
+    /// Least depth of a leaflet's valley: how much darker the sheet is than the mean of the
+    /// blood `SIDE_MM` either side of it (HU).
+    pub leaflet_valley_hu: f64,
+    /// Width σ of the leaflets' smoothing kernel and of their blend to the hinge (mm).
+    pub leaflet_smooth_mm: f64,
     /// Passes of edge search + field (default 3).
     pub iterations: u32,
     /// How far along each normal an edge is looked for, either way (mm; default 3).
@@ -186,6 +224,11 @@ impl Default for RefineParams {
             align_lv: true,
             myocardium_hu: [0.0, 250.0],
             lv_edges: true,
+            leaflet_valleys: true,
+            leaflet_passes: 10,
+            leaflet_min_scaled_jacobian: 0.2,
+            leaflet_valley_hu: 80.0,
+            leaflet_smooth_mm: 2.0,
             iterations: 3,
             search_mm: 3.0,
             smooth_mm: 5.0,
@@ -214,11 +257,20 @@ impl RefineParams {
         pos("search_mm", self.search_mm)?;
         pos("smooth_mm", self.smooth_mm)?;
         pos("edge_contrast_hu", self.edge_contrast_hu)?;
-        if !(self.min_scaled_jacobian.is_finite() && self.min_scaled_jacobian < 1.0) {
-            return Err(format!(
-                "heart.refine.min_scaled_jacobian must be a number below 1, got {}",
-                self.min_scaled_jacobian
-            ));
+        pos("leaflet_valley_hu", self.leaflet_valley_hu)?;
+        pos("leaflet_smooth_mm", self.leaflet_smooth_mm)?;
+        for (name, v) in [
+            ("min_scaled_jacobian", self.min_scaled_jacobian),
+            (
+                "leaflet_min_scaled_jacobian",
+                self.leaflet_min_scaled_jacobian,
+            ),
+        ] {
+            if !(v.is_finite() && v < 1.0) {
+                return Err(format!(
+                    "heart.refine.{name} must be a number below 1, got {v}"
+                ));
+            }
         }
         if !(self.align_mm.is_finite() && (0.0..=30.0).contains(&self.align_mm)) {
             return Err(format!(
@@ -259,11 +311,13 @@ impl RefineParams {
                 ));
             }
         }
-        if self.iterations > 20 {
-            return Err(format!(
-                "heart.refine.iterations must be at most 20, got {}",
-                self.iterations
-            ));
+        for (name, v) in [
+            ("iterations", self.iterations),
+            ("leaflet_passes", self.leaflet_passes),
+        ] {
+            if v > 20 {
+                return Err(format!("heart.refine.{name} must be at most 20, got {v}"));
+            }
         }
         Ok(())
     }
@@ -325,6 +379,19 @@ pub struct RefineRecord {
     /// Per LV pass: as `masked_elements`.
     #[serde(default)]
     pub lv_masked_elements: Vec<usize>,
+    /// Mid-surface points of the leaflets searched for their valley (0 with
+    /// `leaflet_valleys` off; absent in records before heart stage version 6).
+    #[serde(default)]
+    pub leaflet_points: usize,
+    /// Per leaflet pass: the fraction of them on a valley the scan supports.
+    #[serde(default)]
+    pub leaflet_valley_fraction: Vec<f64>,
+    /// Per leaflet pass: the step applied (as `step`).
+    #[serde(default)]
+    pub leaflet_step: Vec<f64>,
+    /// Per leaflet pass: as `masked_elements`.
+    #[serde(default)]
+    pub leaflet_masked_elements: Vec<usize>,
     /// Mean and largest total move of a lumen-surface node (mm).
     pub lumen_mean_move_mm: f64,
     pub lumen_max_move_mm: f64,
@@ -410,6 +477,103 @@ impl LvSurfaces {
     }
 }
 
+/// The leaflets (module docs, the leaflets' passes): the single-layer thin parts with a free
+/// top ([`crate::thickness`]'s definition; the three leaflets of the shipped templates).
+/// The topology does not change, so they are found once.
+struct Leaflets {
+    /// Per leaflet: the (base, top) node pairs of its thickness edges whose base it owns (not
+    /// those on its hinge, which the wall's passes move).
+    sheets: Vec<Vec<(u32, u32)>>,
+    /// Per leaflet: the nodes it owns, each with the weight by which it takes the leaflet's
+    /// field: [`root_blend`] over `sigma` of its distance to the hinge (the nodes it shares
+    /// with the wall), 1 for a leaflet without one.
+    own: Vec<Vec<(u32, f64)>>,
+}
+
+impl Leaflets {
+    fn of(mesh: &Mesh, sigma: f64) -> Leaflets {
+        let owners = crate::topology::node_owners(mesh);
+        let (mut sheets, mut own) = (Vec::new(), Vec::new());
+        for (c, comp) in mesh.components.iter().enumerate() {
+            let c = c as u16;
+            if comp.kind != tavr_mesh::ComponentKind::Thin {
+                continue;
+            }
+            let Some(pairs) = crate::topology::free_top_pairs(mesh, c, &owners) else {
+                continue;
+            };
+            let nodes = mesh.component_nodes(c);
+            let hinge: Vec<[f64; 3]> = nodes
+                .iter()
+                .filter(|&&n| owners[n as usize] != c)
+                .map(|&n| mesh.nodes[n as usize])
+                .collect();
+            own.push(
+                nodes
+                    .iter()
+                    .filter(|&&n| owners[n as usize] == c)
+                    .map(|&n| {
+                        let x = mesh.nodes[n as usize];
+                        let d2 = hinge
+                            .iter()
+                            .map(|&h| dist2(x, h))
+                            .fold(f64::INFINITY, f64::min);
+                        (n, root_blend(d2.sqrt(), sigma))
+                    })
+                    .collect(),
+            );
+            sheets.push(
+                pairs
+                    .into_iter()
+                    .filter(|&(b, _)| owners[b as usize] == c)
+                    .collect(),
+            );
+        }
+        Leaflets { sheets, own }
+    }
+
+    /// Mid-surface points searched per pass.
+    fn points(&self) -> usize {
+        self.sheets.iter().map(Vec::len).sum()
+    }
+
+    /// One pass's field (module docs, the leaflets' passes): each leaflet's mid-surface points
+    /// look for their valley along the thickness direction; the offsets are spread by the
+    /// kernel of step 2 (σ = `sigma`) to that leaflet's own nodes only, times their weight.
+    /// Returns the field (zero off the leaflets) and how many points found a valley.
+    fn field(&self, mesh: &Mesh, probe: &Probe<'_>, sigma: f64) -> (Vec<[f64; 3]>, usize) {
+        use rayon::prelude::*;
+        let mut field = vec![[0.0; 3]; mesh.nodes.len()];
+        let mut found = 0;
+        for (sheet, own) in self.sheets.iter().zip(&self.own) {
+            let valleys: Vec<([f64; 3], [f64; 3])> = sheet
+                .par_iter()
+                .filter_map(|&(b, t)| {
+                    let (xb, xt) = (mesh.nodes[b as usize], mesh.nodes[t as usize]);
+                    let d = sub(xt, xb);
+                    let l = dist2(d, [0.0; 3]).sqrt();
+                    if l <= 1e-9 {
+                        return None;
+                    }
+                    let n = d.map(|v| v / l);
+                    let m = add(xb, d, 0.5);
+                    let s = probe.valley(m, n)?;
+                    Some((m, n.map(|v| v * s)))
+                })
+                .collect();
+            found += valleys.len();
+            if valleys.is_empty() {
+                continue;
+            }
+            let at: Vec<[f64; 3]> = own.iter().map(|&(n, _)| mesh.nodes[n as usize]).collect();
+            for (&(n, w), u) in own.iter().zip(edge_field(&at, &valleys, sigma)) {
+                field[n as usize] = u.map(|v| v * w);
+            }
+        }
+        (field, found)
+    }
+}
+
 /// The HU above which a region is brighter than the root's blood: `bright_factor` times the
 /// median over lumen-surface nodes of the HU 1.5 mm inside them, where that is contrast blood
 /// (≥ `lumen_min_hu`); infinite when the rule is off or no node has blood inside.
@@ -481,6 +645,37 @@ impl Probe<'_> {
             LvFace::Endocardium => self.steepest_edge(x, n, |i, o| self.root_edge(i, o)),
             LvFace::Epicardium => self.steepest_edge(x, n, |i, o| self.epicardial_edge(i, o)),
         }
+    }
+
+    /// The offset within ±`search_mm` along `n` (a leaflet's thickness direction) of the
+    /// deepest valley of the profile, weighted towards `x` as the edges are: the darkest
+    /// point against the mean of the HU `SIDE_MM` either side, which must both be the root's
+    /// blood (contrast, not a brighter neighbour's), at least `leaflet_valley_hu` deep.
+    fn valley(&self, x: [f64; 3], n: [f64; 3]) -> Option<f64> {
+        let search = self.p.search_mm;
+        let steps = (search / PROFILE_STEP_MM).round() as i64;
+        let sigma = search / 2.0;
+        let blood = |h: f64| h >= self.p.lumen_min_hu && h <= self.bright;
+        let mut best: Option<(f64, f64)> = None;
+        for k in -steps..=steps {
+            let t = k as f64 * PROFILE_STEP_MM;
+            let (Some(c), Some(a), Some(b)) = (
+                self.at(x, n, t),
+                self.at(x, n, t - SIDE_MM),
+                self.at(x, n, t + SIDE_MM),
+            ) else {
+                continue;
+            };
+            let depth = 0.5 * (a + b) - c;
+            if !(blood(a) && blood(b) && depth >= self.p.leaflet_valley_hu) {
+                continue;
+            }
+            let score = depth * (-(t * t) / (2.0 * sigma * sigma)).exp();
+            if best.is_none_or(|(bs, _)| score > bs) {
+                best = Some((score, t));
+            }
+        }
+        best.map(|(_, t)| t)
     }
 
     /// For a node inside a bright region: the nearest offset inward (≤ 0, up to
@@ -880,14 +1075,20 @@ struct Stepped {
     masked: usize,
 }
 
+impl Stepped {
+    /// No step taken.
+    const DROPPED: Stepped = Stepped {
+        step: 0.0,
+        masked: 0,
+    };
+}
+
 /// Rounds of the damped step (module docs, step 3): each damps the field about the elements the
 /// last one pushed under their floor as well.
 const MASK_ROUNDS: usize = 4;
 
 /// Steps 2 and 3 (module docs): moves `mesh` by the field of `edges` (times `weight` per node,
-/// if given) at full length or halved up to 4 times until no element falls under its floor;
-/// if none of those qualifies, at full length with the field damped about the elements that
-/// fall under it. The mesh is left unmoved (step 0) when nothing qualifies or there is no edge.
+/// if given) as [`step_field`] does; the mesh is left unmoved (step 0) when there is no edge.
 fn step_checked(
     mesh: &mut Mesh,
     edges: &[([f64; 3], [f64; 3])],
@@ -895,34 +1096,43 @@ fn step_checked(
     sigma: f64,
     floor: &[f64],
 ) -> Stepped {
-    let dropped = Stepped {
-        step: 0.0,
-        masked: 0,
-    };
     if edges.is_empty() {
-        return dropped;
+        return Stepped::DROPPED;
     }
-    let field = edge_field(&mesh.nodes, edges, sigma);
+    let mut field = edge_field(&mesh.nodes, edges, sigma);
+    if let Some(w) = weight {
+        for (u, &w) in field.iter_mut().zip(w) {
+            *u = u.map(|v| v * w);
+        }
+    }
+    step_field(mesh, &field, sigma, floor)
+}
+
+/// Step 3 (module docs): moves `mesh` by `field` (one displacement per node) at full length
+/// or halved up to 4 times until no element falls under its floor; if none of those
+/// qualifies, at full length with the field damped (over ~`sigma`) about the elements that
+/// fall under it. The mesh is left unmoved (step 0) when nothing qualifies. Only elements
+/// with a node the field moves are checked: the others keep their shape.
+fn step_field(mesh: &mut Mesh, field: &[[f64; 3]], sigma: f64, floor: &[f64]) -> Stepped {
+    let moving: Vec<bool> = field.iter().map(|u| u.iter().any(|&v| v != 0.0)).collect();
+    let affected: Vec<usize> = (0..mesh.elements.len())
+        .filter(|&e| mesh.elements[e].nodes().iter().any(|&n| moving[n as usize]))
+        .collect();
+    let under = |mesh: &Mesh| under_floor_of(mesh, floor, &affected);
     let before = mesh.nodes.clone();
-    let w = |i: usize| weight.map_or(1.0, |w| w[i]);
     let mut step = 1.0;
     // The elements the full-length step pushes under their floor.
     let mut bad = Vec::new();
     for halvings in 0..5 {
-        for (i, (x, (b, u))) in mesh
-            .nodes
-            .iter_mut()
-            .zip(before.iter().zip(&field))
-            .enumerate()
-        {
-            *x = add(*b, *u, step * w(i));
+        for (x, (b, u)) in mesh.nodes.iter_mut().zip(before.iter().zip(field)) {
+            *x = add(*b, *u, step);
         }
-        let under = under_floor(mesh, floor);
-        if under.is_empty() {
+        let now = under(mesh);
+        if now.is_empty() {
             return Stepped { step, masked: 0 };
         }
         if halvings == 0 {
-            bad = under;
+            bad = now;
         }
         step *= 0.5;
     }
@@ -941,16 +1151,19 @@ fn step_checked(
         for (i, (x, (b, u))) in mesh
             .nodes
             .iter_mut()
-            .zip(before.iter().zip(&field))
+            .zip(before.iter().zip(field))
             .enumerate()
         {
+            if !moving[i] {
+                continue;
+            }
             let d2 = blocked
                 .iter()
                 .map(|&c| dist2(*b, c))
                 .fold(f64::INFINITY, f64::min);
-            *x = add(*b, *u, w(i) * (1.0 - (-d2 / two_s2).exp()));
+            *x = add(*b, *u, 1.0 - (-d2 / two_s2).exp());
         }
-        let now = under_floor(mesh, floor);
+        let now = under(mesh);
         if now.is_empty() {
             return Stepped {
                 step: 1.0,
@@ -962,7 +1175,18 @@ fn step_checked(
         bad.dedup();
     }
     mesh.nodes = before;
-    dropped
+    Stepped::DROPPED
+}
+
+/// The elements among `elements` whose scaled Jacobian is under their floor (up to
+/// [`SJ_TOL`]).
+fn under_floor_of(mesh: &Mesh, floor: &[f64], elements: &[usize]) -> Vec<usize> {
+    use rayon::prelude::*;
+    elements
+        .par_iter()
+        .copied()
+        .filter(|&e| element_scaled_jacobian(mesh, e as u32) < floor[e] - SJ_TOL)
+        .collect()
 }
 
 /// Elements whose scaled Jacobian is under their floor (up to [`SJ_TOL`]).
@@ -980,9 +1204,11 @@ fn under_floor(mesh: &Mesh, floor: &[f64]) -> Vec<usize> {
 pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRecord, Skip> {
     let sampler = WorldSampler::new(ct).ok_or(Skip::SingularAffine)?;
     let start = mesh.nodes.clone();
-    let floor: Vec<f64> = scaled_jacobians(mesh)
-        .into_iter()
-        .map(|sj| sj.min(p.min_scaled_jacobian))
+    let sj0 = scaled_jacobians(mesh);
+    let floor: Vec<f64> = sj0.iter().map(|sj| sj.min(p.min_scaled_jacobian)).collect();
+    let leaflet_floor: Vec<f64> = sj0
+        .iter()
+        .map(|sj| sj.min(p.leaflet_min_scaled_jacobian))
         .collect();
     let mut rec = RefineRecord {
         align: None,
@@ -993,6 +1219,10 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         lv_edge_fraction: Vec::new(),
         lv_step: Vec::new(),
         lv_masked_elements: Vec::new(),
+        leaflet_points: 0,
+        leaflet_valley_fraction: Vec::new(),
+        leaflet_step: Vec::new(),
+        leaflet_masked_elements: Vec::new(),
         inward_edges: Vec::new(),
         step: Vec::new(),
         masked_elements: Vec::new(),
@@ -1097,6 +1327,33 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
             rec.lv_masked_elements.push(masked);
             if step == 0.0 {
                 break;
+            }
+        }
+    }
+    if p.leaflet_valleys && p.leaflet_passes > 0 {
+        let leaflets = Leaflets::of(mesh, p.leaflet_smooth_mm);
+        rec.leaflet_points = leaflets.points();
+        if rec.leaflet_points > 0 {
+            let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
+            let probe = Probe {
+                s: &sampler,
+                p,
+                bright: bright_hu(&sampler, mesh, &lumen, p),
+            };
+            for _ in 0..p.leaflet_passes {
+                let (field, found) = leaflets.field(mesh, &probe, p.leaflet_smooth_mm);
+                rec.leaflet_valley_fraction
+                    .push(found as f64 / rec.leaflet_points as f64);
+                let Stepped { step, masked } = if found == 0 {
+                    Stepped::DROPPED
+                } else {
+                    step_field(mesh, &field, p.leaflet_smooth_mm, &leaflet_floor)
+                };
+                rec.leaflet_step.push(step);
+                rec.leaflet_masked_elements.push(masked);
+                if step == 0.0 {
+                    break;
+                }
             }
         }
     }
@@ -1592,6 +1849,137 @@ mod tests {
         assert!(above_floor(&m, &floor));
     }
 
+    /// A 12 × 12 mm leaflet sheet (one layer of 1 mm hexes, 0.8 mm thick along +z, base at
+    /// z = 0) hinged at x = −6 mm to a row of aortic-wall hexes that share its base nodes
+    /// there; returns the mesh and the leaflet's (base, top) node pairs.
+    fn hinged_leaflet() -> (Mesh, Vec<(u32, u32)>) {
+        let mut m = Mesh::new();
+        let aorta = m.add_component("AORTA", ComponentKind::Thin);
+        let leaflet = m.add_component("LEAFLET1", ComponentKind::Thin);
+        let k = 13usize;
+        let at = |i: usize, j: usize| [i as f64 - 6.0, j as f64 - 6.0];
+        let mut base = vec![0u32; k * k];
+        let mut top = vec![0u32; k * k];
+        for j in 0..k {
+            for i in 0..k {
+                let [x, y] = at(i, j);
+                base[j * k + i] = m.add_node([x, y, 0.0]);
+                top[j * k + i] = m.add_node([x, y, 0.8]);
+            }
+        }
+        for j in 0..k - 1 {
+            for i in 0..k - 1 {
+                let q = |v: &[u32]| {
+                    [
+                        v[j * k + i],
+                        v[j * k + i + 1],
+                        v[(j + 1) * k + i + 1],
+                        v[(j + 1) * k + i],
+                    ]
+                };
+                let (b, t) = (q(&base), q(&top));
+                m.add_element(
+                    leaflet,
+                    Element::hex([b[0], b[1], b[2], b[3], t[0], t[1], t[2], t[3]]),
+                );
+            }
+            // The wall's hex beside the hinge: its top face holds two of the leaflet's base
+            // nodes (x = −6).
+            let (y0, y1) = (j as f64 - 6.0, j as f64 - 5.0);
+            let n = |m: &mut Mesh, x: f64, y: f64, z: f64| m.add_node([x, y, z]);
+            let b = [
+                n(&mut m, -7.0, y0, -1.0),
+                n(&mut m, -6.0, y0, -1.0),
+                n(&mut m, -6.0, y1, -1.0),
+                n(&mut m, -7.0, y1, -1.0),
+            ];
+            let t = [
+                n(&mut m, -7.0, y0, 0.0),
+                base[j * k],
+                base[(j + 1) * k],
+                n(&mut m, -7.0, y1, 0.0),
+            ];
+            m.add_element(
+                aorta,
+                Element::hex([b[0], b[1], b[2], b[3], t[0], t[1], t[2], t[3]]),
+            );
+        }
+        (m, base.into_iter().zip(top).collect())
+    }
+
+    /// 400 HU blood with, if `sheet_z` is given, a leaflet's 0.8 mm sheet of 100 HU tissue
+    /// centred there (z), its faces blurred over ~1 mm; 0.5 mm voxels.
+    fn blood_with_sheet(sheet_z: Option<f64>) -> Volume {
+        let (n, h) = ([48usize, 48, 32], 0.5);
+        let o = [-12.0, -12.0, -6.0];
+        let mut data = Vec::with_capacity(n[0] * n[1] * n[2]);
+        for k in 0..n[2] {
+            let z = o[2] + h * k as f64;
+            let f = sheet_z.map_or(0.0, |c| {
+                0.5 * (((z - c + 0.4) / 0.5).tanh() - ((z - c - 0.4) / 0.5).tanh())
+            });
+            for _ in 0..n[0] * n[1] {
+                data.push((400.0 - 300.0 * f) as f32);
+            }
+        }
+        Volume::new(n, data, Affine::scale_translate([h; 3], o)).expect("scan")
+    }
+
+    #[test]
+    fn a_leaflet_moves_onto_its_dark_sheet_and_its_hinge_stays() {
+        // The net put the leaflet's mid-surface at z = 0.4; the scan's sheet is at z = 2.0,
+        // within the 3 mm search. The wall's own passes are off (no edge here).
+        let (mut m, pairs) = hinged_leaflet();
+        let start = m.nodes.clone();
+        let sj_before = scaled_jacobians(&m);
+        let p = RefineParams {
+            align_mm: 0.0,
+            iterations: 0,
+            ..RefineParams::default()
+        };
+        let ct = blood_with_sheet(Some(2.0));
+        let rec = refine(&mut m, &ct, &p).expect("refine");
+        assert_eq!(
+            rec.leaflet_points,
+            pairs.len() - 13,
+            "the hinge's pairs are not searched"
+        );
+        assert!(rec.leaflet_valley_fraction[0] > 0.95, "{rec:?}");
+        for &(b, t) in &pairs {
+            let (xb, xt) = (m.nodes[b as usize], m.nodes[t as usize]);
+            let x0 = start[b as usize][0];
+            if x0 == -6.0 {
+                assert_eq!(xb, start[b as usize], "a hinge node moved");
+            } else if x0 >= 0.0 {
+                // 6 mm and more from the hinge: on the sheet.
+                let mid = 0.5 * (xb[2] + xt[2]);
+                assert!(
+                    (mid - 2.0).abs() < 0.3,
+                    "mid-surface at z {mid} (x {x0}; {rec:?})"
+                );
+            }
+        }
+        for (sj, before) in scaled_jacobians(&m).iter().zip(&sj_before) {
+            assert!(*sj >= before.min(0.2) - 1e-9, "scaled Jacobian {sj}");
+        }
+        // Off, or blood without a sheet: nothing moves.
+        let (mut off, _) = hinged_leaflet();
+        let rec = refine(
+            &mut off,
+            &ct,
+            &RefineParams {
+                leaflet_valleys: false,
+                ..p.clone()
+            },
+        )
+        .expect("refine");
+        assert_eq!(off.nodes, start, "{rec:?}");
+        let (mut plain, _) = hinged_leaflet();
+        let rec = refine(&mut plain, &blood_with_sheet(None), &p).expect("refine");
+        assert_eq!(plain.nodes, start, "{rec:?}");
+        assert_eq!(rec.leaflet_step, vec![0.0], "{rec:?}");
+    }
+
     #[test]
     fn no_contrast_no_move() {
         // Tissue everywhere: no edge the scan supports, so the net's mesh stands.
@@ -1632,5 +2020,30 @@ mod tests {
                 .expect_err("refused")
                 .contains("bright_reach_mm")
         );
+        for (p, name) in [
+            (
+                RefineParams {
+                    leaflet_passes: 21,
+                    ..RefineParams::default()
+                },
+                "heart.refine.leaflet_passes",
+            ),
+            (
+                RefineParams {
+                    leaflet_smooth_mm: 0.0,
+                    ..RefineParams::default()
+                },
+                "heart.refine.leaflet_smooth_mm",
+            ),
+            (
+                RefineParams {
+                    leaflet_min_scaled_jacobian: 1.0,
+                    ..RefineParams::default()
+                },
+                "heart.refine.leaflet_min_scaled_jacobian",
+            ),
+        ] {
+            assert!(p.validate().expect_err("refused").contains(name), "{name}");
+        }
     }
 }

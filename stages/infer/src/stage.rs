@@ -34,8 +34,9 @@ use crate::thickness::ComponentThickness;
 /// Bump when the stage's outputs change for the same inputs (enters cache keys). 4: the
 /// refinement's bright-neighbour rule (`refine::RefineParams::bright_factor`); 5: its LV
 /// edges (`refine::RefineParams::lv_edges`), a blocked step damped rather than dropped, and
-/// the LV fit's lower bar (`refine::ALIGN_LV_MIN_GAIN`).
-pub const HEART_STAGE_VERSION: u32 = 5;
+/// the LV fit's lower bar (`refine::ALIGN_LV_MIN_GAIN`); 6: the leaflets' valley passes
+/// (`refine::RefineParams::leaflet_valleys`).
+pub const HEART_STAGE_VERSION: u32 = 6;
 /// `heart.json` format version.
 pub const HEART_RECORD_FORMAT: u32 = 1;
 

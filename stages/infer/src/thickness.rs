@@ -28,14 +28,13 @@
 //! nodes of an element that would are put back, up to [`QUALITY_PASSES`] times, and a
 //! component that still has one is left as it was.
 
-use std::collections::HashMap;
-
 use serde::{Deserialize, Serialize};
 use tavr_mesh::quality::hex_thickness;
 use tavr_mesh::vec3::{dist2, sub};
-use tavr_mesh::{ComponentKind, ElementKind, Mesh};
+use tavr_mesh::{ComponentKind, Mesh};
 
 use crate::refine::{SJ_TOL, element_scaled_jacobian as sj};
+use crate::topology::{free_top_pairs, node_owners};
 
 /// Passes of putting back the top nodes of elements under their floor.
 pub const QUALITY_PASSES: usize = 5;
@@ -133,53 +132,6 @@ pub fn keep_template_thickness(
     Some(out)
 }
 
-/// For each node, the component using it, or `u16::MAX` when several do.
-fn node_owners(mesh: &Mesh) -> Vec<u16> {
-    const NONE: u16 = u16::MAX - 1;
-    let mut owner = vec![NONE; mesh.nodes.len()];
-    for (el, &c) in mesh.elements.iter().zip(&mesh.element_component) {
-        for &n in el.nodes() {
-            let o = &mut owner[n as usize];
-            if *o == NONE {
-                *o = c;
-            } else if *o != c {
-                *o = u16::MAX;
-            }
-        }
-    }
-    owner
-}
-
-/// The (base, top) node pairs of component `c` when it is one hex layer with a free top
-/// (module docs), in first-seen order; `None` otherwise.
-fn free_top_pairs(mesh: &Mesh, c: u16, owners: &[u16]) -> Option<Vec<(u32, u32)>> {
-    let mut bottoms = std::collections::HashSet::new();
-    let mut base_of: HashMap<u32, u32> = HashMap::new();
-    let mut pairs = Vec::new();
-    let mut any = false;
-    for e in mesh.component_elements(c) {
-        let el = &mesh.elements[e as usize];
-        if el.kind != ElementKind::Hex8 {
-            return None;
-        }
-        any = true;
-        let n = el.nodes();
-        bottoms.extend(n[..4].iter().copied());
-        for k in 0..4 {
-            let (b, t) = (n[k], n[k + 4]);
-            if owners[t as usize] != c {
-                return None;
-            }
-            match base_of.insert(t, b) {
-                None => pairs.push((b, t)),
-                Some(prev) if prev != b => return None,
-                Some(_) => {}
-            }
-        }
-    }
-    (any && pairs.iter().all(|(_, t)| !bottoms.contains(t))).then_some(pairs)
-}
-
 /// (mean |t/t₀ − 1|, mean t, mean t₀) over the hexes of component `c`.
 fn mean_change(mesh: &Mesh, template: &Mesh, c: u16) -> (f64, f64, f64) {
     let (mut s, mut st, mut st0, mut n) = (0.0, 0.0, 0.0, 0usize);
@@ -201,6 +153,7 @@ fn mean_change(mesh: &Mesh, template: &Mesh, c: u16) -> (f64, f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::HashMap;
     use tavr_mesh::Element;
 
     /// A wall strip (2 layers, component WALL) with a one-layer leaflet strip (LEAF) whose base
