@@ -478,7 +478,8 @@ impl LvSurfaces {
 }
 
 /// The leaflets (module docs, the leaflets' passes): the single-layer thin parts with a free
-/// top ([`crate::thickness`]'s definition; the three leaflets of the shipped templates).
+/// top ([`crate::topology`], the parts the thickness step keeps; the three leaflets of the
+/// shipped templates).
 /// The topology does not change, so they are found once.
 struct Leaflets {
     /// Per leaflet: the (base, top) node pairs of its thickness edges whose base it owns (not
