@@ -12,8 +12,9 @@
 //! blood (≥ `lumen_min_hu`): the first term is a soft form of the `qc` stage's "wall on the
 //! lumen edge" fraction, sampled at the same depths (1.5 mm in, 3.5 mm out), which is flat
 //! within ~1.5 mm of the edge; the second, sampled across the surface itself, peaks on it. It
-//! is searched coarse to fine (3 mm and 0.05 steps over the whole range, then 1 mm and 0.025,
-//! then 0.5 mm and 0.0125 about the best), with a small cost per mm moved and per unit of
+//! is searched coarse to fine (3 mm and 0.05 steps over the whole range, scoring at most
+//! [`COARSE_SEARCH_POINTS`] of the nodes, then 1 mm and 0.025, then 0.5 mm and 0.0125 about
+//! the best, scoring all), with a small cost per mm moved and per unit of
 //! |ln s| ([`ALIGN_COST_PER_MM`], [`ALIGN_COST_PER_LOG_SCALE`]) so that a flat score keeps the
 //! net's placement; the move is applied only when it raises the score by at least
 //! [`ALIGN_MIN_GAIN`]. The aortic wall and leaflets take the similarity, which changes no
@@ -743,9 +744,11 @@ fn align(s: &WorldSampler<'_>, lumen: &[([f64; 3], [f64; 3])], p: &RefineParams)
         (Some(i), Some(o)) if i >= p.lumen_min_hu => ((i - o) / p.edge_contrast_hu).clamp(0.0, 1.0),
         _ => 0.0,
     };
-    let score = |(t, k): ([f64; 3], f64)| -> f64 {
+    let score = |(t, k): ([f64; 3], f64), stride: usize| -> f64 {
+        let used = lumen.len().div_ceil(stride).max(1) as f64;
         let sum: f64 = lumen
             .iter()
+            .step_by(stride)
             .map(|&(x, nrm)| {
                 let x = add(add(c, sub(x, c), k), t, 1.0);
                 let at = |d: f64| s.at(add(x, nrm, d));
@@ -753,17 +756,24 @@ fn align(s: &WorldSampler<'_>, lumen: &[([f64; 3], [f64; 3])], p: &RefineParams)
                     + 0.5 * soft(at(-ALIGN_NARROW_MM), at(ALIGN_NARROW_MM))
             })
             .sum();
-        sum / n
+        sum / used
     };
-    search_similarity(c, &score, p, ALIGN_MIN_GAIN)
+    search_similarity(c, &score, lumen.len(), p, ALIGN_MIN_GAIN)
 }
+
+/// The coarse stage of a similarity search scores every k-th of its points, at most this many:
+/// a 3 mm grid does not need more to rank its moves, and on the fine template (~15,000
+/// lumen-surface nodes, ~60,000 LV elements) the searches took most of the refinement's time.
+/// The coarse template has fewer, so its searches are unchanged.
+pub const COARSE_SEARCH_POINTS: usize = 8000;
 
 /// The best similarity `(t, s)` for `score` (module docs: coarse to fine, with the costs per mm
 /// and per |ln s|), as a record about `centre`, to be applied if it raises the score by at
 /// least `min_gain`.
 fn search_similarity(
     centre: [f64; 3],
-    score: &(dyn Fn(([f64; 3], f64)) -> f64 + Sync),
+    score: &(dyn Fn(([f64; 3], f64), usize) -> f64 + Sync),
+    points: usize,
     p: &RefineParams,
     min_gain: f64,
 ) -> AlignRecord {
@@ -774,7 +784,7 @@ fn search_similarity(
     let (k_lo, k_hi) = (1.0 - p.align_scale, 1.0 + p.align_scale);
     // Every (t, s) of a grid about `at`: translations `±half` in `step`s, scales `±dk` in
     // `kstep`s, kept inside the allowed scale range.
-    let search = |at: ([f64; 3], f64), half: f64, step: f64, dk: f64, kstep: f64| {
+    let search = |at: ([f64; 3], f64), half: f64, step: f64, dk: f64, kstep: f64, stride: usize| {
         let m = (half / step).round() as i64;
         let mk = if kstep > 0.0 {
             (dk / kstep).round() as i64
@@ -795,15 +805,18 @@ fn search_similarity(
             })
             .collect();
         grid.into_par_iter()
-            .map(|g| (g, score(g)))
+            .map(|g| (g, score(g, stride)))
             .max_by(|a, b| objective(a.0, a.1).total_cmp(&objective(b.0, b.1)))
             .expect("a search grid has its centre")
     };
     let none = ([0.0; 3], 1.0);
-    let before = score(none);
-    let (coarse, _) = search(none, p.align_mm, 3.0, p.align_scale, 0.05);
-    let (mid, _) = search(coarse, 3.0, 1.0, 0.05, 0.025);
-    let (best, best_score) = search(mid, 1.0, 0.5, 0.025, 0.0125);
+    let before = score(none, 1);
+    // The coarse stage (four fifths of the grid points) scores every k-th point only, at most
+    // COARSE_SEARCH_POINTS of them; the finer stages score all.
+    let coarse_stride = points.div_ceil(COARSE_SEARCH_POINTS).max(1);
+    let (coarse, _) = search(none, p.align_mm, 3.0, p.align_scale, 0.05, coarse_stride);
+    let (mid, _) = search(coarse, 3.0, 1.0, 0.05, 0.025, 1);
+    let (best, best_score) = search(mid, 1.0, 0.5, 0.025, 0.0125, 1);
     let ((shift_mm, scale), score_best) = if objective(best, best_score) > before {
         (best, best_score)
     } else {
@@ -940,17 +953,25 @@ fn align_lv(
         Some(h) => (1.0 - (lo - h).max(h - hi) / MYO_RAMP_HU).max(0.0),
         None => 0.0,
     };
-    let score = |(t, k): ([f64; 3], f64)| -> f64 {
+    let score = |(t, k): ([f64; 3], f64), stride: usize| -> f64 {
+        let used = cells.len().div_ceil(stride) as f64;
         let sum: f64 = cells
             .iter()
+            .step_by(stride)
             .map(|&(x, w)| {
                 let y = add(add(c, sub(x, c), k), t, 1.0);
                 soft(s.at(add(x, sub(y, x), w)))
             })
             .sum();
-        sum / n
+        sum / used
     };
-    Some(search_similarity(c, &score, p, ALIGN_LV_MIN_GAIN))
+    Some(search_similarity(
+        c,
+        &score,
+        cells.len(),
+        p,
+        ALIGN_LV_MIN_GAIN,
+    ))
 }
 
 /// Applies the LV fit `a`: every LV-only node moves by [`lv_fit_weight`] of the similarity.
