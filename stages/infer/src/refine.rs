@@ -606,6 +606,33 @@ struct Probe<'a> {
     bright: f64,
 }
 
+impl<'a> Probe<'a> {
+    /// The searches for `mesh` as it is, whose lumen-surface nodes are `lumen`.
+    fn of(
+        s: &'a WorldSampler<'a>,
+        mesh: &Mesh,
+        lumen: &[(u32, [f64; 3])],
+        p: &'a RefineParams,
+    ) -> Probe<'a> {
+        Probe {
+            s,
+            p,
+            bright: bright_hu(s, mesh, lumen, p),
+        }
+    }
+
+    /// The searches of the LV's and the leaflets' passes, after the wall's (which moved the
+    /// lumen surface those passes leave alone).
+    fn after_wall(
+        s: &'a WorldSampler<'a>,
+        mesh: &Mesh,
+        p: &'a RefineParams,
+    ) -> Result<Probe<'a>, Skip> {
+        let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
+        Ok(Probe::of(s, mesh, &lumen, p))
+    }
+}
+
 impl Probe<'_> {
     /// The HU `d` mm along `n` from `x`.
     fn at(&self, x: [f64; 3], n: [f64; 3], d: f64) -> Option<f64> {
@@ -1298,11 +1325,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
     for _ in 0..p.iterations {
         let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
         rec.lumen_nodes = lumen.len();
-        let probe = Probe {
-            s: &sampler,
-            p,
-            bright: bright_hu(&sampler, mesh, &lumen, p),
-        };
+        let probe = Probe::of(&sampler, mesh, &lumen, p);
         // (position, edge displacement, found by the inward search)
         let edges: Vec<([f64; 3], [f64; 3], bool)> = lumen
             .par_iter()
@@ -1324,12 +1347,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         }
     }
     if let Some((surfaces, lv_only, lv_weight)) = &lv_pass {
-        let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
-        let probe = Probe {
-            s: &sampler,
-            p,
-            bright: bright_hu(&sampler, mesh, &lumen, p),
-        };
+        let probe = Probe::after_wall(&sampler, mesh, p)?;
         for _ in 0..p.iterations {
             let lv = surfaces.nodes(mesh, lv_only);
             let points: Vec<([f64; 3], [f64; 3])> = lv
@@ -1356,12 +1374,7 @@ pub fn refine(mesh: &mut Mesh, ct: &Volume, p: &RefineParams) -> Result<RefineRe
         let leaflets = Leaflets::of(mesh, p.leaflet_smooth_mm);
         rec.leaflet_points = leaflets.points();
         if rec.leaflet_points > 0 {
-            let lumen = lumen_nodes(mesh).ok_or(Skip::NoAorticWall)?;
-            let probe = Probe {
-                s: &sampler,
-                p,
-                bright: bright_hu(&sampler, mesh, &lumen, p),
-            };
+            let probe = Probe::after_wall(&sampler, mesh, p)?;
             for _ in 0..p.leaflet_passes {
                 let (field, found) = leaflets.field(mesh, &probe, p.leaflet_smooth_mm);
                 rec.leaflet_valley_fraction
